@@ -1,0 +1,34 @@
+"""orbit_env: validated low-thrust orbit dynamics and the Gymnasium orbit-raising environment.
+
+Public API:
+
+* :class:`Scenario`, :class:`KeplerianElements`, :class:`ReferenceQuantities`: the problem,
+  in physical units, and its adimensionalisation (paper eq. (2)).
+* :func:`propagate`: piecewise-constant thrust -> :class:`Trajectory`.
+* :class:`StageMap`: the discrete dynamics shared by the environment and the optimiser.
+* The environment ``orbit_env/OrbitRaising-v0`` (registered on import).
+"""
+
+from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
+from .elements import KeplerianElements
+from .propagate import Trajectory, initial_state, propagate, states_to_kepler, target_state
+from .scenario import ReferenceQuantities, Scenario
+from .stage_map import StageMap
+
+__all__ = [
+    "G0_M_S2",
+    "J2",
+    "MU_KM3_S2",
+    "R_EARTH_KM",
+    "KeplerianElements",
+    "ReferenceQuantities",
+    "Scenario",
+    "StageMap",
+    "Trajectory",
+    "initial_state",
+    "propagate",
+    "states_to_kepler",
+    "target_state",
+]
+
+__version__ = "0.1.0"
