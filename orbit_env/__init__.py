@@ -12,6 +12,7 @@ Public API:
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
 from .elements import KeplerianElements
 from .propagate import Trajectory, initial_state, propagate, states_to_kepler, target_state
+from .sampler import ScenarioSampler
 from .scenario import ReferenceQuantities, Scenario
 from .stage_map import StageMap
 
@@ -23,6 +24,7 @@ __all__ = [
     "KeplerianElements",
     "ReferenceQuantities",
     "Scenario",
+    "ScenarioSampler",
     "StageMap",
     "Trajectory",
     "initial_state",
@@ -32,3 +34,19 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+ENV_ID = "orbit_env/OrbitRaising-v0"
+
+
+def _register() -> None:
+    from gymnasium.envs.registration import register, registry
+
+    if ENV_ID not in registry:
+        register(
+            id=ENV_ID,
+            entry_point="orbit_env.envs.orbit_raising:OrbitRaisingEnv",
+            vector_entry_point="orbit_env.envs.vector:OrbitRaisingVectorEnv",
+        )
+
+
+_register()

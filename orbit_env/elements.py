@@ -123,7 +123,7 @@ class KeplerianElements:
 def wrap_angle(x: float) -> float:
     """Wraps an angle [rad] into ``[0, 2 pi)``."""
     y = x - TWO_PI * math.floor(x / TWO_PI)
-    if y >= TWO_PI:  # a tiny negative x rounds up to 2 pi
+    if y >= TWO_PI or y < 0.0:  # a tiny negative x rounds up to 2 pi (or, subnormal, stays < 0)
         y = 0.0
     return y
 
@@ -241,7 +241,8 @@ def cartesian_to_kepler_scalar(rx, ry, rz, vx, vy, vz, mu):
     ez = ((v2 - mu / r) * rz - rv * vz) / mu
     e = math.sqrt(ex * ex + ey * ey + ez * ez)
     a = 1.0 / (2.0 / r - v2 / mu)
-    i = math.acos(min(1.0, max(-1.0, hz / hn)))
+    # atan2, not acos(hz / hn): acos loses half the digits near i = 0 and i = pi
+    i = math.atan2(math.sqrt(hx * hx + hy * hy), hz)
     # node vector n = z x h
     nx = -hy
     ny = hx

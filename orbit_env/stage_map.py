@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numba
 from numba import njit, prange
 
 from .dynamics import CONTROL_SIZE, STATE_SIZE, element_code, frame_code, rhs
@@ -26,15 +27,24 @@ from .scenario import ReferenceQuantities, Scenario
 PARALLEL_BATCH_THRESHOLD = 64
 
 
+def parallel_chunks(n: int) -> int:
+    """Work chunks for a batch of ``n``: a few per thread, each with its own scratch space."""
+    return max(1, min(n, 4 * numba.get_num_threads()))
+
+
 @njit(cache=True)
-def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, out):
-    """Integrates one stage from ``x`` (7,) with control ``u`` (3,) into ``out`` (7,)."""
+def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, work):
+    """Integrates one stage from ``x`` (7,) with control ``u`` (3,) into ``out`` (7,).
+
+    ``work`` is a scratch array ``(5, 7)``: the hot loops pass one per thread so no memory
+    is allocated per stage (allocation serialises numba's threads).
+    """
     h = dt / n_sub
-    k1 = np.empty(STATE_SIZE)
-    k2 = np.empty(STATE_SIZE)
-    k3 = np.empty(STATE_SIZE)
-    k4 = np.empty(STATE_SIZE)
-    y = np.empty(STATE_SIZE)
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    y = work[4]
     for j in range(STATE_SIZE):
         out[j] = x[j]
     for _ in range(n_sub):
@@ -53,15 +63,25 @@ def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, out):
 
 
 @njit(cache=True)
+def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, out):
+    """:func:`rk4_stage_work` with its own scratch space (convenient, not for hot loops)."""
+    rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, np.empty((5, STATE_SIZE)))
+
+
+@njit(cache=True)
 def _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, out):
+    work = np.empty((5, STATE_SIZE))
     for b in range(x.shape[0]):
-        rk4_stage(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b])
+        rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b], work)
 
 
 @njit(cache=True, parallel=True)
-def _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out):
-    for b in prange(x.shape[0]):
-        rk4_stage(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b])
+def _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out, n_chunks):
+    n = x.shape[0]
+    for c in prange(n_chunks):
+        work = np.empty((5, STATE_SIZE))
+        for b in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b], work)
 
 
 def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None):
@@ -83,8 +103,10 @@ def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None):
     """
     if out is None:
         out = np.empty_like(x)
-    kernel = _stage_map_parallel if x.shape[0] >= PARALLEL_BATCH_THRESHOLD else _stage_map_serial
-    kernel(x, u, dt, j2c, cmass, n_sub, elements, frame, out)
+    if x.shape[0] >= PARALLEL_BATCH_THRESHOLD:
+        _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out, parallel_chunks(x.shape[0]))
+    else:
+        _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, out)
     return out
 
 
@@ -93,9 +115,10 @@ def rollout_kernel(x0, controls, dt, n_sub, elements, frame, j2c, cmass):
     """States ``(N+1, 7)`` from ``x0`` under the stage controls ``(N, 3)``."""
     n = controls.shape[0]
     states = np.empty((n + 1, STATE_SIZE))
+    work = np.empty((5, STATE_SIZE))
     states[0] = x0
     for k in range(n):
-        rk4_stage(states[k], controls[k], dt, n_sub, elements, frame, j2c, cmass, states[k + 1])
+        rk4_stage_work(states[k], controls[k], dt, n_sub, elements, frame, j2c, cmass, states[k + 1], work)
     return states
 
 

@@ -1,0 +1,147 @@
+"""Episode definition shared by the environments: options, parameters, terminal scoring."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from ..constants import R_EARTH_KM
+from ..dynamics import element_code
+from ..propagate import check_kepler_regular, initial_state, target_state
+from ..scenario import Scenario
+from . import kernels as K
+
+#: Order of the per-element arrays ``elements`` and ``terminal_error`` in ``info``.
+ELEMENT_NAMES = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
+
+#: Default success tolerances on ``|terminal_error|`` (physical units, per element).
+DEFAULT_SUCCESS_TOLERANCE = {
+    "a_km": 2.0,
+    "e": 1.0e-3,
+    "i_deg": 0.05,
+    "raan_deg": 0.05,
+    "argp_deg": 1.0,
+    "nu_deg": 1.0,
+}
+
+
+@dataclass(frozen=True)
+class EpisodeOptions:
+    """Options of an orbit-raising episode (the environment keyword arguments).
+
+    Attributes:
+        elements: State representation integrated: ``"mee"`` or ``"kepler"``.
+        rendezvous: Whether the true anomaly is a terminal target (else only the five
+            slow elements are scored).
+        terminal_weight: Weight of the terminal penalty (see the environment docstring).
+        failure_penalty: Extra penalty on re-entry, escape or a non-finite/singular state.
+        success_tolerance: Per-element tolerances, keys of :data:`ELEMENT_NAMES`.
+        min_perigee_altitude_km: Re-entry altitude of the pericentre [km].
+        max_eccentricity: Eccentricity at which the orbit counts as escaping.
+    """
+
+    elements: str = "mee"
+    rendezvous: bool = True
+    terminal_weight: float = 0.1
+    failure_penalty: float = 10.0
+    success_tolerance: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_SUCCESS_TOLERANCE))
+    min_perigee_altitude_km: float = 100.0
+    max_eccentricity: float = 0.95
+
+    def __post_init__(self) -> None:
+        element_code(self.elements)
+        for name in ("terminal_weight", "failure_penalty"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        tol = dict(DEFAULT_SUCCESS_TOLERANCE)
+        for key, value in dict(self.success_tolerance).items():
+            if key not in tol:
+                raise ValueError(f"success_tolerance keys must be in {ELEMENT_NAMES}, got {key!r}")
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"success_tolerance[{key!r}] must be a finite number > 0, got {value!r}")
+            tol[key] = float(value)
+        object.__setattr__(self, "success_tolerance", tol)
+        if not (math.isfinite(self.min_perigee_altitude_km) and self.min_perigee_altitude_km >= 0.0):
+            raise ValueError(
+                f"min_perigee_altitude_km must be a finite number >= 0, got {self.min_perigee_altitude_km!r}"
+            )
+        if not 0.0 < self.max_eccentricity < 1.0:
+            raise ValueError(f"max_eccentricity must be in (0, 1), got {self.max_eccentricity!r}")
+
+    @property
+    def element_code(self) -> int:
+        return element_code(self.elements)
+
+    @property
+    def tolerance_array(self) -> np.ndarray:
+        """Tolerances ``(6,)`` in :data:`ELEMENT_NAMES` order."""
+        return np.array([self.success_tolerance[n] for n in ELEMENT_NAMES])
+
+    @property
+    def scored(self) -> np.ndarray:
+        """Mask ``(6,)`` of the elements scored at the end (``nu`` only for rendezvous)."""
+        return np.array([True] * 5 + [bool(self.rendezvous)])
+
+
+def check_scenario(scenario: Scenario, options: EpisodeOptions) -> Scenario:
+    """Refuses scenarios the environment cannot run, with the reason."""
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario)!r}")
+    if scenario.u_max_N is None:
+        raise ValueError(
+            "scenario.u_max_N is None (unbounded): the environment scales actions by u_max_N, "
+            "so it needs a bounded thrust; set e.g. scenario.replace(u_max_N=1.5)"
+        )
+    if options.elements == "kepler":
+        check_kepler_regular(scenario)
+    return scenario
+
+
+def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Initial state ``(7,)``, parameter row ``(N_PARAMS,)`` and target elements ``(6,)`` [phys].
+
+    The target true longitude is wrapped into ``[0, 2 pi)``: the observation and the score
+    use the angle modulo ``2 pi``.
+    """
+    ref = scenario.reference
+    x0 = initial_state(scenario, options.elements)
+    target_mee = target_state(scenario, "mee")
+    target_mee[5] = math.fmod(target_mee[5], 2.0 * math.pi)
+    params = np.empty(K.N_PARAMS)
+    params[K.P_DT] = scenario.stage_duration_s / ref.time_s
+    params[K.P_J2C] = ref.j2_coefficient
+    params[K.P_CMASS] = ref.mass_flow
+    params[K.P_UMAX] = scenario.u_max_N / ref.force_N
+    params[K.P_LREF_KM] = ref.length_km
+    params[K.P_A_TARGET] = scenario.target.a_km / ref.length_km
+    params[K.P_TARGET:K.P_TARGET + 6] = target_mee
+    params[K.P_M0] = scenario.m0_kg / ref.mass_kg
+    params[K.P_N_STAGES] = scenario.n_stages
+    params[K.P_UREF_N] = ref.force_N
+    params[K.P_STAGE_S] = scenario.stage_duration_s
+    params[K.P_R_MIN] = (R_EARTH_KM + options.min_perigee_altitude_km) / ref.length_km
+    params[K.P_E_MAX] = options.max_eccentricity
+    return x0, params, scenario.target.as_array()
+
+
+def terminal_error(elements_phys: np.ndarray, target_phys: np.ndarray) -> np.ndarray:
+    """Achieved minus target elements ``(..., 6)``; angle errors wrapped into ``(-180, 180]`` deg."""
+    err = np.asarray(elements_phys, dtype=float) - np.asarray(target_phys, dtype=float)
+    err[..., 3:] = -np.mod(-err[..., 3:] + 180.0, 360.0) + 180.0
+    return err
+
+
+def terminal_penalty(err: np.ndarray, options: EpisodeOptions) -> np.ndarray:
+    """``terminal_weight * sum_j |err_j| / tol_j`` over the scored elements, shape ``err[..., 0]``."""
+    normed = np.abs(err) / options.tolerance_array
+    return options.terminal_weight * np.sum(normed * options.scored, axis=-1)
+
+
+def is_success(err: np.ndarray, end_code: np.ndarray, options: EpisodeOptions) -> np.ndarray:
+    """Final time reached and every scored ``|err_j| <= tol_j``."""
+    within = (np.abs(err) <= options.tolerance_array) | ~options.scored
+    return np.all(within, axis=-1) & (np.asarray(end_code) == K.FINAL_TIME)
