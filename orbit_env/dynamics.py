@@ -69,7 +69,7 @@ def frame_code(frame: str) -> int:
         raise ValueError(f"frame must be one of {sorted(FRAME_CODES)}, got {frame!r}") from None
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def j2_acceleration_rtn(r, sin_i, cos_i, sin_theta, cos_theta, j2c):
     """J2 acceleration in RTN (``mu = 1``), ``j2c = J2 (R_E / L_ref)^2``.
 
@@ -83,7 +83,7 @@ def j2_acceleration_rtn(r, sin_i, cos_i, sin_theta, cos_theta, j2c):
     return ar, ath, ah
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs_kepler(x, u, frame, j2c, cmass, out):
     """Gauss equations in Keplerian elements (TNH accelerations), ``mu = 1``, into ``out``."""
     a = x[0]
@@ -125,7 +125,7 @@ def rhs_kepler(x, u, frame, j2c, cmass, out):
     out[6] = -cmass * math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs_mee(x, u, frame, j2c, cmass, out):
     """Gauss equations in modified equinoctial elements (RTN accelerations), ``mu = 1``."""
     p = x[0]
@@ -165,7 +165,7 @@ def rhs_mee(x, u, frame, j2c, cmass, out):
     out[6] = -cmass * math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(x, u, elements, frame, j2c, cmass, out):
     """Dispatches to :func:`rhs_kepler` or :func:`rhs_mee` by ``elements`` code."""
     if elements == ELEMENTS_MEE:

@@ -44,6 +44,17 @@ from numba import njit
 TWO_PI = 2.0 * math.pi
 
 
+def finite_float(name: str, value: object) -> float:
+    """``float(value)``, or a ``ValueError`` naming ``name`` if it is not a finite real number."""
+    try:
+        out = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
+
+
 @dataclass(frozen=True)
 class KeplerianElements:
     """Osculating Keplerian elements in physical units.
@@ -68,14 +79,7 @@ class KeplerianElements:
 
     def __post_init__(self) -> None:
         for name in self.FIELDS:
-            value = getattr(self, name)
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name} must be a real number, got {value!r}") from None
-            if not math.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value!r}")
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, name, finite_float(name, getattr(self, name)))
         if not self.a_km > 0.0:
             raise ValueError(f"a_km must be > 0 (elliptic orbit), got {self.a_km}")
         if not 0.0 <= self.e < 1.0:
@@ -119,7 +123,7 @@ class KeplerianElements:
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def wrap_angle(x: float) -> float:
     """Wraps an angle [rad] into ``[0, 2 pi)``."""
     y = x - TWO_PI * math.floor(x / TWO_PI)
@@ -128,7 +132,7 @@ def wrap_angle(x: float) -> float:
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def angle_difference(x: float, y: float) -> float:
     """``x - y`` [rad] reduced to ``(-pi, pi]``: the shortest signed rotation from y to x."""
     d = wrap_angle(x - y)
@@ -165,7 +169,7 @@ def unwrap_to_reference(x: np.ndarray, reference: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def kepler_to_mee_scalar(a, e, i, raan, argp, nu):
     """Keplerian -> modified equinoctial. ``L`` keeps the winding of ``raan + argp + nu``."""
     p = a * (1.0 - e * e)
@@ -181,7 +185,7 @@ def kepler_to_mee_scalar(a, e, i, raan, argp, nu):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mee_to_kepler_scalar(p, f, g, h, k, L):
     """Modified equinoctial -> Keplerian.
 
@@ -203,7 +207,7 @@ def mee_to_kepler_scalar(p, f, g, h, k, L):
     return a, e, i, raan, argp, nu
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mee_to_cartesian_scalar(p, f, g, h, k, L, mu):
     """Modified equinoctial -> inertial position and velocity (two 3-tuples)."""
     cL = math.cos(L)
@@ -222,7 +226,7 @@ def mee_to_cartesian_scalar(p, f, g, h, k, L, mu):
     return (rx, ry, rz), (vx, vy, vz)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cartesian_to_kepler_scalar(rx, ry, rz, vx, vy, vz, mu):
     """Inertial position/velocity -> Keplerian elements, angles in ``[0, 2 pi)``.
 
@@ -267,7 +271,7 @@ def cartesian_to_kepler_scalar(rx, ry, rz, vx, vy, vz, mu):
     return a, e, i, raan, argp, nu
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def flight_path_angle_mee(p, f, g, L):
     """``(cos gamma, sin gamma)`` of the flight-path angle from modified equinoctial elements.
 
@@ -282,7 +286,7 @@ def flight_path_angle_mee(p, f, g, L):
     return vt / vn, vr / vn
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def flight_path_angle_kepler(e, nu):
     """``(cos gamma, sin gamma)`` of the flight-path angle from ``e`` and the true anomaly."""
     c = 1.0 + e * math.cos(nu)
@@ -291,7 +295,7 @@ def flight_path_angle_kepler(e, nu):
     return c / n, s / n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tnh_to_rtn_scalar(ut, un, uh, cos_gamma, sin_gamma):
     """TNH components -> RTN components (rotation about ``h`` through the flight-path angle).
 
@@ -303,7 +307,7 @@ def tnh_to_rtn_scalar(ut, un, uh, cos_gamma, sin_gamma):
     return ur, uth, uh
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rtn_to_tnh_scalar(ur, uth, uh, cos_gamma, sin_gamma):
     """RTN components -> TNH components (inverse of :func:`tnh_to_rtn_scalar`)."""
     ut = sin_gamma * ur + cos_gamma * uth
@@ -316,7 +320,7 @@ def rtn_to_tnh_scalar(ur, uth, uh, cos_gamma, sin_gamma):
 # ----------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _kepler_to_mee_rows(x):
     out = np.empty_like(x)
     for j in range(x.shape[0]):
@@ -326,7 +330,7 @@ def _kepler_to_mee_rows(x):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mee_to_kepler_rows(x):
     out = np.empty_like(x)
     for j in range(x.shape[0]):
@@ -336,7 +340,7 @@ def _mee_to_kepler_rows(x):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mee_to_cartesian_rows(x, mu):
     out = np.empty_like(x)
     for j in range(x.shape[0]):
@@ -346,7 +350,7 @@ def _mee_to_cartesian_rows(x, mu):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cartesian_to_kepler_rows(x, mu):
     out = np.empty_like(x)
     for j in range(x.shape[0]):
@@ -356,7 +360,7 @@ def _cartesian_to_kepler_rows(x, mu):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _frame_rows(u, state, state_is_mee, to_rtn):
     out = np.empty_like(u)
     for j in range(u.shape[0]):

@@ -16,17 +16,7 @@ from typing import Any
 import numpy as np
 
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
-from .elements import KeplerianElements
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
+from .elements import KeplerianElements, finite_float
 
 
 def _check_orbit(name: str, elements: Any) -> KeplerianElements:
@@ -80,7 +70,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         for name in ("m0_kg", "isp_s", "tof_s", "mass_divisor"):
-            value = _finite(name, getattr(self, name))
+            value = finite_float(name, getattr(self, name))
             if not value > 0.0:
                 raise ValueError(f"{name} must be > 0, got {value}")
             object.__setattr__(self, name, value)
@@ -90,7 +80,7 @@ class Scenario:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
             object.__setattr__(self, name, int(value))
         if self.u_max_N is not None:
-            u_max = _finite("u_max_N", self.u_max_N)
+            u_max = finite_float("u_max_N", self.u_max_N)
             if not u_max > 0.0:
                 raise ValueError(f"u_max_N must be > 0 or None (unbounded), got {u_max}")
             object.__setattr__(self, "u_max_N", u_max)

@@ -32,7 +32,7 @@ def parallel_chunks(n: int) -> int:
     return max(1, min(n, 4 * numba.get_num_threads()))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, work):
     """Integrates one stage from ``x`` (7,) with control ``u`` (3,) into ``out`` (7,).
 
@@ -62,20 +62,20 @@ def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, work):
             out[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, out):
     """:func:`rk4_stage_work` with its own scratch space (convenient, not for hot loops)."""
     rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, np.empty((5, STATE_SIZE)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, out):
     work = np.empty((5, STATE_SIZE))
     for b in range(x.shape[0]):
         rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b], work)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out, n_chunks):
     n = x.shape[0]
     for c in prange(n_chunks):
@@ -110,7 +110,7 @@ def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rollout_kernel(x0, controls, dt, n_sub, elements, frame, j2c, cmass):
     """States ``(N+1, 7)`` from ``x0`` under the stage controls ``(N, 3)``."""
     n = controls.shape[0]

@@ -55,18 +55,21 @@ END_REASONS = {
     SINGULAR: "singular_elements",
 }
 
+#: Largest finite float32: observations beyond it would overflow to inf when returned.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 #: Below this eccentricity a Keplerian-element state is singular (argp, nu undefined).
 KEPLER_MIN_ECCENTRICITY = 1e-8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _as_mee(x, elements):
     if elements == ELEMENTS_MEE:
         return x[0], x[1], x[2], x[3], x[4], x[5]
     return kepler_to_mee_scalar(x[0], x[1], x[2], x[3], x[4], x[5])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observe(x, params, step, elements, obs):
     """Writes the observation ``(16,)`` of state ``x`` at stage ``step`` into ``obs``."""
     p, f, g, h, k, L = _as_mee(x, elements)
@@ -91,7 +94,7 @@ def observe(x, params, step, elements, obs):
     obs[15] = (params[P_N_STAGES] - step) / params[P_N_STAGES]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def kepler_physical(x, params, elements, out):
     """Writes ``(a_km, e, i_deg, raan_deg, argp_deg, nu_deg)`` of state ``x`` into ``out``."""
     if elements == ELEMENTS_MEE:
@@ -107,7 +110,7 @@ def kepler_physical(x, params, elements, out):
     out[5] = math.degrees(nu - two_pi * math.floor(nu / two_pi))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _end_code(x, elements, params):
     for j in range(STATE_SIZE):
         if not math.isfinite(x[j]):
@@ -131,28 +134,43 @@ def _end_code(x, elements, params):
     return RUNNING
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_out, elem_out, work):
     # Thrust: the action in [-1, 1]^3 scaled by u_max, then projected onto |u| <= u_max.
     umax = params[P_UMAX]
     u = work[5, :3]
-    norm = 0.0
-    for j in range(3):
-        u[j] = action[j] * umax
-        norm += u[j] * u[j]
-    norm = math.sqrt(norm)
-    if norm > umax:
+    # Largest |component| first: a huge (finite) action is divided by it before squaring,
+    # so the squares cannot overflow and any finite action gets its direction at u_max.
+    big = max(abs(action[0]), abs(action[1]), abs(action[2]))
+    if big > 1.0:
+        norm = 0.0
         for j in range(3):
-            u[j] *= umax / norm
+            norm += (action[j] / big) ** 2
+        norm = math.sqrt(norm)  # |action| / big, >= 1: outside the ball
+        for j in range(3):
+            u[j] = action[j] / big / norm * umax
         norm = umax
+    else:
+        norm = 0.0
+        for j in range(3):
+            u[j] = action[j] * umax
+            norm += u[j] * u[j]
+        norm = math.sqrt(norm)
+        if norm > umax:
+            for j in range(3):
+                u[j] *= umax / norm
+            norm = umax
     for j in range(3):
         thrust_out[j] = u[j] * params[P_UREF_N]
+    # The kernels use numba's numpy error model: a blown-up state that meets a zero
+    # denominator gives inf / nan (caught by _end_code), never a ZeroDivisionError.
     rk4_stage_work(x, u, params[P_DT], n_sub, elements, FRAME_TNH, params[P_J2C], params[P_CMASS], x_out, work)
     code = _end_code(x_out, elements, params)
     if code == RUNNING or code == REENTRY or code == ESCAPE:
         observe(x_out, params, step + 1, elements, obs_out)
         for j in range(obs_out.shape[0]):
-            if not math.isfinite(obs_out[j]):
+            # Finite as float32 too: the environments return the observation in float32.
+            if not abs(obs_out[j]) <= FLOAT32_MAX:
                 code = NON_FINITE
                 break
     if code == NON_FINITE or code == SINGULAR:
@@ -167,7 +185,7 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
     return code, stage_cost
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_serial(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, codes, costs):
     work = np.empty((6, STATE_SIZE))
     for b in range(x.shape[0]):
@@ -176,7 +194,7 @@ def _step_serial(x, actions, params, steps, n_sub, elements, x_out, obs, thrust,
         )
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def _step_parallel(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, codes, costs, n_chunks):
     # One scratch array per chunk of spacecraft, a few chunks per thread.
     n = x.shape[0]
@@ -206,7 +224,7 @@ def step_batch(x, actions, params, steps, n_sub, elements, out, parallel):
         _step_serial(*args)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def observe_batch(x, params, steps, elements, obs, elem):
     """Observations ``(B, 16)`` and physical elements ``(B, 6)`` of a batch of states."""
     for b in range(x.shape[0]):

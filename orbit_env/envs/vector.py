@@ -108,7 +108,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._cost_N2s[index] = 0.0
 
     def reset(
-        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}

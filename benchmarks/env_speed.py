@@ -1,0 +1,143 @@
+"""Environment throughput: single environment, native vector environment, SyncVectorEnv.
+
+Run by hand on a quiet machine (not a test)::
+
+    python benchmarks/env_speed.py            # ~2 s per cell
+    python benchmarks/env_speed.py --quick    # ~0.3 s per cell, a smoke run
+
+Every cell steps the paper scenario (600 stages, 4 RK4 steps a stage, J2, MEE) with the
+nominal constant action (0.6 N tangential of 1.5 N), after a warm-up that compiles the numba
+kernels and fills the caches, in a loop timed by the wall clock (whole batches of steps
+until the cell's time is spent). Episode ends are included: a single environment is reset
+every 600 steps, the vector environments autoreset. The table gives spacecraft-steps per
+second and the ratio to the single raw environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import sys
+import time
+
+import gymnasium as gym
+import numba
+import numpy as np
+
+import orbit_env
+from orbit_env import Scenario
+from orbit_env.envs import OrbitRaisingEnv
+
+ACTION = np.array([0.6 / 1.5, 0.0, 0.0])
+
+
+def _timed(step, seconds: float, per_call: int) -> float:
+    """Calls ``step`` in chunks until ``seconds`` pass; returns spacecraft-steps per second."""
+    calls = 0
+    chunk = 1
+    start = time.perf_counter()
+    while True:
+        for _ in range(chunk):
+            step()
+        calls += chunk
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return calls * per_call / elapsed
+        chunk = min(2 * chunk, 1024)
+
+
+def single_env_rate(env, seconds: float) -> float:
+    n_stages = env.unwrapped.scenario.n_stages
+    env.reset(seed=0)
+    count = [0]
+
+    def step():
+        _, _, terminated, truncated, _ = env.step(ACTION)
+        count[0] += 1
+        if terminated or truncated:
+            env.reset()
+
+    for _ in range(min(200, n_stages)):  # warm-up
+        step()
+    return _timed(step, seconds, 1)
+
+
+def vector_rate(env, num_envs: int, seconds: float) -> float:
+    actions = np.tile(ACTION, (num_envs, 1))
+    env.reset(seed=0)
+    for _ in range(20):  # warm-up (compiles the serial or the threaded kernel)
+        env.step(actions)
+    return _timed(lambda: env.step(actions), seconds, num_envs)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short cells (~0.3 s): a smoke run")
+    parser.add_argument("--seconds", type=float, default=None, help="time per cell (default 2, quick 0.3)")
+    parser.add_argument("--counts", type=int, nargs="+", default=[1, 64, 1024],
+                        help="numbers of spacecraft for the vector rows (default 1 64 1024)")
+    parser.add_argument("--sync-max", type=int, default=1024,
+                        help="largest count also run through SyncVectorEnv (default 1024; it is slow)")
+    args = parser.parse_args(argv)
+    seconds = args.seconds if args.seconds is not None else (0.3 if args.quick else 2.0)
+    scenario = Scenario.paper()
+
+    rows = []  # (label, num_envs, steps/s)
+    raw = single_env_rate(OrbitRaisingEnv(scenario=scenario), seconds)
+    rows.append(("single env, raw `OrbitRaisingEnv`", 1, raw))
+    made = single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds)
+    rows.append(("single env, `gymnasium.make` (checker + order wrappers)", 1, made))
+    skipped = []
+    for n in args.counts:
+        native = gym.make_vec(orbit_env.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                              scenario=scenario)
+        kernel = "threaded" if native.unwrapped._parallel else "serial"
+        rows.append((f"native vector env ({kernel} kernel)", n, vector_rate(native, n, seconds)))
+        native.close()
+    for n in args.counts:
+        if n > args.sync_max:
+            skipped.append(n)
+            continue
+        sync = gym.vector.SyncVectorEnv(
+            [lambda: gym.make(orbit_env.ENV_ID, scenario=scenario) for _ in range(n)]
+        )
+        rows.append(("`gymnasium.vector.SyncVectorEnv` of `gymnasium.make`", n, vector_rate(sync, n, seconds)))
+        sync.close()
+
+    print(f"# Environment throughput ({'quick' if args.quick else 'full'} run)\n")
+    print(f"- date: {dt.datetime.now(dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}")
+    print(f"- machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, numba {numba.__version__} with {numba.get_num_threads()} threads "
+          f"({numba.threading_layer() if _threading_layer_known() else 'threading layer not started'})")
+    print(f"- load average at the end (1, 5, 15 min): {', '.join(f'{v:.2f}' for v in os.getloadavg())} "
+          "(the threaded kernel loses most of its speed when other processes hold cores)")
+    print(f"- python {sys.version.split()[0]}, numpy {np.__version__}, gymnasium {gym.__version__}")
+    print(f"- scenario: paper, {scenario.n_stages} stages x {scenario.n_substeps} RK4 steps, J2, MEE; "
+          f"nominal action; {seconds:g} s per cell after warm-up\n")
+    print("| environment | spacecraft | spacecraft-steps/s | vs single raw |")
+    print("|---|---:|---:|---:|")
+    for label, n, rate in rows:
+        print(f"| {label} | {n} | {rate:,.0f} | {rate / raw:.2f}x |")
+    natives = {n: r for label, n, r in rows if label.startswith("native")}
+    syncs = {n: r for label, n, r in rows if label.startswith("`gymnasium.vector")}
+    common = [n for n in args.counts if n in natives and n in syncs]
+    if common:
+        print("\nnative vector env vs SyncVectorEnv at the same count: "
+              + ", ".join(f"{n}: {natives[n] / syncs[n]:.1f}x" for n in common))
+    if skipped:
+        print(f"\nSyncVectorEnv not run at {skipped} (above --sync-max {args.sync_max}).")
+    return 0
+
+
+def _threading_layer_known() -> bool:
+    try:
+        numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet
+        return False
+    return True
+
+
+if __name__ == "__main__":
+    sys.exit(main())
