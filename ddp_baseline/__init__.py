@@ -2,4 +2,19 @@
 
 It differentiates and rolls out :class:`orbit_env.StageMap`, the same discrete dynamics the
 environment steps, so its controls replay exactly in the environment.
+
+Public API:
+
+* :func:`solve` ``(scenario, elements="mee", rendezvous=True, **options) -> DDPResult``:
+  the paper's two-stage strategy (slow elements, then the fast angle by continuation).
+* :class:`DDPResult` (``save``/``load`` one ``.npz``), :class:`DDPOptions`,
+  :class:`IterationRecord` (what callbacks receive).
+* Lower level: :mod:`ddp_baseline.model` (stage-map derivatives, cost, constraints),
+  :mod:`ddp_baseline.solver` (:func:`~ddp_baseline.solver.solve_problem` on any model),
+  :mod:`ddp_baseline.sweeps` (numba backward/forward kernels).
 """
+
+from .api import DDPResult, solve
+from .solver import DDPOptions, IterationRecord
+
+__all__ = ["DDPOptions", "DDPResult", "IterationRecord", "solve"]

@@ -1,0 +1,349 @@
+"""Public entry point: :func:`solve` a :class:`orbit_env.Scenario` by DDP (paper section 3).
+
+Two-stage strategy of the paper:
+
+1. *Slow stage*: only the five slow elements (``a, e, i, raan, argp`` or ``p, f, g, h, k``)
+   are constrained, from the scenario's constant nominal thrust.
+2. *Rendezvous*: the fast angle (true anomaly ``nu`` or true longitude ``L``) is added. Its
+   required value is the target angle plus ``2 pi k`` with the revolution count ``k`` chosen
+   so that it is closest to the fast angle reached by the slow-stage solution (angles are
+   unwrapped, so this is exact). A continuation over ``[f_0, f_1, ..., f_req]`` (equal
+   steps of at most ``continuation_step_rad``, from the slow-stage value ``f_0``) solves a
+   sequence of problems, each warm-started (controls and multipliers) by the previous one;
+   intermediate problems are solved to ``continuation_tol``, the last to ``tol_constraint``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from orbit_env.propagate import (
+    check_kepler_regular,
+    check_thrust,
+    control_cost_N2s,
+    initial_state,
+    states_to_kepler,
+    target_state,
+)
+from orbit_env.scenario import Scenario
+
+from .model import Problem
+from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_problem
+
+SLOW = (0, 1, 2, 3, 4)
+ALL = (0, 1, 2, 3, 4, 5)
+ELEMENT_NAMES = {
+    "kepler": ("a", "e", "i", "raan", "argp", "nu"),
+    "mee": ("p", "f", "g", "h", "k", "L"),
+}
+#: Names/units of :attr:`DDPResult.terminal_error`.
+TERMINAL_ERROR_NAMES = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
+
+
+@dataclass
+class DDPResult:
+    """A DDP solution of a scenario.
+
+    Attributes:
+        scenario: The problem solved.
+        elements: State representation used by the solver, ``"mee"`` or ``"kepler"``.
+        rendezvous: Whether the fast angle was constrained (False: slow-element stage only).
+        options: The :class:`DDPOptions` used.
+        thrust_N: Optimal thrust per stage ``(n_stages, 3)`` [N], TNH frame.
+        t_s: Stage boundary times ``(n_stages + 1,)`` [s].
+        kepler: Osculating Keplerian elements ``(n_stages + 1, 6)`` (``a_km, e, i_deg,
+            raan_deg, argp_deg, nu_deg``, angles in [0, 360)) as in orbit_env.propagate.
+        mass_kg: Mass ``(n_stages + 1,)`` [kg].
+        states: Adimensional states ``(n_stages + 1, 7)`` in ``elements``.
+        cost_N2s: ``sum |u_k|^2 dt`` [N^2 s].
+        multipliers: Lagrange multipliers ``b`` of the constrained elements (adimensional
+            elements of ``elements``), in N^2 s per unit element: ``d cost_N2s / d x_f[idx]
+            = -multipliers`` at the optimum.
+        constrained: Indices of the constrained elements (``0..4`` or ``0..5``).
+        target_state: The (unwrapped) adimensional target ``(6,)`` of the last problem solved.
+        feedback_beta: State-feedback gains ``(n_stages, 3, 7)`` (adimensional) of the last
+            backward sweep.
+        feedback_gamma: Multiplier-feedback gains ``(n_stages, 3, n_constrained)``.
+        terminal_error: Final minus target Keplerian elements ``(6,)``, physical
+            (:data:`TERMINAL_ERROR_NAMES`; angle differences in (-180, 180] deg). The true
+            anomaly entry is meaningful only when ``rendezvous``.
+        constraint_violation: ``max |psi|`` (adimensional) of the last problem.
+        converged: Whether every sub-problem converged.
+        status: Why it stopped (``"converged"`` or the failing phase and reason).
+        iterations: Total DDP iterations over all phases.
+        revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
+        history: Per-iteration :class:`IterationRecord` s.
+        wall_s: Wall time of :func:`solve` [s].
+    """
+
+    scenario: Scenario
+    elements: str
+    rendezvous: bool
+    options: DDPOptions
+    thrust_N: np.ndarray
+    t_s: np.ndarray
+    kepler: np.ndarray
+    mass_kg: np.ndarray
+    states: np.ndarray
+    cost_N2s: float
+    multipliers: np.ndarray
+    constrained: tuple[int, ...]
+    target_state: np.ndarray
+    feedback_beta: np.ndarray
+    feedback_gamma: np.ndarray
+    terminal_error: np.ndarray
+    constraint_violation: float
+    converged: bool
+    status: str
+    iterations: int
+    revolutions: int | None = None
+    history: list[IterationRecord] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def final_mass_kg(self) -> float:
+        return float(self.mass_kg[-1])
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-serialisable summary."""
+        return {
+            "elements": self.elements,
+            "rendezvous": self.rendezvous,
+            "converged": self.converged,
+            "status": self.status,
+            "iterations": self.iterations,
+            "wall_s": self.wall_s,
+            "cost_N2s": self.cost_N2s,
+            "final_mass_kg": self.final_mass_kg,
+            "constraint_violation": self.constraint_violation,
+            "terminal_error": dict(zip(TERMINAL_ERROR_NAMES, self.terminal_error.tolist())),
+            "revolutions": self.revolutions,
+            "multipliers_N2s": dict(
+                zip([ELEMENT_NAMES[self.elements][i] for i in self.constrained],
+                    self.multipliers.tolist())
+            ),
+            "max_thrust_N": float(np.max(np.linalg.norm(self.thrust_N, axis=1))),
+        }
+
+    # -------------------------------------------------------------------------------- I/O
+    def save(self, path: str | pathlib.Path) -> pathlib.Path:
+        """Writes one ``.npz`` file (arrays + JSON metadata with scenario and options)."""
+        path = pathlib.Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "format": "ddp_baseline.DDPResult/1",
+            "scenario": self.scenario.to_dict(),
+            "options": self.options.to_dict(),
+            "elements": self.elements,
+            "rendezvous": self.rendezvous,
+            "cost_N2s": self.cost_N2s,
+            "constrained": list(self.constrained),
+            "constraint_violation": self.constraint_violation,
+            "converged": self.converged,
+            "status": self.status,
+            "iterations": self.iterations,
+            "revolutions": self.revolutions,
+            "wall_s": self.wall_s,
+            "history": [vars(r) for r in self.history],
+        }
+        np.savez_compressed(
+            path, meta=np.array(json.dumps(meta)), thrust_N=self.thrust_N, t_s=self.t_s,
+            kepler=self.kepler, mass_kg=self.mass_kg, states=self.states,
+            multipliers=self.multipliers, target_state=self.target_state,
+            feedback_beta=self.feedback_beta, feedback_gamma=self.feedback_gamma,
+            terminal_error=self.terminal_error,
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: str | pathlib.Path) -> "DDPResult":
+        """Reads a file written by :meth:`save`."""
+        with np.load(pathlib.Path(path), allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            arrays = {k: data[k] for k in data.files if k != "meta"}
+        return cls(
+            scenario=Scenario.from_dict(meta["scenario"]),
+            elements=meta["elements"],
+            rendezvous=meta["rendezvous"],
+            options=DDPOptions.from_dict(meta["options"]),
+            cost_N2s=meta["cost_N2s"],
+            constrained=tuple(meta["constrained"]),
+            constraint_violation=meta["constraint_violation"],
+            converged=meta["converged"],
+            status=meta["status"],
+            iterations=meta["iterations"],
+            revolutions=meta["revolutions"],
+            wall_s=meta["wall_s"],
+            history=[IterationRecord(**r) for r in meta["history"]],
+            **arrays,
+        )
+
+
+def _wrap_deg(d: np.ndarray) -> np.ndarray:
+    return (np.asarray(d) + 180.0) % 360.0 - 180.0
+
+
+def terminal_error(kepler_final: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """Final minus target Keplerian elements, physical (angles wrapped to (-180, 180])."""
+    target = scenario.target.as_array()
+    err = np.asarray(kepler_final, dtype=float) - target
+    err[2:] = _wrap_deg(err[2:])
+    err[2] = kepler_final[2] - target[2]
+    return err
+
+
+def nearest_revolution(fast_final: float, fast_target: float) -> int:
+    """``k`` such that ``fast_target + 2 pi k`` is closest to ``fast_final``."""
+    return int(round((fast_final - fast_target) / (2.0 * math.pi)))
+
+
+def continuation_targets(f0: float, f_req: float, max_step: float) -> np.ndarray:
+    """``[f_1, ..., f_req]``: equal steps of at most ``max_step`` from ``f0`` (excluded)."""
+    n = max(1, int(math.ceil(abs(f_req - f0) / max_step - 1e-12)))
+    return f0 + (f_req - f0) * np.arange(1, n + 1) / n
+
+
+def solve(
+    scenario: Scenario,
+    elements: str = "mee",
+    rendezvous: bool = True,
+    callback: Callable[[IterationRecord], None] | None = None,
+    initial_thrust_N: np.ndarray | None = None,
+    **options: Any,
+) -> DDPResult:
+    """Solves the scenario's minimum-``sum |u|^2 dt`` transfer by DDP.
+
+    Args:
+        scenario: The transfer (physical units); the solver integrates its stage map
+            (``n_stages`` stages of ``n_substeps`` RK4 steps), the environment's.
+        elements: ``"mee"`` or ``"kepler"`` (refused for singular orbits).
+        rendezvous: Also constrain the fast angle (continuation); ``False`` stops after the
+            slow-element stage.
+        callback: Called with an :class:`IterationRecord` after every iteration.
+        initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; default the constant
+            ``scenario.nominal_thrust_N``.
+        **options: Fields of :class:`DDPOptions`.
+
+    Returns:
+        A :class:`DDPResult` (also when the solver fails: the last accepted, finite iterate,
+        with ``converged=False`` and the reason in ``status``).
+
+    Raises:
+        ValueError: unknown option or element set, Keplerian elements on a singular orbit,
+            a first guess of the wrong shape / over ``u_max`` / giving a non-finite trajectory.
+    """
+    t0 = time.perf_counter()
+    unknown = set(options) - set(DDPOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
+                         f"{sorted(DDPOptions.__dataclass_fields__)}")
+    opts = DDPOptions(**options)
+    if elements == "kepler":
+        check_kepler_regular(scenario)
+    x0 = initial_state(scenario, elements)
+    target = np.append(target_state(scenario, elements), 0.0)
+    problem = Problem.from_scenario(scenario, elements, SLOW, target, x0)
+    force = problem.stage_map.reference.force_N
+    if initial_thrust_N is None:
+        u_init = np.tile(np.asarray(scenario.nominal_thrust_N) / force, (scenario.n_stages, 1))
+    else:
+        u_init = check_thrust(initial_thrust_N, scenario, "initial_thrust_N") / force
+    scale = problem.cost_scale_N2s
+    history: list[IterationRecord] = []
+
+    def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
+        try:
+            return solve_problem(OrbitModel(prob), u, b, opts, callback, phase, scale, t0, tol)
+        except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
+            xs = prob.rollout(u)
+            nc = len(prob.idx)
+            return CoreResult(u, xs, np.zeros(nc) if b is None else b,
+                              np.zeros((len(u), 3)), np.zeros((len(u), 3, 7)),
+                              np.zeros((len(u), 3, nc)), prob.cost(u), prob.constraint(xs[-1]),
+                              False, f"numerical_error: {exc}", 0, [])
+
+    res = run(problem, u_init, None, "slow", opts.tol_constraint)
+    if not _finite(res):
+        raise ValueError(
+            f"the first guess gives a non-finite trajectory ({res.status}); "
+            "choose another initial_thrust_N or scenario.nominal_thrust_N")
+    history += res.history
+    iterations = res.iterations
+    status = res.status if res.converged else f"slow: {res.status}"
+    converged = res.converged
+    revolutions = None
+    if rendezvous and converged:
+        f0 = float(res.states[-1, 5])
+        revolutions = nearest_revolution(f0, float(target[5]))
+        f_req = float(target[5]) + 2.0 * math.pi * revolutions
+        steps = continuation_targets(f0, f_req, opts.continuation_step_rad)
+        b = np.append(res.multipliers, 0.0)
+        last_good = (problem, res)
+        for j, fj in enumerate(steps, start=1):
+            tgt = target.copy()
+            tgt[5] = fj
+            prob = problem.with_target(tgt, ALL)
+            final = j == len(steps)
+            tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
+            res_j = run(prob, last_good[1].controls, b, f"rendezvous {j}/{len(steps)}", tol)
+            history += res_j.history
+            iterations += res_j.iterations
+            if not res_j.converged:
+                converged = False
+                status = f"rendezvous {j}/{len(steps)}: {res_j.status}"
+                if _finite(res_j):  # the last accepted iterate of the failed step
+                    last_good = (prob, res_j)
+                break
+            last_good = (prob, res_j)
+            b = res_j.multipliers
+        problem, res = last_good
+    elif rendezvous:
+        status = f"slow: {res.status} (rendezvous not attempted)"
+    return _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
+                        iterations, revolutions, history, t0)
+
+
+def _finite(res: CoreResult) -> bool:
+    return bool(np.all(np.isfinite(res.states)) and np.all(np.isfinite(res.controls)))
+
+
+def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
+                 iterations, revolutions, history, t0) -> DDPResult:
+    ref = problem.stage_map.reference
+    thrust = res.controls * ref.force_N
+    kep = states_to_kepler(res.states, elements, ref)
+    psi = problem.constraint(res.states[-1])
+    return DDPResult(
+        scenario=scenario,
+        elements=elements,
+        rendezvous=rendezvous,
+        options=opts,
+        thrust_N=thrust,
+        t_s=np.arange(scenario.n_stages + 1) * scenario.stage_duration_s,
+        kepler=kep,
+        mass_kg=res.states[:, 6] * ref.mass_kg,
+        states=res.states,
+        cost_N2s=control_cost_N2s(thrust, scenario.stage_duration_s),
+        multipliers=res.multipliers * problem.cost_scale_N2s,
+        constrained=problem.idx,
+        target_state=problem.target[:6].copy(),
+        feedback_beta=res.beta,
+        feedback_gamma=res.gamma,
+        terminal_error=terminal_error(kep[-1], scenario),
+        constraint_violation=float(np.max(np.abs(psi), initial=0.0)),
+        converged=converged,
+        status=status,
+        iterations=iterations,
+        revolutions=revolutions,
+        history=history,
+        wall_s=time.perf_counter() - t0,
+    )

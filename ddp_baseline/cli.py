@@ -1,0 +1,106 @@
+"""The ``orbit-raising paper`` subcommand: solve the paper case by DDP and draw Figs. 4-7.
+
+``orbit_env.cli`` calls :func:`register` with its subparsers; the handler receives the
+parsed :class:`argparse.Namespace` and returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from orbit_env.scenario import Scenario
+
+from .api import TERMINAL_ERROR_NAMES, DDPResult, solve
+from .solver import IterationRecord
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Adds the ``paper`` subcommand to an argparse ``subparsers`` object."""
+    p = subparsers.add_parser(
+        "paper",
+        help="solve the paper case (Nugnes & Colombo) by DDP and write Figs. 4-7",
+        description="Solves Scenario.paper() by DDP (slow-element stage, then rendezvous by "
+        "continuation) and writes the figures, the result file and a summary.",
+    )
+    p.add_argument("--out", default="outputs/paper", help="output folder (default outputs/paper)")
+    p.add_argument("--elements", choices=("mee", "kepler"), default="mee",
+                   help="state representation of the solver (default mee)")
+    p.add_argument("--variant", choices=("local", "global"), default="local",
+                   help="DDP variant (default local)")
+    p.add_argument("--no-rendezvous", action="store_true",
+                   help="stop after the slow-element stage (true anomaly free)")
+    p.add_argument("--gauss-newton", action="store_true",
+                   help="drop the second-order dynamics terms (iLQR-like)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    p.set_defaults(handler=run_paper)
+    return p
+
+
+def _progress(rec: IterationRecord) -> None:
+    print(f"  [{rec.phase:>16}] it {rec.iteration:3d}  cost {rec.cost_N2s:14.6f} N^2 s  "
+          f"|psi| {rec.violation:9.2e}  step {rec.step:6.4f}  mu {rec.mu:7.1e}  "
+          f"active {rec.n_active:4d}  {rec.wall_s:6.2f} s", flush=True)
+
+
+def format_summary(result: DDPResult) -> str:
+    """A human-readable summary of a result."""
+    s = result.summary()
+    lines = [
+        "DDP solution of the paper case (Nugnes & Colombo, Tables 1-2)",
+        f"  elements            : {s['elements']}   variant: {result.options.variant}",
+        f"  rendezvous          : {s['rendezvous']}   revolutions k: {s['revolutions']}",
+        f"  status              : {s['status']}",
+        f"  iterations          : {s['iterations']}",
+        f"  wall time           : {s['wall_s']:.2f} s",
+        f"  cost sum|u|^2 dt    : {s['cost_N2s']:.6f} N^2 s",
+        f"  final mass          : {s['final_mass_kg']:.6f} kg",
+        f"  max |thrust|        : {s['max_thrust_N']:.6f} N",
+        f"  max |psi| (adim.)   : {s['constraint_violation']:.3e}",
+        "  terminal errors (final - target):",
+    ]
+    for name in TERMINAL_ERROR_NAMES:
+        lines.append(f"    {name:>9}: {s['terminal_error'][name]: .3e}")
+    return "\n".join(lines)
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    """Handler of ``orbit-raising paper``."""
+    out = pathlib.Path(getattr(args, "out", "outputs/paper"))
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = Scenario.paper()
+    print(f"Solving Scenario.paper() by DDP ({scenario.n_stages} stages, "
+          f"elements={args.elements}, variant={getattr(args, 'variant', 'local')})", flush=True)
+    result = solve(
+        scenario, elements=args.elements, rendezvous=not getattr(args, "no_rendezvous", False),
+        callback=None if getattr(args, "quiet", False) else _progress,
+        variant=getattr(args, "variant", "local"),
+        second_order=not getattr(args, "gauss_newton", False),
+    )
+    text = format_summary(result)
+    print(text)
+    result_path = result.save(out / "result.npz")
+    (out / "summary.txt").write_text(text + "\n")
+    (out / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+    written = [result_path, out / "summary.txt", out / "summary.json"]
+    if not getattr(args, "no_plots", False):
+        from .plots import paper_figures
+
+        written += paper_figures(result, out)
+    print("wrote:\n" + "\n".join(f"  {p}" for p in written))
+    return 0 if result.converged else 1
+
+
+def main(argv=None) -> int:  # pragma: no cover - convenience entry without orbit_env.cli
+    parser = argparse.ArgumentParser(prog="ddp_baseline")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    return args.handler(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

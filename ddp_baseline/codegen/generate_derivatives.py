@@ -1,0 +1,188 @@
+"""Generates ``ddp_baseline/_generated_rhs.py``: exact first and second derivatives of the
+continuous adimensional Gauss equations of :mod:`orbit_env.dynamics`.
+
+Run from the repository root::
+
+    python -m ddp_baseline.codegen.generate_derivatives
+
+The symbolic expressions here are a line-by-line *mirror* of ``orbit_env.dynamics.rhs_kepler``
+and ``rhs_mee`` (thrust/m in TNH or RTN, J2 through its RTN acceleration rotated by the
+flight-path angle). ``tests/test_ddp_derivatives.py`` checks numerically that the mirror
+equals orbit_env's RHS, so a change there that is not mirrored here fails the tests.
+
+For every (element set, frame) the module holds one numba function
+``derivs_<elements>_<frame>(x, u, j2c, F, J, H)`` that fills, for the six orbital rows
+(the mass row ``-c |u|`` is handled by hand in :mod:`ddp_baseline.model`):
+
+* ``F (6,)``: the right-hand side,
+* ``J (6, 10)``: its Jacobian w.r.t. ``z = (x_0..x_6, u_0..u_2)``,
+* ``H (6, 10, 10)``: its Hessian (symmetric; both triangles are written).
+"""
+
+from __future__ import annotations
+
+import pathlib
+import time
+
+import sympy as sp
+
+X = sp.symbols("x0:7", real=True)
+U = sp.symbols("u0:3", real=True)
+J2C = sp.Symbol("j2c", real=True)
+Z = list(X) + list(U)
+
+
+def _j2_rtn(r, si, ci, sth, cth, j2c):
+    k = j2c / r**4
+    ar = -sp.Rational(3, 2) * k * (1 - 3 * si**2 * sth**2)
+    ath = -3 * k * si**2 * sth * cth
+    ah = -3 * k * si * ci * sth
+    return ar, ath, ah
+
+
+def _rtn_to_tnh(ur, uth, uh, cg, sg):
+    return sg * ur + cg * uth, -cg * ur + sg * uth, uh
+
+
+def _tnh_to_rtn(ut, un, uh, cg, sg):
+    return sg * ut - cg * un, cg * ut + sg * un, uh
+
+
+def rhs_kepler_sym(frame: str):
+    a, e, inc, _raan, argp, nu, m = X
+    cnu, snu = sp.cos(nu), sp.sin(nu)
+    p = a * (1 - e**2)
+    r = p / (1 + e * cnu)
+    hmom = sp.sqrt(p)
+    v = sp.sqrt(2 / r - 1 / a)
+    theta = argp + nu
+    sth, cth = sp.sin(theta), sp.cos(theta)
+    si, ci = sp.sin(inc), sp.cos(inc)
+    c = 1 + e * cnu
+    s = e * snu
+    n = sp.sqrt(c**2 + s**2)
+    cg, sg = c / n, s / n
+    if frame == "tnh":
+        at, an, ah = U[0] / m, U[1] / m, U[2] / m
+    else:
+        at, an, ah = _rtn_to_tnh(U[0] / m, U[1] / m, U[2] / m, cg, sg)
+    jr, jth, jh = _j2_rtn(r, si, ci, sth, cth, J2C)
+    jt, jn, jh = _rtn_to_tnh(jr, jth, jh, cg, sg)
+    at, an, ah = at + jt, an + jn, ah + jh
+    r_over_a = r / a
+    in_plane = 2 * snu * at + (2 * e + r_over_a * cnu) * an
+    return [
+        2 * a**2 * v * at,
+        (2 * (e + cnu) * at - r_over_a * snu * an) / v,
+        r * cth * ah / hmom,
+        r * sth * ah / (hmom * si),
+        in_plane / (e * v) - r * sth * ci * ah / (hmom * si),
+        hmom / r**2 - in_plane / (e * v),
+    ]
+
+
+def rhs_mee_sym(frame: str):
+    p, f, g, h, k, L, m = X
+    cL, sL = sp.cos(L), sp.sin(L)
+    w = 1 + f * cL + g * sL
+    s2 = 1 + h**2 + k**2
+    sqp = sp.sqrt(p)
+    if frame == "rtn":
+        ar, ath, ah = U[0] / m, U[1] / m, U[2] / m
+    else:
+        vr = f * sL - g * cL
+        vt = 1 + f * cL + g * sL
+        vn = sp.sqrt(vr**2 + vt**2)
+        ar, ath, ah = _tnh_to_rtn(U[0] / m, U[1] / m, U[2] / m, vt / vn, vr / vn)
+    hk = h * sL - k * cL
+    r = p / w
+    si_sth = 2 * hk / s2
+    si_cth = 2 * (h * cL + k * sL) / s2
+    ci = (1 - h**2 - k**2) / s2
+    kk = J2C / r**4
+    ar = ar - sp.Rational(3, 2) * kk * (1 - 3 * si_sth**2)
+    ath = ath - 3 * kk * si_sth * si_cth
+    ah = ah - 3 * kk * ci * si_sth
+    return [
+        2 * p * sqp * ath / w,
+        sqp * (ar * sL + ((w + 1) * cL + f) * ath / w - hk * g * ah / w),
+        sqp * (-ar * cL + ((w + 1) * sL + g) * ath / w + hk * f * ah / w),
+        sqp * s2 * cL * ah / (2 * w),
+        sqp * s2 * sL * ah / (2 * w),
+        w**2 / (p * sqp) + sqp * hk * ah / w,
+    ]
+
+
+def _emit(name: str, exprs) -> str:
+    t0 = time.time()
+    outputs = []  # (target string, expr)
+    for i, fi in enumerate(exprs):
+        outputs.append((f"F[{i}]", fi))
+    jac = [[sp.diff(fi, zj) for zj in Z] for fi in exprs]
+    for i in range(len(exprs)):
+        for j in range(10):
+            if jac[i][j] != 0:
+                outputs.append((f"J[{i}, {j}]", jac[i][j]))
+    hess_pairs = []
+    for i in range(len(exprs)):
+        for j in range(10):
+            if jac[i][j] == 0:
+                continue
+            for l in range(j, 10):
+                d = sp.diff(jac[i][j], Z[l])
+                if d != 0:
+                    outputs.append((f"H[{i}, {j}, {l}]", d))
+                    if l != j:
+                        hess_pairs.append((i, j, l))
+    repl, reduced = sp.cse(
+        [e for _, e in outputs], symbols=sp.numbered_symbols("c"), optimizations="basic"
+    )
+    lines = [
+        "@njit(cache=True, fastmath=False)",
+        f"def {name}(x, u, j2c, F, J, H):",
+        f'    """Generated: RHS, Jacobian and Hessian of the 6 orbital rows ({name})."""',
+        "    x0 = x[0]; x1 = x[1]; x2 = x[2]; x3 = x[3]; x4 = x[4]; x5 = x[5]; x6 = x[6]",
+        "    u0 = u[0]; u1 = u[1]; u2 = u[2]",
+        "    J[:, :] = 0.0",
+        "    H[:, :, :] = 0.0",
+    ]
+    printer = sp.printing.pycode
+    for sym, expr in repl:
+        lines.append(f"    {sym} = {printer(expr, fully_qualified_modules=True)}")
+    for (target, _), expr in zip(outputs, reduced):
+        lines.append(f"    {target} = {printer(expr, fully_qualified_modules=True)}")
+    for i, j, l in hess_pairs:
+        lines.append(f"    H[{i}, {l}, {j}] = H[{i}, {j}, {l}]")
+    print(f"{name}: {len(outputs)} outputs, {len(repl)} subexpressions, {time.time() - t0:.1f} s")
+    return "\n".join(lines) + "\n"
+
+
+def output_path() -> pathlib.Path:
+    """Where the generated module lives: ``ddp_baseline/_generated_rhs.py``."""
+    return pathlib.Path(__file__).resolve().parents[1] / "_generated_rhs.py"
+
+
+def main() -> None:
+    header = '''"""GENERATED by ddp_baseline/codegen/generate_derivatives.py -- do not edit by hand.
+
+Exact RHS, Jacobian (w.r.t. z = (x, u), 10 columns) and Hessian of the six orbital rows of
+the adimensional Gauss equations of orbit_env.dynamics, for each element set and frame.
+"""
+# fmt: off
+# ruff: noqa
+import math
+
+from numba import njit
+
+'''
+    body = []
+    for elements, fn in (("kepler", rhs_kepler_sym), ("mee", rhs_mee_sym)):
+        for frame in ("tnh", "rtn"):
+            body.append(_emit(f"derivs_{elements}_{frame}", fn(frame)))
+    out = output_path()
+    out.write_text(header + "\n\n".join(body))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

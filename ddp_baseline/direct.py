@@ -1,0 +1,96 @@
+"""An independent direct transcription of the *same* discrete problem (CasADi + IPOPT).
+
+Optional (``pip install orbit-raising[benchmark]``): used by ``benchmarks/ddp_speed.py`` to
+cross-check the DDP optimum. Multiple shooting over the very stage map of orbit_env: the
+RHS comes from the symbolic mirror of :mod:`ddp_baseline.codegen.generate_derivatives`
+(tested equal to orbit_env's), integrated by the same ``n_substeps`` RK4 steps per stage.
+
+``min w sum |u_k|^2  s.t.  x_{k+1} = F(x_k, u_k), x_0 fixed, x_N[idx] = target[idx],
+|u_k|^2 <= u_max^2``, exact Hessian, IPOPT's defaults otherwise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import Problem
+
+
+@dataclass(frozen=True)
+class DirectResult:
+    controls: np.ndarray  # (N, 3) adimensional
+    cost: float  # adimensional J
+    wall_s: float
+    iterations: int
+    status: str
+
+
+def _casadi_rhs(elements: str, frame: str, j2c: float, cmass: float):
+    import casadi as ca
+    import sympy as sp
+
+    from .codegen import generate_derivatives as g
+
+    exprs = (g.rhs_mee_sym if elements == "mee" else g.rhs_kepler_sym)(frame)
+    x = ca.SX.sym("x", 7)
+    u = ca.SX.sym("u", 3)
+    fn = sp.lambdify(
+        (list(g.X), list(g.U), g.J2C), exprs,
+        modules=[{"sin": ca.sin, "cos": ca.cos, "sqrt": ca.sqrt}, "math"],
+    )
+    rows = fn([x[i] for i in range(7)], [u[i] for i in range(3)], j2c)
+    rows.append(-cmass * ca.sqrt(ca.sumsqr(u)))
+    return ca.Function("rhs", [x, u], [ca.vertcat(*rows)])
+
+
+def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
+                 print_level: int = 0) -> DirectResult:
+    """Solves ``problem`` by IPOPT from ``controls`` (adimensional ``(N, 3)``)."""
+    import casadi as ca
+
+    sm = problem.stage_map
+    rhs = _casadi_rhs(sm.elements, sm.frame, sm.j2_coefficient, sm.mass_flow)
+    x = ca.SX.sym("x", 7)
+    u = ca.SX.sym("u", 3)
+    h = sm.dt / sm.n_substeps
+    y = x
+    for _ in range(sm.n_substeps):
+        k1 = rhs(y, u)
+        k2 = rhs(y + 0.5 * h * k1, u)
+        k3 = rhs(y + 0.5 * h * k2, u)
+        k4 = rhs(y + h * k3, u)
+        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    stage = ca.Function("F", [x, u], [y])
+    n = problem.n_stages
+    X = ca.MX.sym("X", 7, n)  # x_1 .. x_N
+    U = ca.MX.sym("U", 3, n)
+    x_start = ca.horzcat(ca.DM(problem.x0), X[:, :-1])
+    defects = stage.map(n)(x_start, U) - X
+    idx = list(problem.idx)
+    g = [ca.vec(defects), X[idx, -1] - ca.DM(problem.target[idx])]
+    lbg = [np.zeros(7 * n), np.zeros(len(idx))]
+    ubg = [np.zeros(7 * n), np.zeros(len(idx))]
+    if np.isfinite(problem.u_max):
+        g.append(ca.sum1(U**2).T)
+        lbg.append(np.full(n, -np.inf))
+        ubg.append(np.full(n, problem.u_max**2))
+    J = problem.weight * ca.sumsqr(U)
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    nlp = {"x": w, "f": J, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("ipopt", "ipopt", nlp, {
+        "ipopt.print_level": print_level, "print_time": False, "ipopt.max_iter": max_iter,
+        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-10,
+    })
+    xs0 = problem.rollout(controls)
+    w0 = np.concatenate([xs0[1:].T.ravel(order="F"), np.asarray(controls).T.ravel(order="F")])
+    t0 = time.perf_counter()
+    sol = solver(x0=w0, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    wall = time.perf_counter() - t0
+    stats = solver.stats()
+    wv = np.asarray(sol["x"]).ravel()
+    Uv = wv[7 * n:].reshape(n, 3)
+    return DirectResult(Uv, float(sol["f"]), wall, int(stats.get("iter_count", -1)),
+                        str(stats.get("return_status", "")))

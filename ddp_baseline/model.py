@@ -1,0 +1,322 @@
+"""The discrete optimal-control model: stage-map derivatives, cost and terminal constraints.
+
+Everything here is adimensional (units of :class:`orbit_env.ReferenceQuantities`, ``mu = 1``)
+and independent of the solver.
+
+Stage map
+    ``x_{k+1} = F(x_k, u_k)`` is :func:`orbit_env.stage_map.rk4_stage` (``n_substeps`` fixed
+    RK4 steps, thrust constant in its frame). :func:`stage_derivatives` returns its *exact*
+    first and second derivatives w.r.t. ``z = (x_k, u_k)`` (10 variables): the RK4 recursion
+    is differentiated step by step (first- and second-order sensitivities chained through each
+    RK stage) using the symbolic RHS derivatives of :mod:`ddp_baseline._generated_rhs`, in
+    one numba kernel parallel over stages. They are the derivatives of the very map the
+    environment steps, exact to round-off.
+
+Mass flow
+    ``dm/dt = -c |u|`` is not differentiable at ``u = 0``. For ``|u| > 0`` the exact
+    derivatives are used; below ``|u| < U_NORM_FLOOR`` the gradient and the Hessian are taken
+    as 0 (the subgradient at 0 that keeps ``Quu`` bounded; the true curvature ``-c (I - u u'/
+    |u|^2) / |u|`` diverges there). It only affects stages with numerically zero thrust, e.g.
+    a zero first guess.
+
+Cost
+    ``J = w sum_k |u_k|^2`` with ``w = dt_s u_ref^2 / J_scale``: the paper's
+    ``sum |u_k|^2 dt`` [N^2 s] divided by ``J_scale`` [N^2 s] (:func:`cost_scale_N2s`),
+    so that ``J`` is O(1) at the nominal guess.
+
+Terminal constraints
+    ``psi = x_N[idx] - x_f[idx]`` for the constrained element indices ``idx`` (the five slow
+    elements, or all six with the fast angle unwrapped to its revolution count). Angles are
+    never wrapped in orbit_env, so the angle index of the paper's eq. (12) is implicit:
+    every variation ``x - x_bar`` is a plain difference of unwrapped angles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from orbit_env.dynamics import element_code, frame_code, rhs
+from orbit_env.scenario import Scenario
+from orbit_env.stage_map import StageMap
+
+from . import _generated_rhs as gen
+
+NX = 7
+NU = 3
+NZ = NX + NU
+#: Below this adimensional thrust norm the mass-flow derivatives use a surrogate (see module doc).
+U_NORM_FLOOR = 1e-14
+#: RK4 tableau.
+_RK_C = (0.0, 0.5, 0.5, 1.0)
+_RK_W = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
+
+
+@njit(cache=True)
+def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H):
+    """Continuous RHS ``F (7,)``, Jacobian ``J (7, 10)`` and Hessian ``H (7, 10, 10)`` w.r.t.
+    ``z = (x, u)`` at one point (adimensional)."""
+    if elements == 1:
+        if frame == 0:
+            gen.derivs_mee_tnh(x, u, j2c, F[:6], J[:6], H[:6])
+        else:
+            gen.derivs_mee_rtn(x, u, j2c, F[:6], J[:6], H[:6])
+    else:
+        if frame == 0:
+            gen.derivs_kepler_tnh(x, u, j2c, F[:6], J[:6], H[:6])
+        else:
+            gen.derivs_kepler_rtn(x, u, j2c, F[:6], J[:6], H[:6])
+    n = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    F[6] = -cmass * n
+    J[6, :] = 0.0
+    H[6, :, :] = 0.0
+    if n > U_NORM_FLOOR:
+        for i in range(3):
+            J[6, 7 + i] = -cmass * u[i] / n
+            for j in range(3):
+                d = 1.0 if i == j else 0.0
+                H[6, 7 + i, 7 + j] = -cmass * (d - u[i] * u[j] / (n * n)) / n
+
+
+@njit(cache=True)
+def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second, xn, Fz, Fzz):
+    """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
+    ``Fzz (7, 10, 10)`` (the latter only if ``second``)."""
+    h = dt / n_sub
+    F = np.empty(NX)
+    J = np.empty((NX, NZ))
+    H = np.empty((NX, NZ, NZ))
+    y = np.empty(NX)
+    Y = np.empty((NX, NZ))
+    YY = np.empty((NX, NZ, NZ))
+    kp = np.zeros(NX)
+    Kp = np.zeros((NX, NZ))
+    KKp = np.zeros((NX, NZ, NZ))
+    W = np.zeros((NZ, NZ))
+    T = np.empty((NZ, NZ))
+    s = x.copy()
+    S = np.zeros((NX, NZ))
+    for i in range(NX):
+        S[i, i] = 1.0
+    SS = np.zeros((NX, NZ, NZ))
+    kst = np.empty((4, NX))
+    Sacc = np.empty((NX, NZ))
+    SSacc = np.empty((NX, NZ, NZ))
+    for i in range(NU):
+        W[NX + i, NX + i] = 1.0
+    for _ in range(n_sub):
+        Sacc[:, :] = S
+        if second:
+            SSacc[:, :, :] = SS
+        for st in range(4):
+            c = _RK_C[st] * h
+            for i in range(NX):
+                y[i] = s[i] + c * kp[i]
+            for i in range(NX):
+                for j in range(NZ):
+                    Y[i, j] = S[i, j] + c * Kp[i, j]
+            if second:
+                for i in range(NX):
+                    for j in range(NZ):
+                        for l in range(NZ):
+                            YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
+            rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
+            # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
+            rhs(y, u, elements, frame, j2c, cmass, kp)
+            for i in range(NX):
+                kst[st, i] = kp[i]
+            # first order: K = J_x Y + J_u [0 I]
+            for i in range(NX):
+                for j in range(NZ):
+                    acc = 0.0
+                    for q in range(NX):
+                        acc += J[i, q] * Y[q, j]
+                    if j >= NX:
+                        acc += J[i, j]
+                    Kp[i, j] = acc
+            if second:
+                for q in range(NX):
+                    for j in range(NZ):
+                        W[q, j] = Y[q, j]
+                for i in range(NX):
+                    # T = H_i W
+                    for a in range(NZ):
+                        for j in range(NZ):
+                            acc = 0.0
+                            for b in range(NZ):
+                                acc += H[i, a, b] * W[b, j]
+                            T[a, j] = acc
+                    for j in range(NZ):
+                        for l in range(j, NZ):
+                            acc = 0.0
+                            for a in range(NZ):
+                                acc += W[a, j] * T[a, l]
+                            for q in range(NX):
+                                acc += J[i, q] * YY[q, j, l]
+                            KKp[i, j, l] = acc
+                            KKp[i, l, j] = acc
+            wgt = _RK_W[st] * h
+            for i in range(NX):
+                for j in range(NZ):
+                    Sacc[i, j] += wgt * Kp[i, j]
+            if second:
+                for i in range(NX):
+                    for j in range(NZ):
+                        for l in range(NZ):
+                            SSacc[i, j, l] += wgt * KKp[i, j, l]
+        for i in range(NX):
+            s[i] += h / 6.0 * (kst[0, i] + 2.0 * kst[1, i] + 2.0 * kst[2, i] + kst[3, i])
+        S[:, :] = Sacc
+        if second:
+            SS[:, :, :] = SSacc
+        kp[:] = 0.0
+        Kp[:, :] = 0.0
+        if second:
+            KKp[:, :, :] = 0.0
+    xn[:] = s
+    Fz[:, :] = S
+    if second:
+        Fzz[:, :, :] = SS
+
+
+@njit(cache=True, parallel=True)
+def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, second, xn, Fz, Fzz):
+    for k in prange(us.shape[0]):
+        _stage_derivatives_one(
+            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, second, xn[k], Fz[k], Fzz[k]
+        )
+
+
+@dataclass(frozen=True)
+class StageDerivatives:
+    """Derivatives of the stage map at every stage of a trajectory (adimensional).
+
+    Attributes:
+        x_next: ``F(x_k, u_k)``, ``(N, 7)``.
+        fz: ``dF/dz``, ``(N, 7, 10)``, ``z = (x_k, u_k)``: ``fz[..., :7]`` is ``f_x``,
+            ``fz[..., 7:]`` is ``f_u``.
+        fzz: ``d^2F/dz^2``, ``(N, 7, 10, 10)``, or ``None`` (Gauss-Newton / first order).
+    """
+
+    x_next: np.ndarray
+    fz: np.ndarray
+    fzz: np.ndarray | None
+
+
+def stage_derivatives(
+    stage_map: StageMap, states: np.ndarray, controls: np.ndarray, second_order: bool = True
+) -> StageDerivatives:
+    """Exact first (and second) derivatives of the stage map of ``stage_map`` at every stage.
+
+    Args:
+        stage_map: The discrete dynamics (the environment's).
+        states: ``(N, 7)`` or ``(N+1, 7)`` adimensional states; row ``k`` is the stage start.
+        controls: ``(N, 3)`` adimensional controls in ``stage_map.frame``.
+        second_order: Also compute ``fzz`` (full DDP); ``False`` for Gauss-Newton.
+
+    Returns:
+        :class:`StageDerivatives`, batched over the ``N`` stages (numba, parallel).
+    """
+    us = np.ascontiguousarray(controls, dtype=float)
+    n = us.shape[0]
+    xs = np.ascontiguousarray(np.asarray(states, dtype=float)[:n])
+    xn = np.empty((n, NX))
+    fz = np.empty((n, NX, NZ))
+    fzz = np.empty((n, NX, NZ, NZ)) if second_order else np.empty((n, 1, 1, 1))
+    _stage_derivatives_batch(
+        xs, us, stage_map.dt, stage_map.n_substeps, element_code(stage_map.elements),
+        frame_code(stage_map.frame), stage_map.j2_coefficient, stage_map.mass_flow,
+        bool(second_order), xn, fz, fzz,
+    )
+    return StageDerivatives(xn, fz, fzz if second_order else None)
+
+
+# ------------------------------------------------------------------------------------------
+# Cost and constraints
+# ------------------------------------------------------------------------------------------
+
+
+def cost_scale_N2s(scenario: Scenario) -> float:
+    """``J_scale`` [N^2 s]: ``tof |u_nom|^2``, else ``tof u_max^2``, else ``tof * 1 N^2``."""
+    nominal = float(np.dot(scenario.nominal_thrust_N, scenario.nominal_thrust_N))
+    if nominal > 0.0:
+        return scenario.tof_s * nominal
+    if scenario.u_max_N is not None:
+        return scenario.tof_s * scenario.u_max_N**2
+    return scenario.tof_s
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One discrete optimal-control problem (adimensional), independent of the solver.
+
+    ``min_u  w sum_k |u_k|^2  s.t.  x_{k+1} = F(x_k, u_k),  x_N[idx] = target[idx],
+    |u_k| <= u_max``.
+
+    Attributes:
+        stage_map: The discrete dynamics.
+        x0: Initial state ``(7,)``.
+        target: Target state ``(7,)`` (entries outside ``idx`` are ignored).
+        idx: Constrained state indices, e.g. ``(0, 1, 2, 3, 4)`` or ``(0, ..., 5)``.
+        n_stages: ``N``.
+        weight: ``w`` (adimensional cost per unit ``|u|^2``).
+        u_max: Thrust bound in units of ``u_ref``, or ``inf``.
+        cost_scale_N2s: ``J_scale`` [N^2 s]: ``cost_N2s = J * J_scale``.
+    """
+
+    stage_map: StageMap
+    x0: np.ndarray
+    target: np.ndarray
+    idx: tuple[int, ...]
+    n_stages: int
+    weight: float
+    u_max: float
+    cost_scale_N2s: float
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, elements: str, idx: tuple[int, ...], target: np.ndarray,
+        x0: np.ndarray, frame: str = "tnh",
+    ) -> "Problem":
+        stage_map = StageMap.from_scenario(scenario, elements, frame)
+        ref = stage_map.reference
+        scale = cost_scale_N2s(scenario)
+        return cls(
+            stage_map=stage_map,
+            x0=np.asarray(x0, dtype=float),
+            target=np.asarray(target, dtype=float),
+            idx=tuple(int(i) for i in idx),
+            n_stages=scenario.n_stages,
+            weight=scenario.stage_duration_s * ref.force_N**2 / scale,
+            u_max=(scenario.u_max_N / ref.force_N) if scenario.u_max_N is not None else math.inf,
+            cost_scale_N2s=scale,
+        )
+
+    def with_target(self, target: np.ndarray, idx: tuple[int, ...] | None = None) -> "Problem":
+        """A copy with another target (and constrained set)."""
+        from dataclasses import replace
+
+        return replace(self, target=np.asarray(target, dtype=float),
+                       idx=self.idx if idx is None else tuple(idx))
+
+    def rollout(self, controls: np.ndarray) -> np.ndarray:
+        """States ``(N+1, 7)`` under controls ``(N, 3)`` (orbit_env's own rollout)."""
+        return self.stage_map.rollout(self.x0, controls)
+
+    def cost(self, controls: np.ndarray) -> float:
+        """``J = w sum |u_k|^2``."""
+        return float(self.weight * np.sum(np.square(controls)))
+
+    def constraint(self, x_final: np.ndarray) -> np.ndarray:
+        """``psi = x_N[idx] - target[idx]``, ``(nc,)``."""
+        i = list(self.idx)
+        return np.asarray(x_final, dtype=float)[i] - self.target[i]
+
+    def constraint_jacobian(self) -> np.ndarray:
+        """``d psi / d x_N``, ``(nc, 7)`` (a selection matrix)."""
+        out = np.zeros((len(self.idx), NX))
+        out[np.arange(len(self.idx)), list(self.idx)] = 1.0
+        return out

@@ -1,0 +1,459 @@
+"""The DDP solver for terminal-constrained problems (paper section 2.2), model-agnostic.
+
+The solver only sees a *model* (:class:`OrbitModel` or, in tests, :class:`LinearModel`)
+exposing ``rollout``, ``derivatives``, ``forward``, ``cost``, ``constraint`` and
+``constraint_jacobian``; callbacks (progress display, logging) receive an
+:class:`IterationRecord` after each iteration and never influence the iterates.
+
+Algorithm (one iteration):
+
+1. Stage-map derivatives along the current trajectory, batched over stages.
+2. Backward sweep (:func:`ddp_baseline.sweeps.backward_sweep`), eqs. (9)-(11), from the
+   terminal conditions (10) with ``V = b' psi(x_N) + c/2 |psi|^2`` (``c`` =
+   ``terminal_penalty``; ``c = 0`` is the paper's form): ``Vx = dpsi/dx' (b + c psi)``,
+   ``Vxx = c dpsi/dx' dpsi/dx``, ``Vxb = dpsi/dx'``, ``Vb = psi``, ``Vbb = 0``. If ``Quu + mu I`` is not positive definite at some stage
+   the sweep restarts with a larger ``mu``.
+3. Multiplier step: at stage 0 (``dx_0 = 0``) the model ``Vb db + 1/2 db' Vbb db`` is made
+   stationary, ``db = -Vbb^-1 Vb`` (``Vbb`` is negative definite when the constraints are
+   controllable; a tiny Tikhonov term guards rank deficiency).
+4. Forward pass on the true dynamics with ``du = eps (alpha + gamma db) + beta dx``
+   (feedback law eq. (8)), ``b <- b + eps db``. The step is accepted when the exact-penalty
+   merit ``J + sigma |psi|_1`` decreases, ``sigma = max(sigma, merit_factor |b + db|_inf)``
+   (non-decreasing). ``eps`` runs over :attr:`DDPOptions.line_search` (1, 1/2, 1/4, ...).
+
+Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
+running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
+failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted step with
+``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``). ``mu > mu_max`` stops
+the run (status ``"regularisation_limit"`` or ``"line_search_failed"``).
+
+Convergence: ``max |psi| <= tol_constraint`` *and* either the accepted step changed the cost
+by ``<= tol_cost * max(1, |J|)`` or the predicted change of the quadratic model is below
+``tol_cost`` (status ``"converged"``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from orbit_env.dynamics import element_code, frame_code
+
+from .model import Problem, stage_derivatives
+from .sweeps import BACKWARD_OK, FORWARD_OK, backward_sweep, forward_pass
+
+
+@dataclass(frozen=True)
+class DDPOptions:
+    """Solver options (all tolerances adimensional).
+
+    Attributes:
+        variant: ``"local"`` (expansions about the nominal control) or ``"global"``
+            (each stage re-expanded about the control ``u* = u_bar + alpha`` that minimises
+            the expanded HJB with zero variations; one extra derivative evaluation per stage).
+        second_order: Full DDP with ``f_xx, f_xu, f_uu`` (True) or Gauss-Newton (False).
+        max_iterations: Iteration cap per sub-problem.
+        tol_constraint: Convergence tolerance on ``max |psi|`` (adimensional elements).
+        tol_cost: Convergence tolerance on the relative cost change.
+        mu_init, mu_min, mu_max, mu_increase, mu_decrease: Regularisation schedule of ``Quu``
+            (relative to the running-cost Hessian ``2 w``).
+        line_search: Feed-forward step lengths tried in order.
+        merit_factor: ``sigma >= merit_factor * |b|_inf`` in the L1 merit.
+        gauss_newton_fallback: When a full second-order step is rejected by the line search,
+            try the Gauss-Newton sweep (no ``f_xx, f_xu, f_uu`` terms, whose curvature can make
+            the value function indefinite far from the optimum) before raising ``mu``.
+        terminal_penalty: ``c`` of the augmented terminal value ``V_N = b' psi + c/2 |psi|^2``
+            (adimensional cost per squared adimensional element). It adds ``c dpsi' dpsi`` to
+            the terminal ``Vxx``, convexifying the fixed-multiplier Lagrangian along the
+            constraint normals (at a feasible point it changes neither the optimum nor the
+            multipliers). ``0`` is the paper's plain multiplier form.
+        continuation_step_rad: Largest change of the fast-angle target per continuation step.
+        continuation_tol: Constraint tolerance of intermediate continuation steps.
+    """
+
+    variant: str = "local"
+    second_order: bool = True
+    max_iterations: int = 100
+    tol_constraint: float = 1e-9
+    tol_cost: float = 1e-9
+    mu_init: float = 0.0
+    mu_min: float = 1e-8
+    mu_max: float = 1e8
+    mu_increase: float = 10.0
+    mu_decrease: float = 0.1
+    line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.01, 0.003, 0.001)
+    merit_factor: float = 2.0
+    gauss_newton_fallback: bool = True
+    terminal_penalty: float = 0.0
+    eig_floor: float = 1e-3
+    continuation_step_rad: float = 1.0
+    continuation_tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.variant not in ("local", "global"):
+            raise ValueError(f"variant must be 'local' or 'global', got {self.variant!r}")
+        if self.max_iterations < 1:
+            raise ValueError("max_iterations must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["line_search"] = list(self.line_search)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "DDPOptions":
+        data = dict(data)
+        if "line_search" in data:
+            data["line_search"] = tuple(data["line_search"])
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One solver iteration, as passed to callbacks and kept in the history.
+
+    Attributes:
+        phase: Name of the sub-problem (e.g. ``"slow"``, ``"continuation 2/5"``).
+        iteration: Iteration number within the phase (1-based).
+        cost: Adimensional cost ``J`` after the iteration.
+        cost_N2s: The same in N^2 s.
+        violation: ``max |psi|`` after the iteration (adimensional).
+        step: Accepted ``eps`` (0 if no step was accepted).
+        mu: Regularisation used.
+        n_active: Stages with the thrust bound active in the backward sweep.
+        wall_s: Time since the solve started [s].
+        sweep: The (last tried) backward sweep: ``"local"``, ``"global"``, ``"local-gn"``
+            (Gauss-Newton fallback) or ``"global-gn"``.
+    """
+
+    phase: str
+    iteration: int
+    cost: float
+    cost_N2s: float
+    violation: float
+    step: float
+    mu: float
+    n_active: int
+    wall_s: float
+    sweep: str = "local"
+
+
+@dataclass
+class CoreResult:
+    """What :func:`solve_problem` returns (adimensional)."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    multipliers: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    gamma: np.ndarray
+    cost: float
+    constraint: np.ndarray
+    converged: bool
+    status: str
+    iterations: int
+    history: list[IterationRecord] = field(default_factory=list)
+
+
+class OrbitModel:
+    """Adapter of a :class:`~ddp_baseline.model.Problem` to the solver's model interface."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        sm = problem.stage_map
+        self._args = (sm.dt, sm.n_substeps, element_code(sm.elements), frame_code(sm.frame),
+                      sm.j2_coefficient, sm.mass_flow)
+        self.weight = problem.weight
+        self.u_max = problem.u_max
+
+    def rollout(self, controls: np.ndarray) -> np.ndarray:
+        return self.problem.rollout(controls)
+
+    def global_args(self, glob: bool, states: np.ndarray) -> tuple:
+        """Extra arguments of the backward sweep for the "global" variant."""
+        return (glob, states) + self._args
+
+    def derivatives(self, states, controls, second):
+        d = stage_derivatives(self.problem.stage_map, states, controls, second)
+        return d.fz, (d.fzz if second else np.empty((1, 1, 1, 1)))
+
+    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
+        xs = np.empty_like(xbar)
+        us = np.empty_like(ubar)
+        code, _, _ = forward_pass(
+            self.problem.x0, xbar, ubar, alpha, beta, gamma, db, eps, self.u_max, *self._args, xs, us
+        )
+        return code, xs, us
+
+    def cost(self, controls):
+        return self.problem.cost(controls)
+
+    def constraint(self, x_final):
+        return self.problem.constraint(x_final)
+
+    def constraint_jacobian(self):
+        return self.problem.constraint_jacobian()
+
+
+class LinearModel:
+    """``x_{k+1} = A x_k + B u_k``, cost ``w sum |u|^2``, ``psi = x_N[idx] - target[idx]``.
+
+    A test problem with a known optimum: DDP must solve it in one iteration.
+    """
+
+    def __init__(self, A, B, x0, target, idx, n_stages, weight=1.0, u_max=math.inf):
+        self.A = np.asarray(A, float)
+        self.B = np.asarray(B, float)
+        self.x0 = np.asarray(x0, float)
+        self.target = np.asarray(target, float)
+        self.idx = tuple(idx)
+        self.n_stages = n_stages
+        self.weight = weight
+        self.u_max = u_max
+
+    def global_args(self, glob, states):
+        # linear dynamics: the re-expansion of the "global" variant changes nothing
+        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0)
+
+    def rollout(self, controls):
+        xs = np.empty((self.n_stages + 1, self.A.shape[0]))
+        xs[0] = self.x0
+        for k in range(self.n_stages):
+            xs[k + 1] = self.A @ xs[k] + self.B @ controls[k]
+        return xs
+
+    def derivatives(self, states, controls, second):
+        nx, nu = self.B.shape
+        fz = np.tile(np.hstack([self.A, self.B]), (self.n_stages, 1, 1))
+        fzz = np.zeros((self.n_stages, nx, nx + nu, nx + nu)) if second else np.empty((1, 1, 1, 1))
+        return fz, fzz
+
+    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
+        xs = np.empty_like(xbar)
+        us = np.empty_like(ubar)
+        xs[0] = self.x0
+        for k in range(self.n_stages):
+            u = ubar[k] + eps * alpha[k] + beta[k] @ (xs[k] - xbar[k]) + eps * gamma[k] @ db
+            n = np.linalg.norm(u)
+            if n > self.u_max:
+                u *= self.u_max / n
+            us[k] = u
+            xs[k + 1] = self.A @ xs[k] + self.B @ u
+        return FORWARD_OK, xs, us
+
+    def cost(self, controls):
+        return float(self.weight * np.sum(np.square(controls)))
+
+    def constraint(self, x_final):
+        i = list(self.idx)
+        return x_final[i] - self.target[i]
+
+    def constraint_jacobian(self):
+        out = np.zeros((len(self.idx), self.A.shape[0]))
+        out[np.arange(len(self.idx)), list(self.idx)] = 1.0
+        return out
+
+
+def _finite(*arrays) -> bool:
+    return all(np.all(np.isfinite(a)) for a in arrays)
+
+
+def _sweep_sequence(options: DDPOptions) -> tuple[tuple[bool, bool], ...]:
+    """The backward sweeps tried in one iteration, in order, as ``(global, second_order)``.
+
+    The configured sweep first; if the line search rejects its step, the simpler sweeps
+    follow (global -> local; full second order -> Gauss-Newton when
+    ``gauss_newton_fallback``) before the regularisation is raised.
+    """
+    seq = []
+    if options.variant == "global":
+        seq.append((True, options.second_order))
+    seq.append((False, options.second_order))
+    if options.second_order and options.gauss_newton_fallback:
+        seq.append((False, False))
+    return tuple(seq)
+
+
+def _sweep_name(glob: bool, second: bool) -> str:
+    return ("global" if glob else "local") + ("" if second else "-gn")
+
+
+def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, glob, second,
+              alpha, beta, gamma, value0):
+    """Backward sweep with the regularisation schedule, then the multiplier step.
+
+    Returns ``(mu, n_active, dV, Vb, db)`` or ``None`` when ``mu`` exceeds ``mu_max``.
+    """
+    nc = psi.shape[0]
+    c = options.terminal_penalty
+    while True:
+        code, _, n_active = backward_sweep(
+            fz, fzz, second, us, model.weight, model.u_max,
+            jac_psi.T @ (b + c * psi), c * (jac_psi.T @ jac_psi), np.ascontiguousarray(jac_psi.T),
+            psi, mu * hess_scale, options.eig_floor * hess_scale,
+            alpha, beta, gamma, value0, *model.global_args(glob, xs),
+        )
+        if code == BACKWARD_OK and _finite(alpha, beta, gamma, value0):
+            break
+        mu = max(options.mu_min, mu * options.mu_increase)
+        if mu > options.mu_max:
+            return None
+    dV = value0[0] + value0[1]
+    Vb = value0[2:2 + nc].copy()
+    Vbb = value0[2 + nc:].reshape(nc, nc)
+    negVbb = -0.5 * (Vbb + Vbb.T)
+    try:
+        chol = np.linalg.cholesky(negVbb)
+        db = np.linalg.solve(chol.T, np.linalg.solve(chol, Vb))
+    except np.linalg.LinAlgError:  # rank-deficient: least-squares multiplier step
+        db = np.linalg.lstsq(negVbb, Vb, rcond=1e-13)[0]
+    if not _finite(db):
+        db = np.zeros(nc)
+    return mu, n_active, dV, Vb, db
+
+
+def solve_problem(
+    model,
+    controls: np.ndarray,
+    multipliers: np.ndarray | None = None,
+    options: DDPOptions = DDPOptions(),
+    callback: Callable[[IterationRecord], None] | None = None,
+    phase: str = "",
+    cost_scale: float = 1.0,
+    t_start: float | None = None,
+    tol_constraint: float | None = None,
+) -> CoreResult:
+    """Solves one terminal-constrained problem by DDP from ``controls``.
+
+    Args:
+        model: The model (see module doc).
+        controls: Initial controls ``(N, nu)``.
+        multipliers: Initial multipliers ``(nc,)`` (zeros if ``None``).
+        options: :class:`DDPOptions`.
+        callback: Called with an :class:`IterationRecord` after each iteration.
+        phase: Label for the records.
+        cost_scale: ``cost_N2s = J * cost_scale`` (for the records).
+        t_start: Reference time for ``wall_s``.
+        tol_constraint: Overrides ``options.tol_constraint``.
+
+    Returns:
+        A :class:`CoreResult`; never raises on numerical failure (the last accepted iterate
+        is returned with a status).
+    """
+    t0 = time.perf_counter() if t_start is None else t_start
+    tol_c = options.tol_constraint if tol_constraint is None else tol_constraint
+    us = np.array(controls, dtype=float)
+    n, nu = us.shape
+    xs = model.rollout(us)
+    jac_psi = model.constraint_jacobian()
+    nc, nx = jac_psi.shape
+    b = np.zeros(nc) if multipliers is None else np.array(multipliers, dtype=float)
+    alpha = np.zeros((n, nu))
+    beta = np.zeros((n, nu, nx))
+    gamma = np.zeros((n, nu, nc))
+    value0 = np.empty(2 + nc + nc * nc)
+    history: list[IterationRecord] = []
+    if not _finite(xs):
+        return CoreResult(us, xs, b, alpha, beta, gamma, math.nan, np.full(nc, math.nan), False,
+                          "initial_guess_not_finite", 0, history)
+    J = model.cost(us)
+    psi = model.constraint(xs[-1])
+    hess_scale = 2.0 * model.weight
+    # one regularisation per sweep kind: full second order (True) and Gauss-Newton (False)
+    mu = {True: options.mu_init, False: 0.0}
+    sigma = max(1e-12, options.merit_factor * float(np.max(np.abs(b), initial=0.0)))
+    status = "max_iterations"
+    converged = False
+    it = 0
+    sweeps = _sweep_sequence(options)
+    gains = (alpha.copy(), beta.copy(), gamma.copy())
+    for it in range(1, options.max_iterations + 1):
+        fz, fzz = model.derivatives(xs, us, options.second_order)
+        if not _finite(fz) or (options.second_order and not _finite(fzz)):
+            status = "derivatives_not_finite"
+            break
+        candidates = []
+        tried = []
+        stop = False
+        checked = False
+        for glob, second in sweeps:
+            if mu[second] > options.mu_max:
+                continue  # this sweep kind has been given up in this problem
+            swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second],
+                              hess_scale, glob, second, alpha, beta, gamma, value0)
+            if swept is None:
+                mu[second] = math.inf
+                continue
+            mu[second], n_active, dV, Vb, db = swept
+            tried.append(second)
+            if not checked:
+                checked = True
+                viol = float(np.max(np.abs(psi), initial=0.0))
+                predicted = abs(dV) + abs(float(Vb @ db))
+                if viol <= tol_c and predicted <= options.tol_cost * max(1.0, abs(J)):
+                    converged, status, stop = True, "converged", True
+                    it -= 1
+                    break
+            sigma = max(sigma, options.merit_factor * float(np.max(np.abs(b + db), initial=0.0)))
+            merit0 = J + sigma * float(np.sum(np.abs(psi)))
+            for eps in options.line_search:
+                code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db, eps)
+                if code != FORWARD_OK or not _finite(xs_t, us_t):
+                    continue
+                J_t = model.cost(us_t)
+                psi_t = model.constraint(xs_t[-1])
+                if J_t + sigma * float(np.sum(np.abs(psi_t))) < merit0:
+                    candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
+                                           second=second, glob=glob, n_active=n_active,
+                                           gains=(alpha.copy(), beta.copy(), gamma.copy())))
+                    break
+            if candidates and candidates[-1]["eps"] == 1.0 and candidates[-1]["second"] == second:
+                break  # a full step: take it
+        if stop:
+            break
+        if not tried:
+            status = "regularisation_limit"
+            break
+        chosen = None
+        if candidates:
+            merit0 = J + sigma * float(np.sum(np.abs(psi)))
+            best = min(candidates, key=lambda c: c["J"] + sigma * float(np.sum(np.abs(c["psi"]))))
+            if best["J"] + sigma * float(np.sum(np.abs(best["psi"]))) < merit0:
+                chosen = best
+        for kind in set(tried):
+            got = [c for c in candidates if c["second"] == kind]
+            if chosen is not None and chosen["second"] == kind and chosen["eps"] == 1.0:
+                mu[kind] = mu[kind] * options.mu_decrease
+                if mu[kind] < options.mu_min:
+                    mu[kind] = 0.0
+            elif not got:  # this sweep's step was rejected: more regularisation
+                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+        accepted = 0.0
+        if chosen is not None:
+            accepted = chosen["eps"]
+            dJ = chosen["J"] - J
+            xs, us, J, psi = chosen["xs"], chosen["us"], chosen["J"], chosen["psi"]
+            b = b + accepted * chosen["db"]
+            gains = chosen["gains"]
+            glob, second, n_active = chosen["glob"], chosen["second"], chosen["n_active"]
+        rec = IterationRecord(phase, it, J, J * cost_scale, float(np.max(np.abs(psi), initial=0.0)),
+                              accepted, mu[second], int(n_active), time.perf_counter() - t0,
+                              _sweep_name(glob, second))
+        history.append(rec)
+        if callback is not None:
+            callback(rec)
+        if accepted > 0.0:
+            if rec.violation <= tol_c and abs(dJ) <= options.tol_cost * max(1.0, abs(J)):
+                converged, status = True, "converged"
+                break
+        elif all(mu[kind] > options.mu_max for _, kind in sweeps):
+            status = "line_search_failed"
+            break
+    alpha, beta, gamma = gains
+    return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
+                      status, it, history)

@@ -1,0 +1,400 @@
+"""Numba kernels of the DDP solver: the backward sweep (eqs. (9)-(11)) and the forward pass.
+
+Notation. The value function of stage ``k`` is expanded in the state and multiplier
+variations, ``V_k(x_bar + dx, b + db) ~ V + Vx dx + Vb db + 1/2 dx' Vxx dx + dx' Vxb db +
+1/2 db' Vbb db``. The paper's matrices are ``P = Vxx / 2``, ``Q = Vx``, ``S = Vxb``,
+``R = Vbb / 2``, ``Z = Vb`` (eq. (10)), and its ``A .. K`` of eq. (11) are halves/transposes
+of the ``Q``-function blocks used here: ``A = Qxx / 2``, ``B = Qux``, ``C = Quu / 2``,
+``D = Qu'``, ``E = Qx'``, ``H = Qxb``, ``K = Qub``. With ``Quu`` regularised to
+``Quu + mu I`` the control law is ``du = alpha + beta dx + gamma db`` (eq. (8)) with
+``alpha = -Quu^-1 Qu``, ``beta = -Quu^-1 Qux``, ``gamma = -Quu^-1 Qub``, and the recursions
+(9) are the ``V`` updates below (written in the form that stays exact when ``Quu`` is
+regularised).
+
+Control bound ``|u_bar + du| <= u_max``: where the unconstrained step leaves the ball the
+feed-forward solves the stage QP on the ball exactly (trust-region form:
+``(Quu + 2 lam I) (u_bar + alpha) = Quu u_bar - Qu`` with ``lam >= 0`` found by bisection so
+that ``|u_bar + alpha| = u_max``), the gains use ``Quu + 2 lam I`` and are projected on the
+tangent plane of the sphere, and the value update uses the Lagrangian's ``Quu + 2 lam I``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from orbit_env.stage_map import rk4_stage
+
+from .model import _stage_derivatives_one
+
+#: Backward-pass return codes.
+BACKWARD_OK = 0
+BACKWARD_NOT_PD = 1
+#: Forward-pass return codes.
+FORWARD_OK = 0
+FORWARD_NOT_FINITE = 1
+FORWARD_INVALID_ORBIT = 2
+
+
+@njit(cache=True)
+def _cholesky(A, L):
+    """Cholesky of a small SPD matrix into ``L``; returns False if not positive definite."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i, j]
+            for q in range(j):
+                s -= L[i, q] * L[j, q]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _chol_solve(L, B, X):
+    """Solves ``L L' X = B`` (``B`` 2-D) into ``X``."""
+    n = L.shape[0]
+    m = B.shape[1]
+    for c in range(m):
+        for i in range(n):
+            s = B[i, c]
+            for q in range(i):
+                s -= L[i, q] * X[q, c]
+            X[i, c] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = X[i, c]
+            for q in range(i + 1, n):
+                s -= L[q, i] * X[q, c]
+            X[i, c] = s / L[i, i]
+
+
+@njit(cache=True)
+def _regularise(Quu, mu, eig_floor, M):
+    """``M = clamp(Quu) + mu I``; ``clamp`` raises eigenvalues below ``eig_floor`` to it."""
+    nu = Quu.shape[0]
+    done = False
+    if eig_floor > 0.0:
+        w, V = np.linalg.eigh(Quu)
+        if w[0] < eig_floor:
+            for i in range(nu):
+                if w[i] < eig_floor:
+                    w[i] = eig_floor
+            for i in range(nu):
+                for j in range(nu):
+                    s = 0.0
+                    for q in range(nu):
+                        s += V[i, q] * w[q] * V[j, q]
+                    M[i, j] = s
+            done = True
+    if not done:
+        for i in range(nu):
+            for j in range(nu):
+                M[i, j] = Quu[i, j]
+    for i in range(nu):
+        M[i, i] += mu
+
+
+@njit(cache=True)
+def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
+                   alpha, beta, gamma, value0, glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
+    """The backward sweep over all stages (sequential, in numba).
+
+    Args:
+        fz: ``(N, nx, nz)`` stage-map Jacobians, ``nz = nx + nu``.
+        fzz: ``(N, nx, nz, nz)`` stage-map Hessians (read only if ``second``).
+        second: Include the second-order dynamics terms (full DDP) or not (Gauss-Newton).
+        ubar: ``(N, nu)`` nominal controls.
+        weight: Running cost ``weight |u|^2``.
+        u_max: Control-norm bound (``inf``: none).
+        vx_n: ``(nx,)`` terminal ``Vx = dpsi/dx' (b + c psi)``.
+        vxx_n: ``(nx, nx)`` terminal ``Vxx = c dpsi/dx' dpsi/dx`` (``c`` the augmented-Lagrangian
+            penalty; 0 for the paper's plain multiplier form).
+        vxb_n: ``(nx, nc)`` terminal ``Vxb = dpsi/dx'``.
+        psi: ``(nc,)`` terminal constraint values (terminal ``Vb``).
+        mu: Regularisation added to ``Quu`` (all stages).
+        eig_floor: If > 0, the eigenvalues of each stage's ``Quu`` are first raised to at least
+            this value (per-stage eigenvalue clamping; stages with a positive definite ``Quu``
+            above the floor are untouched).
+        alpha, beta, gamma: Outputs ``(N, nu)``, ``(N, nu, nx)``, ``(N, nu, nc)``.
+        value0: Output ``(2 + nc + nc * nc,)``: ``dV1, dV2`` (expected cost change terms
+            ``alpha' Qu`` and ``1/2 alpha' Quu alpha`` summed), ``Vb`` and ``Vbb`` at stage 0.
+        glob: "Global" variant: after the local stage solution ``u* = u_bar + alpha``, the
+            stage map is re-expanded about ``(x_bar_k, u*)`` (its derivatives recomputed with
+            the orbit stage map given by ``dt .. cmass``), ``V_{k+1}`` is shifted to
+            ``F(x_bar_k, u*)``, and the gains and a Newton correction of ``u*`` come from that
+            expansion. Stages where the bound is active keep the local expansion.
+        xbar: ``(N+1, nx)`` nominal states (used only if ``glob``).
+        dt, n_sub, elements, frame, j2c, cmass: Orbit stage-map parameters (only if ``glob``).
+
+    Returns:
+        ``(code, stage, n_active)``: :data:`BACKWARD_OK` or :data:`BACKWARD_NOT_PD` (with the
+        failing stage), and the number of stages where the bound is active.
+    """
+    n = ubar.shape[0]
+    nx = fz.shape[1]
+    nz = fz.shape[2]
+    nu = nz - nx
+    nc = psi.shape[0]
+    Vx = vx_n.copy()
+    Vxx = vxx_n.copy()
+    Vxb = vxb_n.copy()
+    Vb = psi.copy()
+    Vbb = np.zeros((nc, nc))
+    Quu = np.empty((nu, nu))
+    M = np.empty((nu, nu))
+    Lc = np.zeros((nu, nu))
+    rhs = np.empty((nu, 1 + nx + nc))
+    sol = np.empty((nu, 1 + nx + nc))
+    g = np.empty((nu, 1))
+    v = np.empty((nu, 1))
+    dV1 = 0.0
+    dV2 = 0.0
+    n_active = 0
+    xn_g = np.empty(nx)
+    fz_g = np.empty((nx, nz))
+    fzz_g = np.empty((nx, nz, nz))
+    for k in range(n - 1, -1, -1):
+        fx = np.ascontiguousarray(fz[k, :, :nx])
+        fu = np.ascontiguousarray(fz[k, :, nx:])
+        Qx = fx.T @ Vx
+        Qu = fu.T @ Vx
+        for i in range(nu):
+            Qu[i] += 2.0 * weight * ubar[k, i]
+        VxxFx = Vxx @ fx
+        VxxFu = Vxx @ fu
+        Qxx = fx.T @ VxxFx
+        Qux = fu.T @ VxxFx
+        Quu[:, :] = fu.T @ VxxFu
+        if second:
+            for r in range(nx):
+                vr = Vx[r]
+                if vr != 0.0:
+                    for i in range(nx):
+                        for j in range(nx):
+                            Qxx[i, j] += vr * fzz[k, r, i, j]
+                    for i in range(nu):
+                        for j in range(nx):
+                            Qux[i, j] += vr * fzz[k, r, nx + i, j]
+                        for j in range(nu):
+                            Quu[i, j] += vr * fzz[k, r, nx + i, nx + j]
+        for i in range(nu):
+            Quu[i, i] += 2.0 * weight
+        for i in range(nu):
+            for j in range(i):
+                s = 0.5 * (Quu[i, j] + Quu[j, i])
+                Quu[i, j] = s
+                Quu[j, i] = s
+        Qxb = fx.T @ Vxb
+        Qub = fu.T @ Vxb
+        # regularised control Hessian
+        _regularise(Quu, mu, eig_floor, M)
+        if not _cholesky(M, Lc):
+            return BACKWARD_NOT_PD, k, n_active
+        for i in range(nu):
+            rhs[i, 0] = -Qu[i]
+            for j in range(nx):
+                rhs[i, 1 + j] = -Qux[i, j]
+            for j in range(nc):
+                rhs[i, 1 + nx + j] = -Qub[i, j]
+        _chol_solve(Lc, rhs, sol)
+        Qu_eff = Qu.copy()
+        Quu_eff = Quu.copy()
+        unorm = 0.0
+        for i in range(nu):
+            unorm += (ubar[k, i] + sol[i, 0]) ** 2
+        unorm = math.sqrt(unorm)
+        if unorm > u_max:
+            # stage QP on the ball: v(lam) = (M + 2 lam I)^-1 (M u_bar - Qu), |v| = u_max
+            n_active += 1
+            for i in range(nu):
+                s = -Qu[i]
+                for j in range(nu):
+                    s += M[i, j] * ubar[k, j]
+                g[i, 0] = s
+            gn = 0.0
+            for i in range(nu):
+                gn += g[i, 0] ** 2
+            lo = 0.0
+            hi = math.sqrt(gn) / (2.0 * u_max) + 1e-300
+            Mt = np.empty((nu, nu))
+            for _ in range(200):
+                lam = 0.5 * (lo + hi)
+                for i in range(nu):
+                    for j in range(nu):
+                        Mt[i, j] = M[i, j]
+                    Mt[i, i] += 2.0 * lam
+                _cholesky(Mt, Lc)
+                _chol_solve(Lc, g, v)
+                vn = 0.0
+                for i in range(nu):
+                    vn += v[i, 0] ** 2
+                if math.sqrt(vn) > u_max:
+                    lo = lam
+                else:
+                    hi = lam
+                if hi - lo <= 1e-15 * hi:
+                    break
+            lam = hi
+            for i in range(nu):
+                for j in range(nu):
+                    Mt[i, j] = M[i, j]
+                Mt[i, i] += 2.0 * lam
+            _cholesky(Mt, Lc)
+            _chol_solve(Lc, g, v)
+            _chol_solve(Lc, rhs, sol)
+            vn = 0.0
+            for i in range(nu):
+                vn += v[i, 0] ** 2
+            vn = math.sqrt(vn)
+            for i in range(nu):
+                sol[i, 0] = v[i, 0] - ubar[k, i]
+            # project the gains on the tangent plane of the sphere at v
+            for c in range(1, 1 + nx + nc):
+                dot = 0.0
+                for i in range(nu):
+                    dot += v[i, 0] * sol[i, c]
+                for i in range(nu):
+                    sol[i, c] -= v[i, 0] * dot / (vn * vn)
+            for i in range(nu):
+                Qu_eff[i] += 2.0 * lam * ubar[k, i]
+                Quu_eff[i, i] += 2.0 * lam
+        dV0 = 0.0
+        if glob and unorm <= u_max:
+            ustar = np.empty(nu)
+            for i in range(nu):
+                ustar[i] = ubar[k, i] + sol[i, 0]
+            _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass,
+                                   second, xn_g, fz_g, fzz_g)
+            d = xn_g - xbar[k + 1]
+            Vxd = Vx + Vxx @ d
+            dV0 = weight * (ustar @ ustar - ubar[k] @ ubar[k]) + Vx @ d + 0.5 * (d @ (Vxx @ d))
+            Vb = Vb + Vxb.T @ d
+            fx = np.ascontiguousarray(fz_g[:, :nx])
+            fu = np.ascontiguousarray(fz_g[:, nx:])
+            Qx = fx.T @ Vxd
+            Qu = fu.T @ Vxd
+            for i in range(nu):
+                Qu[i] += 2.0 * weight * ustar[i]
+            VxxFx = Vxx @ fx
+            VxxFu = Vxx @ fu
+            Qxx = fx.T @ VxxFx
+            Qux = fu.T @ VxxFx
+            Quu[:, :] = fu.T @ VxxFu
+            if second:
+                for r in range(nx):
+                    vr = Vxd[r]
+                    for i in range(nx):
+                        for j in range(nx):
+                            Qxx[i, j] += vr * fzz_g[r, i, j]
+                    for i in range(nu):
+                        for j in range(nx):
+                            Qux[i, j] += vr * fzz_g[r, nx + i, j]
+                        for j in range(nu):
+                            Quu[i, j] += vr * fzz_g[r, nx + i, nx + j]
+            for i in range(nu):
+                Quu[i, i] += 2.0 * weight
+            Quu[:, :] = 0.5 * (Quu + Quu.T)
+            Qxb = fx.T @ Vxb
+            Qub = fu.T @ Vxb
+            _regularise(Quu, mu, eig_floor, M)
+            if not _cholesky(M, Lc):
+                return BACKWARD_NOT_PD, k, n_active
+            for i in range(nu):
+                rhs[i, 0] = -Qu[i]
+                for j in range(nx):
+                    rhs[i, 1 + j] = -Qux[i, j]
+                for j in range(nc):
+                    rhs[i, 1 + nx + j] = -Qub[i, j]
+            _chol_solve(Lc, rhs, sol)
+            Qu_eff = Qu.copy()
+            Quu_eff = Quu.copy()
+            for i in range(nu):
+                alpha[k, i] = ustar[i] - ubar[k, i] + sol[i, 0]
+        else:
+            for i in range(nu):
+                alpha[k, i] = sol[i, 0]
+        a = np.ascontiguousarray(sol[:, 0])
+        B = np.ascontiguousarray(sol[:, 1:1 + nx])
+        G = np.ascontiguousarray(sol[:, 1 + nx:])
+        beta[k] = B
+        gamma[k] = G
+        Qa = Quu_eff @ a
+        QB = Quu_eff @ B
+        QG = Quu_eff @ G
+        dV1 += a @ Qu_eff + dV0
+        dV2 += 0.5 * (a @ Qa)
+        Vx = Qx + B.T @ Qa + B.T @ Qu_eff + Qux.T @ a
+        Vb = Vb + G.T @ Qa + G.T @ Qu_eff + Qub.T @ a
+        Vxx = Qxx + B.T @ QB + B.T @ Qux + Qux.T @ B
+        Vxx = 0.5 * (Vxx + Vxx.T)
+        Vxb = Qxb + B.T @ QG + B.T @ Qub + Qux.T @ G
+        Vbb = Vbb + G.T @ QG + G.T @ Qub + Qub.T @ G
+        Vbb = 0.5 * (Vbb + Vbb.T)
+    value0[0] = dV1
+    value0[1] = dV2
+    for i in range(nc):
+        value0[2 + i] = Vb[i]
+        for j in range(nc):
+            value0[2 + nc + i * nc + j] = Vbb[i, j]
+    return BACKWARD_OK, -1, n_active
+
+
+@njit(cache=True)
+def _orbit_valid(x, elements):
+    if elements == 1:
+        return x[0] > 0.0 and x[1] * x[1] + x[2] * x[2] < 1.0 and x[6] > 0.0
+    return x[0] > 0.0 and 0.0 < x[1] < 1.0 and 0.0 < x[2] < math.pi and x[6] > 0.0
+
+
+@njit(cache=True)
+def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
+                 dt, n_sub, elements, frame, j2c, cmass, xs, us):
+    """Applies ``u = u_bar + eps alpha + beta dx + eps gamma db`` on the true stage map.
+
+    The state variation ``dx = x - x_bar`` is a plain difference also for the angles (they
+    are unwrapped: eq. (12) with the revolution indices implicit). A control leaving the
+    bound ball through the feedback term is scaled back onto it (a safeguard; the stage QP
+    of the backward sweep keeps the feed-forward feasible). Fills ``xs (N+1, 7)`` and
+    ``us (N, 3)``; returns ``(code, stage, n_projected)``.
+    """
+    n = ubar.shape[0]
+    nx = xbar.shape[1]
+    nu = ubar.shape[1]
+    nc = db.shape[0]
+    xs[0] = x0
+    dx = np.empty(nx)
+    n_proj = 0
+    for k in range(n):
+        for i in range(nx):
+            dx[i] = xs[k, i] - xbar[k, i]
+        s2 = 0.0
+        for i in range(nu):
+            s = ubar[k, i] + eps * alpha[k, i]
+            for j in range(nx):
+                s += beta[k, i, j] * dx[j]
+            for j in range(nc):
+                s += eps * gamma[k, i, j] * db[j]
+            us[k, i] = s
+            s2 += s * s
+        if not math.isfinite(s2):
+            return FORWARD_NOT_FINITE, k, n_proj
+        if math.sqrt(s2) > u_max:
+            n_proj += 1
+            f = u_max / math.sqrt(s2)
+            for i in range(nu):
+                us[k, i] *= f
+        rk4_stage(xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, xs[k + 1])
+        for i in range(nx):
+            if not math.isfinite(xs[k + 1, i]):
+                return FORWARD_NOT_FINITE, k, n_proj
+        if not _orbit_valid(xs[k + 1], elements):
+            return FORWARD_INVALID_ORBIT, k, n_proj
+    return FORWARD_OK, -1, n_proj

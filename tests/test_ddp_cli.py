@@ -1,0 +1,54 @@
+"""The ``orbit-raising paper`` subcommand (ddp_baseline.cli)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from ddp_baseline import DDPResult
+from ddp_baseline.cli import register
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="orbit-raising")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    return parser
+
+
+def test_register_adds_paper_with_defaults():
+    args = _parser().parse_args(["paper"])
+    assert args.command == "paper" and args.out == "outputs/paper" and args.elements == "mee"
+    assert callable(args.handler)
+    args = _parser().parse_args(["paper", "--out", "x", "--elements", "kepler", "--variant", "global"])
+    assert (args.out, args.elements, args.variant) == ("x", "kepler", "global")
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["paper", "--elements", "cartesian"])
+
+
+def test_paper_writes_figures_result_and_summary(tmp_path, capsys):
+    out = tmp_path / "paper"
+    args = _parser().parse_args(["paper", "--out", str(out)])
+    assert args.handler(args) == 0
+    printed = capsys.readouterr().out
+    assert "it   1" in printed and "converged" in printed  # progress display and summary
+    for name in ("fig4_trajectory.png", "fig5_nominal_control.png", "fig6_optimal_control.png",
+                 "fig7_elements.png", "result.npz", "summary.txt", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    res = DDPResult.load(out / "result.npz")
+    assert summary["converged"] and summary["cost_N2s"] == res.cost_N2s
+    assert summary["constraint_violation"] <= 1e-9
+    assert np.isfinite(res.thrust_N).all()
+
+
+def test_orbit_raising_main_knows_paper():
+    """The project CLI picks the subcommand up through ddp_baseline.cli.register."""
+    cli = pytest.importorskip("orbit_env.cli")
+    if not hasattr(cli, "build_parser"):
+        pytest.skip("orbit_env.cli has no build_parser")
+    args = cli.build_parser().parse_args(["paper", "--no-plots", "--quiet"])
+    assert args.handler.__module__ == "ddp_baseline.cli"
