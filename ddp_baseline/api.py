@@ -31,7 +31,9 @@ from orbit_env.propagate import (
     initial_state,
     states_to_kepler,
     target_state,
+    terminal_error,
 )
+from orbit_env.elements import KeplerianElements
 from orbit_env.scenario import Scenario
 
 from .model import Problem
@@ -44,7 +46,7 @@ ELEMENT_NAMES = {
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
 #: Names/units of :attr:`DDPResult.terminal_error`.
-TERMINAL_ERROR_NAMES = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
+TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
 
 @dataclass
@@ -188,19 +190,6 @@ class DDPResult:
         )
 
 
-def _wrap_deg(d: np.ndarray) -> np.ndarray:
-    return (np.asarray(d) + 180.0) % 360.0 - 180.0
-
-
-def terminal_error(kepler_final: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """Final minus target Keplerian elements, physical (angles wrapped to (-180, 180])."""
-    target = scenario.target.as_array()
-    err = np.asarray(kepler_final, dtype=float) - target
-    err[2:] = _wrap_deg(err[2:])
-    err[2] = kepler_final[2] - target[2]
-    return err
-
-
 def nearest_revolution(fast_final: float, fast_target: float) -> int:
     """``k`` such that ``fast_target + 2 pi k`` is closest to ``fast_final``."""
     return int(round((fast_final - fast_target) / (2.0 * math.pi)))
@@ -338,7 +327,7 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
         target_state=problem.target[:6].copy(),
         feedback_beta=res.beta,
         feedback_gamma=res.gamma,
-        terminal_error=terminal_error(kep[-1], scenario),
+        terminal_error=terminal_error(kep[-1], scenario.target.as_array()),
         constraint_violation=float(np.max(np.abs(psi), initial=0.0)),
         converged=converged,
         status=status,

@@ -10,8 +10,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .envs.episode import ELEMENT_NAMES, terminal_error
-from .propagate import propagate
+from .envs.episode import ELEMENT_NAMES
+from .propagate import propagate, terminal_error
 from .scenario import Scenario
 
 

@@ -53,6 +53,13 @@ def states_to_kepler(states: np.ndarray, elements: str, reference: ReferenceQuan
     return out
 
 
+def terminal_error(elements_phys: np.ndarray, target_phys: np.ndarray) -> np.ndarray:
+    """Achieved minus target Keplerian elements (physical, as :func:`states_to_kepler`) ``(..., 6)``; angle errors wrapped into ``(-180, 180]`` deg."""
+    err = np.asarray(elements_phys, dtype=float) - np.asarray(target_phys, dtype=float)
+    err[..., 3:] = -np.mod(-err[..., 3:] + 180.0, 360.0) + 180.0
+    return err
+
+
 def check_thrust(thrust_N: np.ndarray, scenario: Scenario, name: str = "thrust_N") -> np.ndarray:
     """Validates a control sequence ``(n_stages, 3)`` [N] against the scenario."""
     thrust = np.asarray(thrust_N, dtype=float)

@@ -47,8 +47,7 @@ def test_paper_writes_figures_result_and_summary(tmp_path, capsys):
 
 def test_orbit_raising_main_knows_paper():
     """The project CLI picks the subcommand up through ddp_baseline.cli.register."""
-    cli = pytest.importorskip("orbit_env.cli")
-    if not hasattr(cli, "build_parser"):
-        pytest.skip("orbit_env.cli has no build_parser")
+    from orbit_env import cli
+
     args = cli.build_parser().parse_args(["paper", "--no-plots", "--quiet"])
     assert args.handler.__module__ == "ddp_baseline.cli"

@@ -10,12 +10,13 @@ import numpy as np
 
 from ..constants import R_EARTH_KM
 from ..dynamics import element_code
-from ..propagate import check_kepler_regular, initial_state, target_state
+from ..elements import KeplerianElements
+from ..propagate import check_kepler_regular, initial_state, target_state, terminal_error
 from ..scenario import Scenario
 from . import kernels as K
 
 #: Order of the per-element arrays ``elements`` and ``terminal_error`` in ``info``.
-ELEMENT_NAMES = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
+ELEMENT_NAMES = KeplerianElements.FIELDS
 
 #: Default success tolerances on ``|terminal_error|`` (physical units, per element).
 DEFAULT_SUCCESS_TOLERANCE = {
@@ -126,13 +127,6 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     params[K.P_R_MIN] = (R_EARTH_KM + options.min_perigee_altitude_km) / ref.length_km
     params[K.P_E_MAX] = options.max_eccentricity
     return x0, params, scenario.target.as_array()
-
-
-def terminal_error(elements_phys: np.ndarray, target_phys: np.ndarray) -> np.ndarray:
-    """Achieved minus target elements ``(..., 6)``; angle errors wrapped into ``(-180, 180]`` deg."""
-    err = np.asarray(elements_phys, dtype=float) - np.asarray(target_phys, dtype=float)
-    err[..., 3:] = -np.mod(-err[..., 3:] + 180.0, 360.0) + 180.0
-    return err
 
 
 def terminal_penalty(err: np.ndarray, options: EpisodeOptions) -> np.ndarray:
