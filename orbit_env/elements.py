@@ -66,6 +66,8 @@ class KeplerianElements:
         raan_deg: Right ascension of the ascending node [deg].
         argp_deg: Argument of pericentre [deg].
         nu_deg: True anomaly [deg].
+
+    The three angles accept any finite value (they are used modulo 360 deg).
     """
 
     a_km: float

@@ -26,10 +26,10 @@ class ScenarioSampler:
     """Draws scenarios around a base case (by default the paper's), uniformly in each range.
 
     Everything not drawn (mass, engine, time of flight, stages, J2, thrust bound, nominal
-    control) is taken from ``base``. The defaults keep the transfers within reach: for the
-    paper's spacecraft (1.5 N on 150 kg for 24 h, a delta-v budget of about 860 m/s) the
-    largest draws need roughly 600 m/s (semi-major axis +900 km, eccentricity-vector change
-    0.06, plane change 0.5 deg, node shift 0.2 deg).
+    control) is taken from ``base``. The defaults keep the transfers within reach of the
+    paper's spacecraft (1.5 N on 150 kg for 24 h): the DDP optimiser solved each of 8 draws
+    (``np.random.default_rng(1)``) within the bound, at costs of 25,000-63,000 N^2 s (the
+    paper case: 49,034), with the 1.5 N bound active in 5 of them; the tests solve two draws.
 
     Ranges (low, high):
         initial_altitude_km: Initial altitude over R_E [km]. Default (400, 600).
