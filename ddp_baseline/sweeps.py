@@ -103,6 +103,186 @@ def _regularise(Quu, mu, eig_floor, M):
 
 
 @njit(cache=True)
+def _q_expansion(fz, fzz, k, second, skip_zero, V, Vxx, Vxb, u, weight,
+                 fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub):
+    """The ``Q``-function blocks of one stage, expanded about the stage map ``fz[k]``, ``fzz[k]``.
+
+    Writes into preallocated outputs (nothing is allocated).
+
+    Args:
+        fz: ``(K, nx, nz)`` stage-map Jacobians ``[fx fu]``, ``nz = nx + nu``.
+        fzz: ``(K, nx, nz, nz)`` stage-map Hessians (read only if ``second``).
+        k: The stage's index in ``fz`` and ``fzz``.
+        second: Add the second-order dynamics terms ``sum_r V[r] fzz[k, r]`` (full DDP).
+        skip_zero: In those terms, skip the rows ``r`` with ``V[r] == 0`` (the local expansion
+            does, the global re-expansion adds every row).
+        V: ``(nx,)`` next-stage value gradient at the point the stage map lands on.
+        Vxx: ``(nx, nx)`` next-stage value Hessian.
+        Vxb: ``(nx, nc)`` next-stage state-multiplier block.
+        u: ``(nu,)`` control of the expansion point (running cost ``weight |u|^2``).
+        weight: Running-cost weight.
+        fx, fu: Workspaces ``(nx, nx)``, ``(nx, nu)``: the blocks of ``fz[k]`` on return.
+        VxxFx, VxxFu: Workspaces ``(nx, nx)``, ``(nx, nu)``: ``Vxx fx``, ``Vxx fu`` on return.
+        Qx, Qu, Qxx, Qux, Quu, Qxb, Qub: Outputs ``(nx,)``, ``(nu,)``, ``(nx, nx)``,
+            ``(nu, nx)``, ``(nu, nu)`` (symmetrised, not regularised), ``(nx, nc)``, ``(nu, nc)``.
+    """
+    nx = fx.shape[0]
+    nu = fu.shape[1]
+    for i in range(nx):
+        for j in range(nx):
+            fx[i, j] = fz[k, i, j]
+        for j in range(nu):
+            fu[i, j] = fz[k, i, nx + j]
+    np.dot(fx.T, V, Qx)
+    np.dot(fu.T, V, Qu)
+    for i in range(nu):
+        Qu[i] += 2.0 * weight * u[i]
+    np.dot(Vxx, fx, VxxFx)
+    np.dot(Vxx, fu, VxxFu)
+    np.dot(fx.T, VxxFx, Qxx)
+    np.dot(fu.T, VxxFx, Qux)
+    np.dot(fu.T, VxxFu, Quu)
+    if second:
+        for r in range(nx):
+            vr = V[r]
+            if vr != 0.0 or not skip_zero:
+                for i in range(nx):
+                    for j in range(nx):
+                        Qxx[i, j] += vr * fzz[k, r, i, j]
+                for i in range(nu):
+                    for j in range(nx):
+                        Qux[i, j] += vr * fzz[k, r, nx + i, j]
+                    for j in range(nu):
+                        Quu[i, j] += vr * fzz[k, r, nx + i, nx + j]
+    for i in range(nu):
+        Quu[i, i] += 2.0 * weight
+    for i in range(nu):
+        for j in range(i):
+            s = 0.5 * (Quu[i, j] + Quu[j, i])
+            Quu[i, j] = s
+            Quu[j, i] = s
+    np.dot(fx.T, Vxb, Qxb)
+    np.dot(fu.T, Vxb, Qub)
+
+
+@njit(cache=True)
+def _q_workspace(nx, nu, nc):
+    """The arrays :func:`_q_expansion` writes, in its argument order: the workspaces ``fx``
+    ``(nx, nx)``, ``fu`` ``(nx, nu)``, ``VxxFx`` ``(nx, nx)``, ``VxxFu`` ``(nx, nu)`` and the
+    outputs ``Qx`` ``(nx,)``, ``Qu`` ``(nu,)``, ``Qxx`` ``(nx, nx)``, ``Qux`` ``(nu, nx)``,
+    ``Quu`` ``(nu, nu)``, ``Qxb`` ``(nx, nc)``, ``Qub`` ``(nu, nc)`` (uninitialised)."""
+    return (np.empty((nx, nx)), np.empty((nx, nu)), np.empty((nx, nx)), np.empty((nx, nu)),
+            np.empty(nx), np.empty(nu), np.empty((nx, nx)), np.empty((nu, nx)),
+            np.empty((nu, nu)), np.empty((nx, nc)), np.empty((nu, nc)))
+
+
+@njit(cache=True)
+def _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
+    """Regularised Newton step of one stage: ``sol = -(clamp(Quu) + mu I)^-1 [Qu Qux Qub]``.
+
+    Args:
+        Quu, Qu, Qux, Qub: ``(nu, nu)``, ``(nu,)``, ``(nu, nx)``, ``(nu, nc)`` ``Q`` blocks.
+        mu, eig_floor: Regularisation (see :func:`_regularise`).
+        M: Output ``(nu, nu)``: the regularised ``Quu``.
+        Lc: Output ``(nu, nu)``: its lower Cholesky factor.
+        rhs: Output ``(nu, 1 + nx + nc)``: ``-[Qu Qux Qub]``.
+        sol: Output ``(nu, 1 + nx + nc)``: ``[alpha beta gamma]`` (unconstrained).
+
+    Returns:
+        False (``rhs`` and ``sol`` untouched) if ``M`` is not positive definite, else True.
+    """
+    nu = Quu.shape[0]
+    nx = Qux.shape[1]
+    nc = Qub.shape[1]
+    _regularise(Quu, mu, eig_floor, M)
+    if not _cholesky(M, Lc):
+        return False
+    for i in range(nu):
+        rhs[i, 0] = -Qu[i]
+        for j in range(nx):
+            rhs[i, 1 + j] = -Qux[i, j]
+        for j in range(nc):
+            rhs[i, 1 + nx + j] = -Qub[i, j]
+    _chol_solve(Lc, rhs, sol)
+    return True
+
+
+@njit(cache=True)
+def _shifted_solve(M, lam, g, Mt, Lc, v):
+    """Solves ``(M + 2 lam I) v = g``; returns ``|v|^2``.
+
+    ``M`` ``(nu, nu)``; ``g``, ``v`` ``(nu, 1)``; workspaces ``Mt``, ``Lc`` ``(nu, nu)`` hold the
+    shifted matrix and its Cholesky factor on return.
+    """
+    nu = M.shape[0]
+    for i in range(nu):
+        for j in range(nu):
+            Mt[i, j] = M[i, j]
+        Mt[i, i] += 2.0 * lam
+    _cholesky(Mt, Lc)
+    _chol_solve(Lc, g, v)
+    vn = 0.0
+    for i in range(nu):
+        vn += v[i, 0] ** 2
+    return vn
+
+
+@njit(cache=True)
+def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
+    """The stage QP on the ball ``|u + du| <= u_max`` (its unconstrained step leaves the ball).
+
+    Finds ``lam >= 0`` by bisection with ``v = (M + 2 lam I)^-1 (M u - Qu)``, ``|v| = u_max``,
+    sets ``sol[:, 0] = v - u`` and the gain columns of ``sol`` to ``(M + 2 lam I)^-1 rhs``
+    projected on the tangent plane of the sphere at ``v``.
+
+    Args:
+        M: ``(nu, nu)`` regularised ``Quu``.
+        Qu: ``(nu,)``.
+        u: ``(nu,)`` nominal control of the stage.
+        u_max: Control-norm bound.
+        rhs: ``(nu, 1 + nx + nc)`` ``-[Qu Qux Qub]`` (see :func:`_solve_gains`).
+        sol: Output ``(nu, 1 + nx + nc)``: ``[alpha beta gamma]`` on the ball.
+        g, v: Workspaces ``(nu, 1)``: ``M u - Qu`` and ``v`` on return.
+        Mt, Lc: Workspaces ``(nu, nu)``.
+
+    Returns:
+        ``lam``.
+    """
+    nu = M.shape[0]
+    for i in range(nu):
+        s = -Qu[i]
+        for j in range(nu):
+            s += M[i, j] * u[j]
+        g[i, 0] = s
+    gn = 0.0
+    for i in range(nu):
+        gn += g[i, 0] ** 2
+    lo = 0.0
+    hi = math.sqrt(gn) / (2.0 * u_max) + 1e-300
+    for _ in range(200):
+        lam = 0.5 * (lo + hi)
+        if math.sqrt(_shifted_solve(M, lam, g, Mt, Lc, v)) > u_max:
+            lo = lam
+        else:
+            hi = lam
+        if hi - lo <= 1e-15 * hi:
+            break
+    lam = hi
+    vn = math.sqrt(_shifted_solve(M, lam, g, Mt, Lc, v))
+    _chol_solve(Lc, rhs, sol)
+    for i in range(nu):
+        sol[i, 0] = v[i, 0] - u[i]
+    # project the gains on the tangent plane of the sphere at v
+    for c in range(1, sol.shape[1]):
+        dot = 0.0
+        for i in range(nu):
+            dot += v[i, 0] * sol[i, c]
+        for i in range(nu):
+            sol[i, c] -= v[i, 0] * dot / (vn * vn)
+    return lam
+
+
+@njit(cache=True)
 def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
     """The backward sweep over all stages (sequential, in numba).
@@ -148,8 +328,12 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
     Vxb = vxb_n.copy()
     Vb = psi.copy()
     Vbb = np.zeros((nc, nc))
-    Quu = np.empty((nu, nu))
+    # workspaces, allocated once per sweep
+    fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub = _q_workspace(nx, nu, nc)
+    Qu_eff = np.empty(nu)
+    Quu_eff = np.empty((nu, nu))
     M = np.empty((nu, nu))
+    Mt = np.empty((nu, nu))
     Lc = np.zeros((nu, nu))
     rhs = np.empty((nu, 1 + nx + nc))
     sol = np.empty((nu, 1 + nx + nc))
@@ -158,169 +342,51 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
     dV1 = 0.0
     dV2 = 0.0
     n_active = 0
+    ustar = np.empty(nu)
     xn_g = np.empty(nx)
-    fz_g = np.empty((nx, nz))
-    fzz_g = np.empty((nx, nz, nz))
+    fz_g = np.empty((1, nx, nz))
+    fzz_g = np.empty((1, nx, nz, nz))
     for k in range(n - 1, -1, -1):
-        fx = np.ascontiguousarray(fz[k, :, :nx])
-        fu = np.ascontiguousarray(fz[k, :, nx:])
-        Qx = fx.T @ Vx
-        Qu = fu.T @ Vx
-        for i in range(nu):
-            Qu[i] += 2.0 * weight * ubar[k, i]
-        VxxFx = Vxx @ fx
-        VxxFu = Vxx @ fu
-        Qxx = fx.T @ VxxFx
-        Qux = fu.T @ VxxFx
-        Quu[:, :] = fu.T @ VxxFu
-        if second:
-            for r in range(nx):
-                vr = Vx[r]
-                if vr != 0.0:
-                    for i in range(nx):
-                        for j in range(nx):
-                            Qxx[i, j] += vr * fzz[k, r, i, j]
-                    for i in range(nu):
-                        for j in range(nx):
-                            Qux[i, j] += vr * fzz[k, r, nx + i, j]
-                        for j in range(nu):
-                            Quu[i, j] += vr * fzz[k, r, nx + i, nx + j]
-        for i in range(nu):
-            Quu[i, i] += 2.0 * weight
-        for i in range(nu):
-            for j in range(i):
-                s = 0.5 * (Quu[i, j] + Quu[j, i])
-                Quu[i, j] = s
-                Quu[j, i] = s
-        Qxb = fx.T @ Vxb
-        Qub = fu.T @ Vxb
-        # regularised control Hessian
-        _regularise(Quu, mu, eig_floor, M)
-        if not _cholesky(M, Lc):
+        _q_expansion(fz, fzz, k, second, True, Vx, Vxx, Vxb, ubar[k], weight,
+                     fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub)
+        if not _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
             return BACKWARD_NOT_PD, k, n_active
-        for i in range(nu):
-            rhs[i, 0] = -Qu[i]
-            for j in range(nx):
-                rhs[i, 1 + j] = -Qux[i, j]
-            for j in range(nc):
-                rhs[i, 1 + nx + j] = -Qub[i, j]
-        _chol_solve(Lc, rhs, sol)
-        Qu_eff = Qu.copy()
-        Quu_eff = Quu.copy()
         unorm = 0.0
         for i in range(nu):
             unorm += (ubar[k, i] + sol[i, 0]) ** 2
         unorm = math.sqrt(unorm)
-        if unorm > u_max:
-            # stage QP on the ball: v(lam) = (M + 2 lam I)^-1 (M u_bar - Qu), |v| = u_max
+        active = unorm > u_max
+        lam = 0.0
+        if active:
             n_active += 1
-            for i in range(nu):
-                s = -Qu[i]
-                for j in range(nu):
-                    s += M[i, j] * ubar[k, j]
-                g[i, 0] = s
-            gn = 0.0
-            for i in range(nu):
-                gn += g[i, 0] ** 2
-            lo = 0.0
-            hi = math.sqrt(gn) / (2.0 * u_max) + 1e-300
-            Mt = np.empty((nu, nu))
-            for _ in range(200):
-                lam = 0.5 * (lo + hi)
-                for i in range(nu):
-                    for j in range(nu):
-                        Mt[i, j] = M[i, j]
-                    Mt[i, i] += 2.0 * lam
-                _cholesky(Mt, Lc)
-                _chol_solve(Lc, g, v)
-                vn = 0.0
-                for i in range(nu):
-                    vn += v[i, 0] ** 2
-                if math.sqrt(vn) > u_max:
-                    lo = lam
-                else:
-                    hi = lam
-                if hi - lo <= 1e-15 * hi:
-                    break
-            lam = hi
-            for i in range(nu):
-                for j in range(nu):
-                    Mt[i, j] = M[i, j]
-                Mt[i, i] += 2.0 * lam
-            _cholesky(Mt, Lc)
-            _chol_solve(Lc, g, v)
-            _chol_solve(Lc, rhs, sol)
-            vn = 0.0
-            for i in range(nu):
-                vn += v[i, 0] ** 2
-            vn = math.sqrt(vn)
-            for i in range(nu):
-                sol[i, 0] = v[i, 0] - ubar[k, i]
-            # project the gains on the tangent plane of the sphere at v
-            for c in range(1, 1 + nx + nc):
-                dot = 0.0
-                for i in range(nu):
-                    dot += v[i, 0] * sol[i, c]
-                for i in range(nu):
-                    sol[i, c] -= v[i, 0] * dot / (vn * vn)
-            for i in range(nu):
-                Qu_eff[i] += 2.0 * lam * ubar[k, i]
-                Quu_eff[i, i] += 2.0 * lam
+            lam = _ball_step(M, Qu, ubar[k], u_max, rhs, sol, g, v, Mt, Lc)
         dV0 = 0.0
         if glob and unorm <= u_max:
-            ustar = np.empty(nu)
             for i in range(nu):
                 ustar[i] = ubar[k, i] + sol[i, 0]
             _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass,
-                                   second, xn_g, fz_g, fzz_g)
+                                   second, xn_g, fz_g[0], fzz_g[0])
             d = xn_g - xbar[k + 1]
             Vxd = Vx + Vxx @ d
             dV0 = weight * (ustar @ ustar - ubar[k] @ ubar[k]) + Vx @ d + 0.5 * (d @ (Vxx @ d))
             Vb = Vb + Vxb.T @ d
-            fx = np.ascontiguousarray(fz_g[:, :nx])
-            fu = np.ascontiguousarray(fz_g[:, nx:])
-            Qx = fx.T @ Vxd
-            Qu = fu.T @ Vxd
-            for i in range(nu):
-                Qu[i] += 2.0 * weight * ustar[i]
-            VxxFx = Vxx @ fx
-            VxxFu = Vxx @ fu
-            Qxx = fx.T @ VxxFx
-            Qux = fu.T @ VxxFx
-            Quu[:, :] = fu.T @ VxxFu
-            if second:
-                for r in range(nx):
-                    vr = Vxd[r]
-                    for i in range(nx):
-                        for j in range(nx):
-                            Qxx[i, j] += vr * fzz_g[r, i, j]
-                    for i in range(nu):
-                        for j in range(nx):
-                            Qux[i, j] += vr * fzz_g[r, nx + i, j]
-                        for j in range(nu):
-                            Quu[i, j] += vr * fzz_g[r, nx + i, nx + j]
-            for i in range(nu):
-                Quu[i, i] += 2.0 * weight
-            Quu[:, :] = 0.5 * (Quu + Quu.T)
-            Qxb = fx.T @ Vxb
-            Qub = fu.T @ Vxb
-            _regularise(Quu, mu, eig_floor, M)
-            if not _cholesky(M, Lc):
+            # the re-expansion about (x_bar_k, u*) with V_{k+1} shifted to F(x_bar_k, u*)
+            _q_expansion(fz_g, fzz_g, 0, second, False, Vxd, Vxx, Vxb, ustar, weight,
+                         fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub)
+            if not _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
                 return BACKWARD_NOT_PD, k, n_active
-            for i in range(nu):
-                rhs[i, 0] = -Qu[i]
-                for j in range(nx):
-                    rhs[i, 1 + j] = -Qux[i, j]
-                for j in range(nc):
-                    rhs[i, 1 + nx + j] = -Qub[i, j]
-            _chol_solve(Lc, rhs, sol)
-            Qu_eff = Qu.copy()
-            Quu_eff = Quu.copy()
             for i in range(nu):
                 alpha[k, i] = ustar[i] - ubar[k, i] + sol[i, 0]
         else:
             for i in range(nu):
                 alpha[k, i] = sol[i, 0]
+        # Qu, Quu of the expansion the gains come from (on the ball: the Lagrangian's, + 2 lam)
+        Qu_eff[:] = Qu
+        Quu_eff[:, :] = Quu
+        if active:
+            for i in range(nu):
+                Qu_eff[i] += 2.0 * lam * ubar[k, i]
+                Quu_eff[i, i] += 2.0 * lam
         a = np.ascontiguousarray(sol[:, 0])
         B = np.ascontiguousarray(sol[:, 1:1 + nx])
         G = np.ascontiguousarray(sol[:, 1 + nx:])
