@@ -11,7 +11,7 @@ import numpy as np
 from ..constants import R_EARTH_KM
 from ..dynamics import element_code
 from ..elements import KeplerianElements
-from ..propagate import check_kepler_regular, initial_state, target_state, terminal_error
+from ..propagate import check_kepler_regular, initial_state, target_state
 from ..scenario import Scenario
 from . import kernels as K
 

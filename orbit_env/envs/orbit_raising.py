@@ -12,15 +12,8 @@ from ..dynamics import STATE_SIZE
 from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from . import kernels as K
-from .episode import (
-    ELEMENT_NAMES,
-    EpisodeOptions,
-    check_scenario,
-    episode_setup,
-    is_success,
-    terminal_error,
-    terminal_penalty,
-)
+from ..propagate import terminal_error
+from .episode import EpisodeOptions, check_scenario, episode_setup, is_success, terminal_penalty
 
 
 def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:

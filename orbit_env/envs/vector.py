@@ -13,7 +13,8 @@ from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from ..stage_map import PARALLEL_BATCH_THRESHOLD
 from . import kernels as K
-from .episode import EpisodeOptions, check_scenario, episode_setup, is_success, terminal_error, terminal_penalty
+from ..propagate import terminal_error
+from .episode import EpisodeOptions, check_scenario, episode_setup, is_success, terminal_penalty
 from .orbit_raising import action_space, check_action, observation_space
 
 
