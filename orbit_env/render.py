@@ -56,6 +56,9 @@ def draw_transfer(ax, scenario: Scenario, positions_km: list[tuple[np.ndarray, s
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_zlim(-lim, lim)
+    ax.set_box_aspect((1, 1, 1))
+    # Look at the target orbit's plane obliquely, from near its normal (azimuth raan - 90).
+    ax.view_init(elev=20.0, azim=scenario.target.raan_deg - 90.0 + 35.0)
     ax.set_xlabel("x [km]")
     ax.set_ylabel("y [km]")
     ax.set_zlabel("z [km]")
