@@ -61,7 +61,7 @@ class DDPOptions:
         tol_cost: Convergence tolerance on the relative cost change.
         mu_init, mu_min, mu_max, mu_increase, mu_decrease: Regularisation schedule of ``Quu``
             (relative to the running-cost Hessian ``2 w``).
-        line_search: Feed-forward step lengths tried in order.
+        line_search: Feed-forward step lengths tried in order, each in ``(0, 1]``.
         merit_factor: ``sigma >= merit_factor * |b|_inf`` in the L1 merit.
         gauss_newton_fallback: When a full second-order step is rejected by the line search,
             try the Gauss-Newton sweep (no ``f_xx, f_xu, f_uu`` terms, whose curvature can make
@@ -71,6 +71,8 @@ class DDPOptions:
             the terminal ``Vxx``, convexifying the fixed-multiplier Lagrangian along the
             constraint normals (at a feasible point it changes neither the optimum nor the
             multipliers). ``0`` is the paper's plain multiplier form.
+        eig_floor: Per-stage eigenvalue floor of ``Quu`` (relative to ``2 w``) applied before
+            the global ``mu``; 0 disables it.
         continuation_step_rad: Largest change of the fast-angle target per continuation step.
         continuation_tol: Constraint tolerance of intermediate continuation steps.
     """
@@ -96,8 +98,33 @@ class DDPOptions:
     def __post_init__(self) -> None:
         if self.variant not in ("local", "global"):
             raise ValueError(f"variant must be 'local' or 'global', got {self.variant!r}")
-        if self.max_iterations < 1:
-            raise ValueError("max_iterations must be >= 1")
+        for name in ("second_order", "gauss_newton_fallback"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        it = self.max_iterations
+        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
+            raise ValueError(f"max_iterations must be an integer >= 1, got {it!r}")
+
+        def number(name: str, low: float, high: float = math.inf, open_low: bool = True) -> None:
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+            ok = ok and math.isfinite(value) and (value > low if open_low else value >= low) and value < high
+            if not ok:
+                bracket = "(" if open_low else "["
+                raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}), got {value!r}")
+
+        for name in ("tol_constraint", "tol_cost", "mu_min", "continuation_step_rad", "continuation_tol",
+                     "merit_factor"):
+            number(name, 0.0)
+        for name in ("mu_init", "terminal_penalty", "eig_floor"):
+            number(name, 0.0, open_low=False)
+        number("mu_max", self.mu_min)
+        number("mu_increase", 1.0)
+        number("mu_decrease", 0.0, 1.0)
+        steps = tuple(self.line_search)
+        if not steps or not all(isinstance(e, (int, float)) and 0.0 < e <= 1.0 for e in steps):
+            raise ValueError(f"line_search must be a non-empty sequence of step lengths in (0, 1], got {steps!r}")
+        object.__setattr__(self, "line_search", tuple(float(e) for e in steps))
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)

@@ -198,3 +198,25 @@ def test_backward_sweep_is_the_papers_recursion():
         np.testing.assert_allclose(gamma[k], G, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(value0[2:2 + nc], Z, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(value0[2 + nc:].reshape(nc, nc), 2 * R, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"tol_constraint": 0.0},
+        {"tol_cost": -1.0},
+        {"mu_decrease": 1.5},
+        {"mu_increase": 1.0},
+        {"mu_max": 1e-9},
+        {"line_search": ()},
+        {"line_search": (1.0, 2.0)},
+        {"max_iterations": 0},
+        {"second_order": "yes"},
+        {"continuation_step_rad": float("nan")},
+        {"terminal_penalty": -1.0},
+    ],
+)
+def test_bad_options_name_the_field(bad):
+    name = next(iter(bad))
+    with pytest.raises(ValueError, match=name):
+        DDPOptions(**bad)

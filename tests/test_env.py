@@ -361,7 +361,7 @@ def test_reentry_ends_early_with_failure_penalty():
         results[penalty] = out
     out = results[10.0]
     n = len(out["rewards"])
-    assert 1 <= n < scenario.n_stages
+    assert 0 < n < scenario.n_stages
     info = out["infos"][-1]
     assert out["terminated"][-1] and info["end_reason"] == "reentry" and info["is_success"] is False
     a_km, e = info["elements"][:2]
