@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -100,6 +100,39 @@ def check_scenario(scenario: Scenario, options: EpisodeOptions) -> Scenario:
     if options.elements == "kepler":
         check_kepler_regular(scenario)
     return scenario
+
+
+def configure(
+    scenario: Scenario | None,
+    sampler: Any,
+    elements: str,
+    rendezvous: bool,
+    terminal_weight: float,
+    failure_penalty: float,
+    success_tolerance: Mapping[str, float] | None,
+    min_perigee_altitude_km: float,
+    max_eccentricity: float,
+) -> tuple[EpisodeOptions, Scenario, Any]:
+    """Validates the environment keyword arguments shared by the single and the vector env.
+
+    Returns the :class:`EpisodeOptions`, the scenario (default ``Scenario.paper()``) and the
+    sampler (``None`` or a :class:`orbit_env.ScenarioSampler`).
+    """
+    from ..sampler import ScenarioSampler
+
+    options = EpisodeOptions(
+        elements=elements,
+        rendezvous=rendezvous,
+        terminal_weight=terminal_weight,
+        failure_penalty=failure_penalty,
+        success_tolerance=success_tolerance or {},
+        min_perigee_altitude_km=min_perigee_altitude_km,
+        max_eccentricity=max_eccentricity,
+    )
+    if sampler is not None and not isinstance(sampler, ScenarioSampler):
+        raise ValueError(f"sampler must be an orbit_env.ScenarioSampler or None, got {type(sampler)!r}")
+    base = check_scenario(scenario if scenario is not None else Scenario.paper(), options)
+    return options, base, sampler
 
 
 def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

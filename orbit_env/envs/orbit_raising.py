@@ -13,7 +13,7 @@ from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from . import kernels as K
 from ..propagate import terminal_error
-from .episode import EpisodeOptions, check_scenario, episode_setup, is_success, terminal_penalty
+from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
 
 
 def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
@@ -136,21 +136,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
     ) -> None:
-        self.options = EpisodeOptions(
-            elements=elements,
-            rendezvous=rendezvous,
-            terminal_weight=terminal_weight,
-            failure_penalty=failure_penalty,
-            success_tolerance=success_tolerance or {},
-            min_perigee_altitude_km=min_perigee_altitude_km,
-            max_eccentricity=max_eccentricity,
-        )
-        if sampler is not None and not isinstance(sampler, ScenarioSampler):
-            raise ValueError(f"sampler must be an orbit_env.ScenarioSampler or None, got {type(sampler)!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.scenario = check_scenario(scenario if scenario is not None else Scenario.paper(), self.options)
-        self.sampler = sampler
+        self.options, self.scenario, self.sampler = configure(
+            scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
+            min_perigee_altitude_km, max_eccentricity,
+        )
         self.render_mode = render_mode
         self.action_space = action_space()
         self.observation_space = observation_space()

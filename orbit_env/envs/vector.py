@@ -14,7 +14,7 @@ from ..scenario import Scenario
 from ..stage_map import PARALLEL_BATCH_THRESHOLD
 from . import kernels as K
 from ..propagate import terminal_error
-from .episode import EpisodeOptions, check_scenario, episode_setup, is_success, terminal_penalty
+from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
 from .orbit_raising import action_space, check_action, observation_space
 
 
@@ -60,20 +60,12 @@ class OrbitRaisingVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("the native vector environment does not render; use render_mode=None")
-        if sampler is not None and not isinstance(sampler, ScenarioSampler):
-            raise ValueError(f"sampler must be an orbit_env.ScenarioSampler or None, got {type(sampler)!r}")
-        self.options = EpisodeOptions(
-            elements=elements,
-            rendezvous=rendezvous,
-            terminal_weight=terminal_weight,
-            failure_penalty=failure_penalty,
-            success_tolerance=success_tolerance or {},
-            min_perigee_altitude_km=min_perigee_altitude_km,
-            max_eccentricity=max_eccentricity,
+        self.options, base, sampler = configure(
+            scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
+            min_perigee_altitude_km, max_eccentricity,
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
-        base = check_scenario(scenario if scenario is not None else Scenario.paper(), self.options)
         if sampler is not None and sampler.base.n_substeps != base.n_substeps:
             raise ValueError("sampler.base.n_substeps must equal scenario.n_substeps (one kernel call per step)")
         self.sampler = sampler
