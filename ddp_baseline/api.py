@@ -45,6 +45,8 @@ ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
+#: Version of the file :meth:`DDPResult.save` writes (2: adds ``feedback_neighbouring``).
+RESULT_FORMAT = "ddp_baseline.DDPResult/2"
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -73,6 +75,10 @@ class DDPResult:
         feedback_beta: State-feedback gains ``(n_stages, 3, 7)`` (adimensional) of the last
             backward sweep.
         feedback_gamma: Multiplier-feedback gains ``(n_stages, 3, n_constrained)``.
+        feedback_neighbouring: Neighbouring-optimal state-feedback gains ``(n_stages, 3, 7)``
+            (adimensional): ``beta`` plus the multiplier re-solved at each stage so the
+            linearised terminal constraints hold (:func:`neighbouring_feedback`); ``None``
+            for results saved before it existed.
         terminal_error: Final minus target Keplerian elements ``(6,)``, physical
             (:data:`TERMINAL_ERROR_NAMES`; angle differences in (-180, 180] deg). The true
             anomaly entry is meaningful only when ``rendezvous``.
@@ -108,6 +114,7 @@ class DDPResult:
     revolutions: int | None = None
     history: list[IterationRecord] = field(default_factory=list)
     wall_s: float = 0.0
+    feedback_neighbouring: np.ndarray | None = None
 
     @property
     def final_mass_kg(self) -> float:
@@ -142,7 +149,7 @@ class DDPResult:
             path = path.with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = {
-            "format": "ddp_baseline.DDPResult/1",
+            "format": RESULT_FORMAT,
             "scenario": self.scenario.to_dict(),
             "options": self.options.to_dict(),
             "elements": self.elements,
@@ -163,6 +170,8 @@ class DDPResult:
             multipliers=self.multipliers, target_state=self.target_state,
             feedback_beta=self.feedback_beta, feedback_gamma=self.feedback_gamma,
             terminal_error=self.terminal_error,
+            **({} if self.feedback_neighbouring is None
+               else {"feedback_neighbouring": self.feedback_neighbouring}),
         )
         return path
 
@@ -188,6 +197,30 @@ class DDPResult:
             history=[IterationRecord(**r) for r in meta["history"]],
             **arrays,
         )
+
+
+def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.ndarray,
+                          vbb_stage: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
+    """Neighbouring-optimal feedback gains ``(N, nu, nx)`` from one backward sweep.
+
+    The DDP law ``du_k = beta_k dx_k + gamma_k db`` keeps the multipliers ``b`` of the
+    nominal solution. A spacecraft knocked off the nominal path (missed thrust, dispersion)
+    also needs new multipliers to still meet the terminal constraints: at stage ``k`` the
+    quadratic value ``V_k(dx, db)`` is stationary in ``db`` at ``db = -Vbb_k^-1 (Vb_k + Vxb_k'
+    dx)`` (``Vb_k = psi = 0`` at a converged solution), which gives ``du_k = (beta_k -
+    gamma_k Vbb_k^-1 Vxb_k') dx_k``, the classical neighbouring-extremal guidance law. Near
+    the end ``Vbb_k`` loses rank (fewer stages left than constraints to steer); its
+    pseudo-inverse (singular values below ``rcond`` times the largest are dropped) keeps the
+    gains finite, and only the still-controllable constraint directions are corrected.
+    """
+    out = np.array(beta, dtype=float, copy=True)
+    for k in range(beta.shape[0]):
+        vbb = 0.5 * (vbb_stage[k] + vbb_stage[k].T)
+        if not np.any(vbb):
+            continue
+        db_dx = -np.linalg.pinv(vbb, rcond=rcond) @ vxb_stage[k].T
+        out[k] += gamma[k] @ db_dx
+    return out
 
 
 def nearest_revolution(fast_final: float, fast_target: float) -> int:
@@ -327,6 +360,8 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
         target_state=problem.target[:6].copy(),
         feedback_beta=res.beta,
         feedback_gamma=res.gamma,
+        feedback_neighbouring=(None if res.vxb_stage is None else
+                               neighbouring_feedback(res.beta, res.gamma, res.vxb_stage, res.vbb_stage)),
         terminal_error=terminal_error(kep[-1], scenario.target.as_array()),
         constraint_violation=float(np.max(np.abs(psi), initial=0.0)),
         converged=converged,

@@ -185,6 +185,9 @@ class CoreResult:
     status: str
     iterations: int
     history: list[IterationRecord] = field(default_factory=list)
+    #: ``Vxb``, ``Vbb`` of each stage's value function ``(N, nx, nc)``, ``(N, nc, nc)``.
+    vxb_stage: np.ndarray | None = None
+    vbb_stage: np.ndarray | None = None
 
 
 class OrbitModel:
@@ -311,7 +314,7 @@ def _sweep_name(glob: bool, second: bool) -> str:
 
 
 def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, glob, second,
-              alpha, beta, gamma, value0):
+              alpha, beta, gamma, value0, vxb_stage, vbb_stage):
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
     Returns ``(mu, n_active, dV, Vb, db)`` or ``None`` when ``mu`` exceeds ``mu_max``.
@@ -323,7 +326,7 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, 
             fz, fzz, second, us, model.weight, model.u_max,
             jac_psi.T @ (b + c * psi), c * (jac_psi.T @ jac_psi), np.ascontiguousarray(jac_psi.T),
             psi, mu * hess_scale, options.eig_floor * hess_scale,
-            alpha, beta, gamma, value0, *model.global_args(glob, xs),
+            alpha, beta, gamma, value0, vxb_stage, vbb_stage, *model.global_args(glob, xs),
         )
         if code == BACKWARD_OK and _finite(alpha, beta, gamma, value0):
             break
@@ -384,6 +387,8 @@ def solve_problem(
     beta = np.zeros((n, nu, nx))
     gamma = np.zeros((n, nu, nc))
     value0 = np.empty(2 + nc + nc * nc)
+    vxb_stage = np.zeros((n, nx, nc))
+    vbb_stage = np.zeros((n, nc, nc))
     history: list[IterationRecord] = []
     if not _finite(xs):
         return CoreResult(us, xs, b, alpha, beta, gamma, math.nan, np.full(nc, math.nan), False,
@@ -398,7 +403,7 @@ def solve_problem(
     converged = False
     it = 0
     sweeps = _sweep_sequence(options)
-    gains = (alpha.copy(), beta.copy(), gamma.copy())
+    gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
         fz, fzz = model.derivatives(xs, us, options.second_order)
         if not _finite(fz) or (options.second_order and not _finite(fzz)):
@@ -412,7 +417,8 @@ def solve_problem(
             if mu[second] > options.mu_max:
                 continue  # this sweep kind has been given up in this problem
             swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second],
-                              hess_scale, glob, second, alpha, beta, gamma, value0)
+                              hess_scale, glob, second, alpha, beta, gamma, value0,
+                              vxb_stage, vbb_stage)
             if swept is None:
                 mu[second] = math.inf
                 continue
@@ -424,6 +430,8 @@ def solve_problem(
                 predicted = abs(dV) + abs(float(Vb @ db))
                 if viol <= tol_c and predicted <= options.tol_cost * max(1.0, abs(J)):
                     converged, status, stop = True, "converged", True
+                    # this sweep is about the solution itself: its gains are the ones to keep
+                    gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
                     it -= 1
                     break
             sigma = max(sigma, options.merit_factor * float(np.max(np.abs(b + db), initial=0.0)))
@@ -437,7 +445,8 @@ def solve_problem(
                 if J_t + sigma * float(np.sum(np.abs(psi_t))) < merit0:
                     candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
                                            second=second, glob=glob, n_active=n_active,
-                                           gains=(alpha.copy(), beta.copy(), gamma.copy())))
+                                           gains=(alpha.copy(), beta.copy(), gamma.copy(),
+                                                  vxb_stage.copy(), vbb_stage.copy())))
                     break
             if candidates and candidates[-1]["eps"] == 1.0 and candidates[-1]["second"] == second:
                 break  # a full step: take it
@@ -481,6 +490,6 @@ def solve_problem(
         elif all(mu[kind] > options.mu_max for _, kind in sweeps):
             status = "line_search_failed"
             break
-    alpha, beta, gamma = gains
+    alpha, beta, gamma, vxb_stage, vbb_stage = gains
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
-                      status, it, history)
+                      status, it, history, vxb_stage, vbb_stage)

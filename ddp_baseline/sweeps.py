@@ -284,7 +284,8 @@ def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
 
 @njit(cache=True)
 def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
-                   alpha, beta, gamma, value0, glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
+                   alpha, beta, gamma, value0, vxb_stage, vbb_stage,
+                   glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
     """The backward sweep over all stages (sequential, in numba).
 
     Args:
@@ -306,6 +307,9 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
         alpha, beta, gamma: Outputs ``(N, nu)``, ``(N, nu, nx)``, ``(N, nu, nc)``.
         value0: Output ``(2 + nc + nc * nc,)``: ``dV1, dV2`` (expected cost change terms
             ``alpha' Qu`` and ``1/2 alpha' Quu alpha`` summed), ``Vb`` and ``Vbb`` at stage 0.
+        vxb_stage, vbb_stage: Outputs ``(N, nx, nc)``, ``(N, nc, nc)``: ``Vxb`` and ``Vbb`` of
+            every stage's value function ``V_k`` (what the neighbouring-optimal feedback of
+            :func:`ddp_baseline.api.neighbouring_feedback` needs).
         glob: "Global" variant: after the local stage solution ``u* = u_bar + alpha``, the
             stage map is re-expanded about ``(x_bar_k, u*)`` (its derivatives recomputed with
             the orbit stage map given by ``dt .. cmass``), ``V_{k+1}`` is shifted to
@@ -404,6 +408,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
         Vxb = Qxb + B.T @ QG + B.T @ Qub + Qux.T @ G
         Vbb = Vbb + G.T @ QG + G.T @ Qub + Qub.T @ G
         Vbb = 0.5 * (Vbb + Vbb.T)
+        vxb_stage[k] = Vxb
+        vbb_stage[k] = Vbb
     value0[0] = dV1
     value0[1] = dV2
     for i in range(nc):

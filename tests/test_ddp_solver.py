@@ -187,8 +187,9 @@ def test_backward_sweep_is_the_papers_recursion():
     Vx_n = S_n @ b
     alpha, beta, gamma = np.zeros((n, nu)), np.zeros((n, nu, nx)), np.zeros((n, nu, nc))
     value0 = np.empty(2 + nc + nc * nc)
+    vxb_stage, vbb_stage = np.zeros((n, nx, nc)), np.zeros((n, nc, nc))
     code, _, _ = backward_sweep(fz, fzz, True, ubar, weight, math.inf, Vx_n, np.zeros((nx, nx)),
-                                S_n, psi, 0.0, 0.0, alpha, beta, gamma, value0,
+                                S_n, psi, 0.0, 0.0, alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                                 False, np.zeros((n + 1, nx)), 1.0, 1, 0, 0, 0.0, 0.0)
     assert code == 0
     laws, R, Z = _paper_backward(fz, fzz, ubar, weight, S_n, psi, Vx_n)
@@ -198,6 +199,7 @@ def test_backward_sweep_is_the_papers_recursion():
         np.testing.assert_allclose(gamma[k], G, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(value0[2:2 + nc], Z, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(value0[2 + nc:].reshape(nc, nc), 2 * R, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(vbb_stage[0], 2 * R, rtol=1e-10, atol=1e-12)  # V_0's Vbb
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,6 @@
 """Gymnasium environments for low-thrust orbit raising."""
 
-from .episode import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES, EpisodeOptions
+from .episode import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES, EpisodeOptions, decode_observation
 from .orbit_raising import OrbitRaisingEnv
 from .vector import OrbitRaisingVectorEnv
 
@@ -8,6 +8,7 @@ __all__ = [
     "DEFAULT_SUCCESS_TOLERANCE",
     "ELEMENT_NAMES",
     "EpisodeOptions",
+    "decode_observation",
     "OrbitRaisingEnv",
     "OrbitRaisingVectorEnv",
 ]

@@ -172,3 +172,34 @@ def is_success(err: np.ndarray, end_code: np.ndarray, options: EpisodeOptions) -
     """Final time reached and every scored ``|err_j| <= tol_j``."""
     within = (np.abs(err) <= options.tolerance_array) | ~options.scored
     return np.all(within, axis=-1) & (np.asarray(end_code) == K.FINAL_TIME)
+
+
+def decode_observation(obs: np.ndarray, scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Inverts the observation map: the MEE state and the stage index behind ``obs``.
+
+    Args:
+        obs: Observations ``(..., 16)`` of an episode of ``scenario`` (see the environment
+            docstring); float32 observations give the state to float32 precision.
+        scenario: The episode's scenario (it fixes ``L_ref``, ``m_ref`` and ``n_stages``).
+
+    Returns:
+        ``(state, stage)``: the adimensional MEE state ``(..., 7)`` ``(p, f, g, h, k, L, m)``
+        with ``L`` in ``(-pi, pi]`` (the observation holds ``L`` modulo ``2 pi``), and the
+        stage index ``(...,)`` (int64, ``0`` at reset, ``n_stages`` at the end).
+    """
+    o = np.asarray(obs, dtype=np.float64)
+    if o.shape[-1:] != (K.OBS_SIZE,):
+        raise ValueError(f"obs must have shape (..., {K.OBS_SIZE}), got {o.shape}")
+    ref = scenario.reference
+    f = o[..., 1] / K.ECC_SCALE
+    g = o[..., 2] / K.ECC_SCALE
+    state = np.empty(o.shape[:-1] + (7,))
+    state[..., 0] = o[..., 0] * (1.0 - f * f - g * g)
+    state[..., 1] = f
+    state[..., 2] = g
+    state[..., 3] = o[..., 3]
+    state[..., 4] = o[..., 4]
+    state[..., 5] = np.arctan2(o[..., 6], o[..., 5])
+    state[..., 6] = o[..., 14] * scenario.m0_kg / ref.mass_kg
+    stage = np.rint(scenario.n_stages * (1.0 - o[..., 15])).astype(np.int64)
+    return state, stage

@@ -1,0 +1,74 @@
+"""The neighbouring-optimal feedback of a DDP solution against re-solving the DDP.
+
+A spacecraft that starts off the nominal orbit and follows ``u_k + K_k dx_k`` (gains
+``DDPResult.feedback_neighbouring``) should, to second order in the offset, fly the optimal
+transfer from where it actually is: reach the target and pay what a new DDP solve from the
+offset orbit pays. The DDP's own gains ``beta`` (multipliers held fixed) do not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import ddp_baseline
+from ddp_baseline.api import neighbouring_feedback
+from orbit_env.envs import OrbitRaisingEnv
+from orbit_env.scenario import Scenario
+from training.ddp_policy import DDPPolicy
+
+
+@pytest.fixture(scope="module")
+def paper():
+    scenario = Scenario.paper()
+    return scenario, ddp_baseline.solve(scenario)
+
+
+def replay(result, mode, start):
+    env = OrbitRaisingEnv(result.scenario)
+    obs, _ = env.reset(options={"scenario": start})
+    policy = DDPPolicy(result, mode, observation_scenario=start, dtype=np.float64)
+    done = False
+    while not done:
+        action, _ = policy.predict(obs)
+        obs, _, done, _, info = env.step(action)
+    return info
+
+
+@pytest.mark.parametrize("da_km", [1.0, 3.0])
+def test_neighbouring_feedback_flies_the_resolved_optimum(paper, da_km):
+    scenario, result = paper
+    start = scenario.replace(initial=dataclasses.replace(scenario.initial, a_km=scenario.initial.a_km + da_km))
+    resolved = ddp_baseline.solve(start)
+    assert resolved.converged
+    change = resolved.cost_N2s / result.cost_N2s - 1  # what the offset is worth: -0.18 %, -0.54 %
+    assert abs(change) > 1e-3
+    info = replay(result, "closed_loop", start)
+    # measured: |da_f| <= 0.2 m, cost within 7e-7 of the re-solved optimum
+    assert np.all(np.abs(info["terminal_error"][[0]]) < 2e-3)
+    assert np.all(np.abs(info["terminal_error"][1:]) < 1e-4)
+    assert info["cost_N2s"] == pytest.approx(resolved.cost_N2s, rel=5e-6)
+    # the fixed-multiplier gains miss by 0.23 / 0.69 km in a (measured): 100x worse at least
+    beta = replay(result, "closed_loop_beta", start)
+    assert abs(beta["terminal_error"][0]) > 100 * abs(info["terminal_error"][0])
+
+
+def test_gains_are_beta_where_no_constraint_is_steerable():
+    rng = np.random.default_rng(0)
+    n, nu, nx, nc = 4, 3, 7, 2
+    beta, gamma = rng.standard_normal((n, nu, nx)), rng.standard_normal((n, nu, nc))
+    vxb = rng.standard_normal((n, nx, nc))
+    vbb = np.zeros((n, nc, nc))
+    a = -rng.standard_normal((nc, nc))
+    vbb[1] = a @ a.T  # one stage with a definite Vbb
+    K = neighbouring_feedback(beta, gamma, vxb, vbb)
+    np.testing.assert_array_equal(K[[0, 2, 3]], beta[[0, 2, 3]])
+    np.testing.assert_allclose(K[1], beta[1] - gamma[1] @ np.linalg.solve(vbb[1], vxb[1].T), rtol=1e-10)
+
+
+def test_saved_results_keep_the_gains(paper, tmp_path):
+    _, result = paper
+    loaded = ddp_baseline.DDPResult.load(result.save(tmp_path / "r.npz"))
+    np.testing.assert_array_equal(loaded.feedback_neighbouring, result.feedback_neighbouring)

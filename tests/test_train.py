@@ -1,0 +1,142 @@
+"""Training configurations, the training run (smoke, checkpoints, resume), BC and agents."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from orbit_env.envs import OrbitRaisingEnv  # noqa: E402
+from orbit_env.scenario import Scenario  # noqa: E402
+from training.config import CONFIG_DIR, TrainConfig  # noqa: E402
+from training.train import latest_checkpoint, load_agent, train  # noqa: E402
+
+FAST_PPO = {"n_steps": 300, "batch_size": 300, "n_epochs": 1, "gamma": 0.999}
+
+
+def tiny(tmp_path, **changes) -> TrainConfig:
+    base = dict(algo="ppo", mode="scratch", total_timesteps=1200, n_envs=2, vec_env="dummy",
+                checkpoint_every_steps=600, algo_kwargs=dict(FAST_PPO),
+                references={"n_scenarios": 1, "seed": 0, "path": str(tmp_path / "refs")})
+    base.update(changes)
+    return TrainConfig(**base)
+
+
+# ------------------------------------------------------------------------------ configs
+@pytest.mark.parametrize("path", sorted(CONFIG_DIR.glob("*.toml")), ids=lambda p: p.stem)
+def test_packaged_configs_load_and_round_trip(path):
+    config = TrainConfig.load(path)
+    assert TrainConfig.from_dict(tomllib.loads(config.to_toml())) == config
+    assert TrainConfig.load(path.stem) == config  # by name
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"algo": "dqn"}, "algo"), ({"mode": "imitation"}, "mode"), ({"n_envs": 0}, "n_envs"),
+    ({"residual_scale": 1.5}, "residual_scale"), ({"total_timesteps": -1}, "total_timesteps"),
+    ({"vec_env": "ray"}, "vec_env"), ({"perturbation": "storm"}, "preset"),
+    ({"bc": {"epoch": 3}}, "bc"), ({"mode": "bc", "algo": "sac"}, "bc"),
+])
+def test_bad_config_names_the_field(change, field):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**change)
+
+
+def test_config_version_is_checked(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text('config_version = 2\nalgo = "ppo"\n')
+    with pytest.raises(ValueError, match="config_version must be 1"):
+        TrainConfig.load(p)
+    with pytest.raises(ValueError, match="neither a file nor a packaged config"):
+        TrainConfig.load("no_such_config")
+
+
+# ------------------------------------------------------------------------------ training
+def test_scratch_smoke_run_checkpoints_and_resumes(tmp_path):
+    run = tmp_path / "run"
+    config = tiny(tmp_path)
+    final = train(config, run, progress=False)
+    assert final == run / "model.zip" and final.exists()
+    assert (run / "vecnormalize.pkl").exists() and (run / "config.toml").exists()
+    assert list((run / "tb").rglob("events.out.tfevents.*")), "no TensorBoard log"
+    record = json.loads((run / "run.json").read_text())
+    assert record["status"] == "finished" and record["timesteps"] == 1200
+    ckpt = latest_checkpoint(run)
+    assert ckpt is not None and ckpt[2] == 1200 and ckpt[1] is not None
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(config, run, progress=False)
+
+    # Resume to a longer budget: continues from the newest checkpoint's step count.
+    longer = config.replace(total_timesteps=2400)
+    train(longer, run, resume=True, progress=False)
+    record = json.loads((run / "run.json").read_text())
+    assert record["resumed_from_steps"] == 1200 and record["timesteps"] == 2400
+    assert latest_checkpoint(run)[2] == 2400
+    with pytest.raises(ValueError, match="differs"):
+        train(longer.replace(seed=5), run, resume=True, progress=False)
+
+
+def test_same_seed_same_model(tmp_path):
+    config = tiny(tmp_path, total_timesteps=600)
+    agents = []
+    for name in ("a", "b"):
+        train(config, tmp_path / name, progress=False)
+        agents.append(load_agent(tmp_path / name))
+    env = OrbitRaisingEnv()
+    obs, _ = env.reset(seed=3)
+    a0, _ = agents[0].predict(obs)
+    a1, _ = agents[1].predict(obs)
+    np.testing.assert_array_equal(a0, a1)
+
+
+def test_loaded_agent_plays_an_episode_with_its_normalisation(tmp_path):
+    train(tiny(tmp_path, total_timesteps=600), tmp_path / "run", progress=False)
+    agent = load_agent(tmp_path / "run" / "model.zip")
+    assert agent.obs_normalizer is not None and agent.obs_normalizer.training is False
+    env = agent.wrap_env(OrbitRaisingEnv(**agent.env_kwargs), reference_fn=None)
+    obs, _ = env.reset(seed=0)
+    raw, _ = agent.model.predict(obs, deterministic=True)
+    normed, _ = agent.predict(obs)
+    assert env.action_space.contains(normed.astype(np.float32))
+    assert not np.allclose(raw, normed), "normalisation was not applied"
+    with pytest.raises(ValueError, match="no model file"):
+        load_agent(tmp_path / "nowhere")
+
+
+@pytest.fixture(scope="module")
+def paper_reference(tmp_path_factory):
+    from training.references import ReferenceSet, generate_references
+
+    root = tmp_path_factory.mktemp("refs") / "paper"
+    generate_references([Scenario.paper()], root, backend="serial", progress=False)
+    return ReferenceSet(root).converged_results()[0]
+
+
+def test_behaviour_cloning_reduces_the_imitation_loss(paper_reference):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from training.bc import pretrain_from_references
+
+    config = TrainConfig(mode="bc", bc={"epochs": 40, "rollouts_per_reference": 2, "batch_size": 128})
+    env = VecNormalize(DummyVecEnv([OrbitRaisingEnv]))
+    model = PPO("MlpPolicy", env, seed=0, device="cpu")
+    record = pretrain_from_references(model, env, [paper_reference], config, progress=False)
+    assert record["samples"] == 2 * 600
+    assert record["loss_after"] < 0.2 * record["loss_before"], record
+    assert np.allclose(env.obs_rms.count, 1200)
+    assert float(model.policy.log_std.detach().mean()) == pytest.approx(config.bc["log_std"])
+
+
+def test_residual_run_on_the_paper_reference(tmp_path, paper_reference):
+    # The residual agent starts at the DDP closed loop: its untrained policy outputs ~0.
+    config = tiny(tmp_path, mode="residual", scenarios="paper", total_timesteps=600,
+                  references={"n_scenarios": 1, "seed": 0, "path": str(tmp_path / "refs" / "x")})
+    train(config, tmp_path / "run", progress=False)
+    agent = load_agent(tmp_path / "run")
+    assert agent.config.mode == "residual"
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert len(record["reference_files"]) == 1

@@ -1,0 +1,213 @@
+"""Versioned training configurations (TOML files, ``config_version = 1``).
+
+A configuration names everything a run depends on, so a run directory's copy of it (plus
+the seed) reproduces the run. Packaged configurations live in ``training/configs/`` and can
+be named without the path (``--config ppo_residual``).
+
+Keys (top level):
+
+* ``config_version`` (int, required, 1).
+* ``algo``: ``"ppo"``, ``"sac"`` or ``"td3"`` (Stable-Baselines3).
+* ``mode``: ``"scratch"`` (the agent's action is the thrust), ``"residual"`` (the action
+  corrects the DDP closed-loop control of the episode's scenario:
+  :class:`training.wrappers.ResidualDDPWrapper`) or ``"bc"`` (behaviour cloning of DDP
+  controls into the policy network, then RL fine-tuning).
+* ``total_timesteps`` (int > 0), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
+  ``vec_env`` (``"subproc"``: one process per env, or ``"dummy"``: in process).
+* ``scenarios``: ``"random"`` (the environment's :class:`~orbit_env.ScenarioSampler` for
+  ``scratch``; a reference set of ``train``-split draws for ``residual`` and ``bc``) or
+  ``"paper"``.
+* ``residual_scale`` (0 < s <= 1): residual action bound, fraction of ``u_max``.
+* ``perturbation``: a preset name of :class:`training.wrappers.Perturbation` or a table of
+  its fields; applied during training.
+* ``[env]``: keyword arguments of :class:`orbit_env.envs.OrbitRaisingEnv` (``elements``,
+  ``rendezvous``, ``terminal_weight``, ``failure_penalty``, ...).
+* ``[references]``: ``n_scenarios`` (train-split draws), ``seed``, ``path`` (default
+  ``outputs/references/train-seed<seed>-n<n>``), ``workers``.
+* ``[normalize]``: ``obs``, ``reward`` (bools), ``clip_obs`` (VecNormalize).
+* ``[bc]``: ``epochs``, ``batch_size``, ``learning_rate``, ``rollouts_per_reference``,
+  ``action_noise`` (std of the noise injected into the expert's rollouts, in action units,
+  so the data covers states off the expert's path), ``log_std`` (PPO's exploration after
+  cloning).
+* ``[algo_kwargs]``: keyword arguments of the SB3 algorithm (``learning_rate``,
+  ``n_steps``, ``gamma``, ... and a ``[algo_kwargs.policy_kwargs]`` table).
+* ``checkpoint_every_steps`` (int > 0).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import pathlib
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+CONFIG_VERSION = 1
+ALGOS = ("ppo", "sac", "td3")
+MODES = ("scratch", "residual", "bc")
+VEC_ENVS = ("subproc", "dummy")
+SCENARIO_SOURCES = ("random", "paper")
+CONFIG_DIR = pathlib.Path(__file__).parent / "configs"
+
+_DEFAULT_REFERENCES = {"n_scenarios": 64, "seed": 0, "path": None, "workers": None}
+_DEFAULT_NORMALIZE = {"obs": True, "reward": True, "clip_obs": 10.0}
+_DEFAULT_BC = {"epochs": 30, "batch_size": 256, "learning_rate": 1e-3,
+               "rollouts_per_reference": 2, "action_noise": 0.05, "log_std": -2.0}
+
+
+def _merge(name: str, defaults: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
+    unknown = set(given) - set(defaults)
+    if unknown:
+        raise ValueError(f"[{name}] has unknown key(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
+    return {**defaults, **given}
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A validated training configuration (see the module docstring for every key)."""
+
+    algo: str = "ppo"
+    mode: str = "scratch"
+    total_timesteps: int = 100_000
+    seed: int = 0
+    n_envs: int = 4
+    vec_env: str = "subproc"
+    scenarios: str = "random"
+    residual_scale: float = 0.1
+    perturbation: str | dict[str, Any] = "none"
+    checkpoint_every_steps: int = 50_000
+    env: dict[str, Any] = field(default_factory=dict)
+    references: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_REFERENCES))
+    normalize: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_NORMALIZE))
+    bc: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_BC))
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _check_choice("algo", self.algo, ALGOS)
+        _check_choice("mode", self.mode, MODES)
+        _check_choice("vec_env", self.vec_env, VEC_ENVS)
+        _check_choice("scenarios", self.scenarios, SCENARIO_SOURCES)
+        _check_int("total_timesteps", self.total_timesteps, 1)
+        _check_int("seed", self.seed, 0)
+        _check_int("n_envs", self.n_envs, 1)
+        _check_int("checkpoint_every_steps", self.checkpoint_every_steps, 1)
+        s = self.residual_scale
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and 0.0 < s <= 1.0):
+            raise ValueError(f"residual_scale must be in (0, 1], got {s!r}")
+        if self.mode == "bc" and self.algo != "ppo":
+            # Cloning writes into the Gaussian policy's mean network; SAC/TD3 actors differ.
+            raise ValueError(f"mode 'bc' is implemented for algo 'ppo', got algo {self.algo!r}")
+        object.__setattr__(self, "references", _merge("references", _DEFAULT_REFERENCES, self.references))
+        object.__setattr__(self, "normalize", _merge("normalize", _DEFAULT_NORMALIZE, self.normalize))
+        object.__setattr__(self, "bc", _merge("bc", _DEFAULT_BC, self.bc))
+        _check_int("references.n_scenarios", self.references["n_scenarios"], 1)
+        _check_int("references.seed", self.references["seed"], 0)
+        for key in ("epochs", "batch_size", "rollouts_per_reference"):
+            _check_int(f"bc.{key}", self.bc[key], 1)
+        self.perturbation_spec()  # validates
+
+    # ------------------------------------------------------------------------------------
+    def perturbation_spec(self):
+        """The :class:`training.wrappers.Perturbation` to train under."""
+        from .wrappers import Perturbation
+
+        if isinstance(self.perturbation, str):
+            return Perturbation.preset(self.perturbation)
+        if isinstance(self.perturbation, dict):
+            return Perturbation.from_dict(self.perturbation)
+        raise ValueError(f"perturbation must be a preset name or a table, got {self.perturbation!r}")
+
+    @property
+    def uses_references(self) -> bool:
+        """Residual and behaviour-cloning runs need DDP references of training scenarios."""
+        return self.mode in ("residual", "bc")
+
+    def references_path(self) -> pathlib.Path:
+        r = self.references
+        if r["path"]:
+            return pathlib.Path(r["path"])
+        return pathlib.Path("outputs/references") / f"train-seed{r['seed']}-n{r['n_scenarios']}"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {"config_version": CONFIG_VERSION, **copy.deepcopy(asdict(self))}
+        # TOML has no null: drop unset optional keys so the dict round-trips through to_toml.
+        d["references"] = {k: v for k, v in d["references"].items() if v is not None}
+        return d
+
+    def replace(self, **changes: Any) -> "TrainConfig":
+        return TrainConfig(**{**{f.name: getattr(self, f.name) for f in fields(self)}, **changes})
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        data = dict(data)
+        version = data.pop("config_version", None)
+        if version != CONFIG_VERSION:
+            raise ValueError(f"config_version must be {CONFIG_VERSION}, got {version!r}")
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown configuration key(s) {sorted(unknown)}; allowed: {sorted(names)}")
+        return cls(**data)
+
+    @classmethod
+    def load(cls, path_or_name: str | pathlib.Path) -> "TrainConfig":
+        """Reads a TOML file, or a packaged configuration by name (``training/configs/``)."""
+        path = resolve_config_path(path_or_name)
+        with open(path, "rb") as fh:
+            try:
+                data = tomllib.load(fh)
+            except tomllib.TOMLDecodeError as exc:
+                raise ValueError(f"{path}: invalid TOML: {exc}") from None
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text (what a run directory's ``config.toml`` holds)."""
+        return dumps_toml(self.to_dict())
+
+
+def resolve_config_path(path_or_name: str | pathlib.Path) -> pathlib.Path:
+    path = pathlib.Path(path_or_name)
+    if path.is_file():
+        return path
+    packaged = CONFIG_DIR / f"{path_or_name}.toml"
+    if packaged.is_file():
+        return packaged
+    names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+    raise ValueError(f"config {str(path_or_name)!r} is neither a file nor a packaged config {names}")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"cannot write {v!r} ({type(v).__name__}) to TOML")
+
+
+def dumps_toml(data: dict[str, Any], prefix: str = "") -> str:
+    """Minimal TOML writer for configuration dicts (scalars, arrays, nested tables)."""
+    scalars = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    tables = [(k, v) for k, v in data.items() if isinstance(v, dict)]
+    out = "\n".join(scalars) + ("\n" if scalars else "")
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        out += f"\n[{name}]\n" + dumps_toml(v, prefix=f"{name}.")
+    return out

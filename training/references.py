@@ -1,0 +1,608 @@
+"""Reference sets: DDP solutions of many scenarios, on disk, generated in parallel.
+
+On-disk format (``"orbit-raising.references/1"``)
+--------------------------------------------------
+
+A reference set is a directory::
+
+    <root>/index.json          # the index (below)
+    <root>/results/<key>.npz   # one DDPResult.save() file per finished scenario
+
+``index.json`` is a JSON object ``{"format": "orbit-raising.references/1", "entries":
+{key: entry}}``. Opening a directory whose index has another ``format`` raises
+``ValueError``. ``key = scenario_key(scenario, elements, rendezvous, ddp_options)``: the
+first 16 hex digits of the SHA-256 of the canonical JSON (sorted keys, no spaces) of
+``{"scenario": Scenario.to_dict(), "elements", "rendezvous", "ddp_options"}``, where
+``ddp_options`` is the *complete* :class:`ddp_baseline.DDPOptions` (defaults filled in, as
+by ``DDPOptions.to_dict()``), so ``{}`` and the explicit defaults are the same reference and
+any changed solver option is a different one. Each entry holds:
+
+=============== =================================================================
+``key``         the entry's key (16 hex digits)
+``scenario``    ``Scenario.to_dict()`` (physical units: kg, s, km, deg, N)
+``elements``    ``"mee"`` or ``"kepler"``: the solver's state representation
+``rendezvous``  bool: whether the fast angle (true anomaly / longitude) was constrained
+``ddp_options`` the complete ``DDPOptions.to_dict()`` the key was computed from
+``status``      the solver's ``DDPResult.status`` (``"converged"``, or the failing
+                phase and reason), or ``"error"`` when no result exists
+``converged``   bool: ``DDPResult.converged`` (``false`` for errors)
+``cost_N2s``    ``sum |u|^2 dt`` [N^2 s] of the result; ``null`` for errors
+``iterations``  total DDP iterations; ``null`` for errors
+``wall_s``      solve wall time [s]; for errors the time until the exception,
+                ``null`` when the worker died
+``file``        path of the result relative to ``<root>``
+                (``"results/<key>.npz"``), or ``null`` for errors
+``error``       ``null``, the exception text (``"TypeName: message"``), or
+                ``"worker died"``
+=============== =================================================================
+
+An entry is *finished* when ``error`` is null and its file exists; non-converged results
+are finished (saved and listed with ``converged: false``); errors are not, so a new run
+retries them. Entries are listed in a deterministic order: after a run, the scenarios
+it was given come last, in the order given (``converged_results`` follows it).
+
+Writes are atomic: a result goes to a temporary file in ``results/`` that is then
+``os.replace``\\ d onto ``<key>.npz``; the index likewise (temporary file + ``os.replace``),
+rewritten by the parent process after every completed scenario, under an advisory lock
+(POSIX ``flock`` of ``<root>/.index.lock``) and merged with what is on disk, so concurrent
+writers (several evaluators calling :func:`reference_for`) do not drop each other's
+entries. An interrupted run loses at most the solves in flight and never leaves a
+half-written file (a result saved just before an interrupt may be left unlisted; it is
+overwritten when its scenario is solved again).
+
+Generation (:func:`generate_references`) runs on spawned worker processes by default
+(:mod:`training.parallel`): a script calling it must guard its entry point with ``if
+__name__ == "__main__":``, or every worker dies on start (recorded as ``"worker died"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import hashlib
+import json
+import logging
+import math
+import os
+import pathlib
+import secrets
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from ddp_baseline import DDPOptions, DDPResult
+from ddp_baseline.api import RESULT_FORMAT
+from orbit_env.scenario import Scenario
+
+from .parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
+
+logger = logging.getLogger(__name__)
+
+FORMAT = "orbit-raising.references/1"
+ELEMENT_SETS = ("mee", "kepler")
+INDEX_NAME = "index.json"
+RESULTS_DIR = "results"
+LOCK_NAME = ".index.lock"
+
+#: ``solve_fn(scenario, elements, rendezvous, **ddp_options) -> DDPResult``.
+SolveFn = Callable[..., DDPResult]
+
+
+# ------------------------------------------------------------------------------------- keys
+def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The complete, JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated).
+
+    Raises:
+        ValueError: an unknown option or an invalid value.
+    """
+    given = dict(ddp_options or {})
+    unknown = set(given) - set(DDPOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
+                         f"{sorted(DDPOptions.__dataclass_fields__)}")
+    options = DDPOptions(**given).to_dict()
+    for name, spec in DDPOptions.__dataclass_fields__.items():
+        options[name] = _json_scalar(options[name], float_field=isinstance(spec.default, float))
+    return options
+
+
+def _json_scalar(value: Any, float_field: bool) -> Any:
+    # numpy scalars to Python, and an int given for a float option (tol=0) hashed as 0.0.
+    if isinstance(value, (list, tuple)):
+        return [_json_scalar(v, float_field) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if float_field and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _canonical_json(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _check_request(elements: str, rendezvous: bool) -> None:
+    if elements not in ELEMENT_SETS:
+        raise ValueError(f"elements must be one of {ELEMENT_SETS}, got {elements!r}")
+    if not isinstance(rendezvous, (bool, np.bool_)):
+        raise ValueError(f"rendezvous must be a bool, got {rendezvous!r}")
+
+
+def scenario_key(scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
+                 ddp_options: Mapping[str, Any] | None = None) -> str:
+    """16 hex digits naming the reference of ``scenario`` solved with these settings."""
+    return _Request.make(scenario, elements, rendezvous, ddp_options).key
+
+
+@dataclass(frozen=True)
+class _Request:
+    """One solve to do: its inputs, the options as given (passed to ``solve_fn``) and the
+    canonical ones (hashed and recorded)."""
+
+    key: str
+    scenario: Scenario
+    elements: str
+    rendezvous: bool
+    options: dict[str, Any]
+    canonical_options: dict[str, Any]
+
+    @classmethod
+    def make(cls, scenario: Scenario, elements: str, rendezvous: bool,
+             ddp_options: Mapping[str, Any] | None) -> _Request:
+        if not isinstance(scenario, Scenario):
+            raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario)!r}")
+        _check_request(elements, rendezvous)
+        canonical = canonical_ddp_options(ddp_options)
+        # The result format is hashed too: a cache written by an older solver (missing,
+        # e.g., the neighbouring-optimal gains) is not mistaken for a current one.
+        payload = {"scenario": scenario.to_dict(), "elements": elements,
+                   "rendezvous": bool(rendezvous), "ddp_options": canonical,
+                   "result_format": RESULT_FORMAT}
+        key = hashlib.sha256(_canonical_json(payload).encode()).hexdigest()[:16]
+        return cls(key, scenario, elements, bool(rendezvous), dict(ddp_options or {}), canonical)
+
+    def entry(self, **fields: Any) -> dict[str, Any]:
+        """An index entry for this request (``fields``: the outcome's fields)."""
+        base = {"key": self.key, "scenario": self.scenario.to_dict(), "elements": self.elements,
+                "rendezvous": self.rendezvous, "ddp_options": self.canonical_options,
+                "status": "error", "converged": False, "cost_N2s": None, "iterations": None,
+                "wall_s": None, "file": None, "error": None}
+        base.update(fields)
+        return base
+
+
+def _finite_or_none(value: Any) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None  # JSON has no NaN
+
+
+# ------------------------------------------------------------------------------ file writing
+def _temp_name(path: pathlib.Path, suffix: str) -> pathlib.Path:
+    """A fresh hidden name next to ``path`` (same file system, so ``os.replace`` is atomic).
+    Created with ``open(..., "x")`` rather than ``mkstemp`` so the umask sets the mode."""
+    return path.parent / f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}{suffix}"
+
+
+def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:
+    text = json.dumps(obj, indent=1, allow_nan=False) + "\n"
+    tmp = _temp_name(path, ".tmp")
+    try:
+        with open(tmp, "x") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> None:
+    # DDPResult.save wants a ".npz" name; the ".tmp.npz" suffix marks it as temporary.
+    tmp = _temp_name(path, ".tmp.npz")
+    try:
+        result.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def _locked(root: pathlib.Path) -> Iterator[None]:
+    """Advisory exclusive lock of the index (no-op where ``fcntl`` is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(root / LOCK_NAME, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _read_index(path: pathlib.Path) -> dict[str, dict]:
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON: {exc}") from exc
+    found = data.get("format") if isinstance(data, dict) else None
+    if found != FORMAT:
+        raise ValueError(f"{path} has format {found!r}; this version reads {FORMAT!r}")
+    entries = data.get("entries")
+    if not isinstance(entries, dict):
+        raise ValueError(f"{path}: 'entries' must be an object, got {type(entries).__name__}")
+    return entries
+
+
+# ------------------------------------------------------------------------------ ReferenceSet
+@dataclass(frozen=True)
+class GenerationSummary:
+    """What one :func:`generate_references` call did.
+
+    Attributes:
+        requested: Distinct scenarios asked for (duplicates counted once).
+        skipped: Already finished before the run.
+        done: Solved and saved in this run (converged or not).
+        converged: Of ``done``, how many converged.
+        failed: Recorded as errors in this run (exception or worker died).
+        wall_s: Wall time of the run [s].
+        index_path: The index file.
+    """
+
+    requested: int
+    skipped: int
+    done: int
+    converged: int
+    failed: int
+    wall_s: float
+    index_path: pathlib.Path
+
+    def line(self) -> str:
+        return (f"references: {self.done} done ({self.converged} converged), {self.skipped} "
+                f"skipped, {self.failed} failed of {self.requested} in {self.wall_s:.1f} s "
+                f"-> {self.index_path}")
+
+
+class ReferenceSet:
+    """A reference-set directory (format in the module docstring).
+
+    Args:
+        root: The directory.
+        create: Create an empty set (``results/`` and ``index.json``) if there is none;
+            ``False`` raises ``FileNotFoundError`` instead.
+
+    Raises:
+        ValueError: the index has another format or is not valid JSON.
+
+    Attributes:
+        root: The directory.
+        index_path: ``root / "index.json"``.
+        last_run: :class:`GenerationSummary` of the last :func:`generate_references` call
+            that returned this object, else ``None``.
+    """
+
+    FORMAT = FORMAT
+
+    def __init__(self, root: str | os.PathLike, create: bool = True) -> None:
+        self.root = pathlib.Path(root)
+        self.index_path = self.root / INDEX_NAME
+        self.last_run: GenerationSummary | None = None
+        if self.index_path.exists():
+            self._entries = _read_index(self.index_path)
+        elif create:
+            (self.root / RESULTS_DIR).mkdir(parents=True, exist_ok=True)
+            self._entries = {}
+            self._commit({})
+        else:
+            raise FileNotFoundError(f"no reference set at {self.root} (no {INDEX_NAME})")
+
+    def __repr__(self) -> str:
+        return f"ReferenceSet({str(self.root)!r}, {len(self._entries)} entries)"
+
+    # --------------------------------------------------------------------------- reading
+    def entries(self) -> dict[str, dict]:
+        """A copy of the index entries, ``{key: entry}``, in index order."""
+        return copy.deepcopy(self._entries)
+
+    def __contains__(self, key: object) -> bool:
+        """Whether ``key`` is finished: a saved result (converged or not); errors are not."""
+        entry = self._entries.get(key) if isinstance(key, str) else None
+        return (entry is not None and entry.get("error") is None and entry.get("file") is not None
+                and (self.root / entry["file"]).is_file())
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def reload(self) -> None:
+        """Re-reads the index (entries written by other processes)."""
+        self._entries = _read_index(self.index_path)
+
+    def load(self, key: str) -> DDPResult:
+        """The result of a finished entry. Raises ``KeyError`` if ``key`` is not finished."""
+        if key not in self:
+            raise KeyError(f"no finished reference {key!r} in {self.root}")
+        return DDPResult.load(self.root / self._entries[key]["file"])
+
+    def lookup(self, scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
+               ddp_options: Mapping[str, Any] | None = None) -> DDPResult | None:
+        """The finished result of this scenario and settings, or ``None``."""
+        key = scenario_key(scenario, elements, rendezvous, ddp_options)
+        if key not in self and self.index_path.exists():
+            self.reload()  # another process may have added it since we read the index
+        return self.load(key) if key in self else None
+
+    def converged_results(self) -> list[DDPResult]:
+        """Every finished, converged result, in index order."""
+        return [self.load(k) for k, e in self._entries.items() if e.get("converged") and k in self]
+
+    # --------------------------------------------------------------------------- writing
+    def _commit(self, changes: Mapping[str, dict], order: Sequence[str] | None = None) -> None:
+        """Merges ``changes`` into the on-disk index and rewrites it atomically.
+
+        ``order``: keys to move to the end, in this order (the others keep theirs).
+        """
+        with _locked(self.root):
+            entries = _read_index(self.index_path) if self.index_path.exists() else {}
+            entries.update(changes)
+            if order is not None:
+                moved = {k: entries.pop(k) for k in order if k in entries}
+                entries.update(moved)
+            _write_json_atomic(self.index_path, {"format": FORMAT, "entries": entries})
+            self._entries = entries
+
+    def _store(self, request: _Request, result: DDPResult) -> dict[str, Any]:
+        """Saves ``result`` as ``request``'s reference and records it; returns the entry."""
+        if not isinstance(result, DDPResult):
+            raise TypeError(f"solve_fn must return a DDPResult, got {type(result).__name__}")
+        rel = f"{RESULTS_DIR}/{request.key}.npz"
+        (self.root / RESULTS_DIR).mkdir(parents=True, exist_ok=True)
+        _save_result_atomic(result, self.root / rel)
+        entry = request.entry(
+            status=str(result.status), converged=bool(result.converged),
+            cost_N2s=_finite_or_none(result.cost_N2s), iterations=int(result.iterations),
+            wall_s=_finite_or_none(result.wall_s), file=rel)
+        self._commit({request.key: entry})
+        return entry
+
+    def _record(self, request: _Request, outcome: Outcome) -> dict[str, Any]:
+        """Records a task's outcome (result or error); returns the entry. Never raises for a
+        bad result: storing failures are recorded as errors too."""
+        if outcome.error is None:
+            try:
+                return self._store(request, outcome.value)
+            except Exception as exc:
+                error = f"could not store the result: {type(exc).__name__}: {exc}"
+        else:
+            error = outcome.error
+        entry = request.entry(error=error, wall_s=_finite_or_none(outcome.wall_s))
+        self._commit({request.key: entry})
+        return entry
+
+
+# -------------------------------------------------------------------------------- generation
+def _solve_one(solve_fn: SolveFn, scenario: Scenario, elements: str, rendezvous: bool,
+               options: dict[str, Any]) -> DDPResult:
+    """The worker's task (module level, so it pickles by reference)."""
+    return solve_fn(scenario, elements, rendezvous, **options)
+
+
+def _default_solve() -> SolveFn:
+    from ddp_baseline import solve
+
+    return solve
+
+
+def _plan(scenarios: Sequence[Scenario], elements: str, rendezvous: bool,
+          ddp_options: Mapping[str, Any] | None) -> list[_Request]:
+    """One request per distinct key, in the order given."""
+    requests: dict[str, _Request] = {}
+    for scenario in scenarios:
+        request = _Request.make(scenario, elements, rendezvous, ddp_options)
+        requests.setdefault(request.key, request)
+    return list(requests.values())
+
+
+def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike | ReferenceSet, *,
+                        elements: str = "mee", rendezvous: bool = True,
+                        ddp_options: Mapping[str, Any] | None = None, workers: int | None = None,
+                        backend: str = "process", progress: bool = True,
+                        solve_fn: SolveFn | None = None,
+                        ray_address: str | None = None) -> ReferenceSet:
+    """Solves every scenario not yet finished in the set at ``root``, in parallel.
+
+    Args:
+        scenarios: The scenarios (duplicates are solved once).
+        root: The set's directory (created if needed) or an open :class:`ReferenceSet`.
+        elements: ``"mee"`` or ``"kepler"``.
+        rendezvous: Constrain the fast angle too.
+        ddp_options: :class:`ddp_baseline.DDPOptions` fields (part of the key).
+        workers: Worker processes / Ray CPUs; default ``os.cpu_count()``.
+        backend: ``"process"`` (spawned processes), ``"serial"`` (in this process) or
+            ``"ray"`` (optional dependency; local instance or ``ray_address``).
+        progress: Show a tqdm progress bar.
+        solve_fn: ``solve_fn(scenario, elements, rendezvous, **ddp_options) -> DDPResult``, a
+            picklable module-level function; default :func:`ddp_baseline.solve`. Workers
+            import its module (spawned processes get this process's ``sys.path``; Ray
+            workers need it installed or shipped, e.g. ``ray.cloudpickle``'s
+            ``register_pickle_by_value``).
+        ray_address: Address of an existing Ray cluster (``backend="ray"`` only).
+
+    Returns:
+        The :class:`ReferenceSet`, with :attr:`ReferenceSet.last_run` set.
+
+    Finished entries are skipped, errors retried. Each completed scenario is recorded at
+    once (see the module docstring); an exception raised by ``solve_fn`` is recorded as an
+    error, a worker that dies twice as ``"worker died"``.
+
+    Raises:
+        ValueError: bad arguments (before anything is solved).
+        ImportError: ``backend="ray"`` without ray installed.
+    """
+    check_backend(backend)
+    workers = check_workers(workers)
+    if ray_address is not None and backend != "ray":
+        raise ValueError(f"ray_address is only used by backend 'ray', got backend {backend!r}")
+    requests = _plan(scenarios, elements, rendezvous, ddp_options)  # validates first
+    refs = root if isinstance(root, ReferenceSet) else ReferenceSet(root)
+    todo = {r.key: r for r in requests if r.key not in refs}
+    solve_fn = solve_fn or _default_solve()
+    tasks = [Task(r.key, (solve_fn, r.scenario, r.elements, r.rendezvous, r.options))
+             for r in todo.values()]
+    t0 = time.perf_counter()
+    done = converged = failed = 0
+    bar = _progress_bar(len(tasks), progress)
+    try:
+        for outcome in run_tasks(_solve_one, tasks, backend=backend, workers=workers,
+                                 ray_address=ray_address):
+            entry = refs._record(todo[outcome.key], outcome)
+            if entry["error"] is None:
+                done += 1
+                converged += bool(entry["converged"])
+            else:
+                failed += 1
+                logger.warning("reference %s failed: %s", outcome.key, entry["error"])
+            bar.update(1)
+            bar.set_postfix(failed=failed, refresh=False)
+    finally:
+        bar.close()
+        if tasks:
+            refs._commit({}, order=[r.key for r in requests])
+    refs.last_run = GenerationSummary(len(requests), len(requests) - len(tasks), done, converged,
+                                      failed, time.perf_counter() - t0, refs.index_path)
+    logger.info(refs.last_run.line())
+    return refs
+
+
+def _progress_bar(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, disable=not enabled or total == 0, desc="DDP references",
+                unit="scenario")
+
+
+def reference_for(scenario: Scenario, cache_root: str | os.PathLike | ReferenceSet,
+                  elements: str = "mee", rendezvous: bool = True,
+                  ddp_options: Mapping[str, Any] | None = None, *,
+                  solve_fn: SolveFn | None = None) -> DDPResult:
+    """The cached reference of ``scenario``, or solve it now (in this process) and cache it.
+
+    Args:
+        scenario: The scenario.
+        cache_root: A reference-set directory (created if needed) or an open set.
+        elements, rendezvous, ddp_options: As for :func:`generate_references`.
+        solve_fn: As for :func:`generate_references` (default :func:`ddp_baseline.solve`).
+
+    Returns:
+        The :class:`DDPResult` (possibly not converged: check ``.converged``). A solve that
+        raises propagates and is not recorded.
+    """
+    refs = cache_root if isinstance(cache_root, ReferenceSet) else ReferenceSet(cache_root)
+    request = _Request.make(scenario, elements, rendezvous, ddp_options)
+    cached = refs.lookup(scenario, elements, rendezvous, ddp_options)
+    if cached is not None:
+        return cached
+    result = _solve_one(solve_fn or _default_solve(), scenario, request.elements,
+                        request.rendezvous, request.options)
+    refs._store(request, result)
+    return result
+
+
+# ----------------------------------------------------------------------------------- the CLI
+def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Adds ``orbit-raising references`` to an argparse ``subparsers`` object."""
+    p = subparsers.add_parser(
+        "references",
+        help="solve a scenario set by DDP into a reference set (parallel, resumable)",
+        description="Solves every scenario of a set by DDP and stores the results in a "
+        "reference-set directory (index.json + results/<key>.npz). Finished scenarios are "
+        "skipped, so an interrupted run resumes where it stopped; failed ones are retried.",
+    )
+    p.add_argument("--scenarios", choices=("paper", "random"), default="paper",
+                   help="the paper case or random draws of ScenarioSampler (default paper)")
+    p.add_argument("--n", type=int, default=16,
+                   help="number of random draws, >= 1 (default 16; ignored for paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws, >= 0 (default 0)")
+    p.add_argument("--split", choices=("train", "test"), default="train",
+                   help="scenario stream (default train)")
+    p.add_argument("--out", default=None,
+                   help="reference-set directory (default outputs/references/"
+                   "<scenarios>-<split>-seed<seed>)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes / Ray CPUs, >= 1 (default: CPU count)")
+    p.add_argument("--backend", choices=BACKENDS, default="process",
+                   help="process (spawned workers), serial (in process) or ray (default process)")
+    p.add_argument("--ray-address", default=None,
+                   help="address of an existing Ray cluster (backend ray only)")
+    p.add_argument("--elements", choices=ELEMENT_SETS, default="mee",
+                   help="state representation of the solver (default mee)")
+    p.add_argument("--no-rendezvous", action="store_true",
+                   help="constrain the slow elements only (true anomaly free)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(handler=run_cli)
+    return p
+
+
+def default_out(scenarios: str, split: str, seed: int) -> pathlib.Path:
+    """``outputs/references/<scenarios>-<split>-seed<seed>``."""
+    return pathlib.Path("outputs") / "references" / f"{scenarios}-{split}-seed{seed}"
+
+
+def _check_cli(args: argparse.Namespace) -> None:
+    for name, low in (("n", 1), ("seed", 0)):
+        value = getattr(args, name)
+        if value < low:
+            raise ValueError(f"--{name} must be an integer >= {low}, got {value}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
+    if args.ray_address is not None and args.backend != "ray":
+        raise ValueError(f"--ray-address needs --backend ray, got --backend {args.backend}")
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Handler of ``orbit-raising references``: 0 if no scenario failed, else 1."""
+    from .scenarios import scenario_set
+
+    _check_cli(args)
+    out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed)
+    scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split)
+    t0 = time.perf_counter()
+    refs = generate_references(
+        scenarios, out, elements=args.elements, rendezvous=not args.no_rendezvous,
+        workers=args.workers, backend=args.backend, progress=not args.quiet,
+        ray_address=args.ray_address)
+    print(format_summary(refs, scenarios, args.elements, not args.no_rendezvous,
+                         time.perf_counter() - t0))
+    return 0 if refs.last_run is None or refs.last_run.failed == 0 else 1
+
+
+def format_summary(refs: ReferenceSet, scenarios: Sequence[Scenario], elements: str,
+                   rendezvous: bool, wall_s: float) -> str:
+    """The end-of-run table: the state of ``scenarios`` in ``refs`` and this run's counts."""
+    entries = refs.entries()
+    keys = list(dict.fromkeys(scenario_key(s, elements, rendezvous) for s in scenarios))
+    finished = [k for k in keys if k in refs]
+    n_conv = sum(bool(entries[k]["converged"]) for k in finished)
+    n_failed = sum(1 for k in keys if k in entries and entries[k]["error"] is not None)
+    run = refs.last_run
+    rows = [
+        ("scenarios", f"{len(keys)}"),
+        ("done", f"{len(finished)}" + (f"  ({run.done} this run, {run.skipped} skipped)"
+                                       if run else "")),
+        ("converged", f"{n_conv}"),
+        ("not converged", f"{len(finished) - n_conv}"),
+        ("failed", f"{n_failed}"),
+        ("total time", f"{wall_s:.1f} s"),
+        ("index", f"{refs.index_path}"),
+    ]
+    return "Reference set\n" + "\n".join(f"  {name:<14}: {value}" for name, value in rows)

@@ -1,0 +1,54 @@
+"""Seeded scenario streams with disjoint ``train`` and ``test`` splits.
+
+Draw ``j`` of ``(seed, split)`` comes from ``np.random.default_rng([SPLIT_CODE[split], seed,
+j])``: it does not depend on how many draws are asked for, and the splits are independent
+streams, so a held-out (``test``) set never repeats a training scenario (the draws are
+continuous: a repeat has probability zero, and :func:`check_disjoint` verifies it).
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from orbit_env.sampler import ScenarioSampler
+from orbit_env.scenario import Scenario
+
+SPLIT_CODE = {"train": 0x7A11, "test": 0x7E57}
+SPLITS = tuple(SPLIT_CODE)
+SCENARIO_KINDS = ("paper", "random")
+
+
+def _check_count(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def random_scenarios(n: int, seed: int, split: str = "train",
+                     sampler: ScenarioSampler | None = None) -> list[Scenario]:
+    """``n`` scenarios of ``sampler`` (default ``ScenarioSampler()``) from ``(seed, split)``."""
+    n = _check_count("n", n)
+    seed = _check_count("seed", seed)
+    if split not in SPLIT_CODE:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    sampler = sampler or ScenarioSampler()
+    return [sampler.sample(np.random.default_rng([SPLIT_CODE[split], seed, j])) for j in range(n)]
+
+
+def scenario_set(kind: str, n: int = 1, seed: int = 0, split: str = "test") -> list[Scenario]:
+    """``kind="paper"``: the paper case (``n`` is ignored); ``"random"``: :func:`random_scenarios`."""
+    if kind == "paper":
+        return [Scenario.paper()]
+    if kind == "random":
+        return random_scenarios(n, seed, split)
+    raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
+
+
+def check_disjoint(held_out: Sequence[Scenario], training: Iterable[Scenario]) -> None:
+    """Raises ``ValueError`` if a held-out scenario is also a training scenario."""
+    seen = {repr(s.to_dict()) for s in training}
+    clash = [j for j, s in enumerate(held_out) if repr(s.to_dict()) in seen]
+    if clash:
+        raise ValueError(f"held-out scenarios {clash} are also in the training set")

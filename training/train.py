@@ -1,0 +1,325 @@
+"""Training runs (``orbit-raising train``): SB3 agents, from scratch, residual or BC-initialised.
+
+A run directory holds (see ``docs/TRAINING.md``)::
+
+    config.toml         the configuration used
+    run.json            status, seeds, timesteps done, wall time, reference set used
+    model.zip           the final model (``interrupted.zip`` if the run stopped early)
+    vecnormalize.pkl    VecNormalize statistics, next to the model
+    checkpoints/        model_<steps>_steps.zip + model_vecnormalize_<steps>_steps.pkl
+    tb/                 TensorBoard logs (``tensorboard --logdir <run>/tb``)
+
+``--resume`` continues from the newest checkpoint with its normalisation statistics, up to
+the configuration's ``total_timesteps``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import pathlib
+import pickle
+import re
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from orbit_env.envs import OrbitRaisingEnv
+from orbit_env.sampler import ScenarioSampler
+from orbit_env.scenario import Scenario
+
+from .config import TrainConfig
+
+RUN_FORMAT = "orbit-raising.run/1"
+CHECKPOINT_PREFIX = "model"
+
+
+def algo_class(name: str):
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"ppo": PPO, "sac": SAC, "td3": TD3}[name]
+
+
+# ---------------------------------------------------------------------------- environments
+def reference_files(config: TrainConfig, workers: int | None = None, progress: bool = True) -> list[str]:
+    """Paths of the converged DDP references a residual/BC run trains on (generated if missing)."""
+    from .references import generate_references, scenario_key
+    from .scenarios import random_scenarios
+
+    root = config.references_path()
+    if config.scenarios == "paper":
+        scenarios = [Scenario.paper()]
+        root = root.parent / "paper"
+    else:
+        r = config.references
+        scenarios = random_scenarios(r["n_scenarios"], r["seed"], split="train")
+    # The references are solved for the env the agent trains in (as the evaluator does).
+    elements, rendezvous = reference_problem(config)
+    refs = generate_references(scenarios, root, elements=elements, rendezvous=rendezvous,
+                               workers=workers or config.references["workers"], progress=progress)
+    wanted = [scenario_key(s, elements, rendezvous, None) for s in scenarios]
+    entries = refs.entries()
+    files = [str(root / entries[k]["file"]) for k in wanted if entries.get(k, {}).get("converged")]
+    if not files:
+        raise ValueError(f"no converged DDP reference in {root}: cannot train mode {config.mode!r}")
+    return files
+
+
+def reference_problem(config: TrainConfig) -> tuple[str, bool]:
+    """``(elements, rendezvous)`` of the DDP references: those of the training env."""
+    return config.env.get("elements", "mee"), bool(config.env.get("rendezvous", True))
+
+
+def load_references(files: Sequence[str]):
+    from ddp_baseline.api import DDPResult
+
+    return [DDPResult.load(f) for f in files]
+
+
+def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int) -> gym.Env:
+    """One training env: base env, perturbation, residual wrapper, Monitor (picklable factory)."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from .wrappers import Perturbation, PerturbationWrapper, ResidualDDPWrapper
+
+    config = TrainConfig.from_dict(config_dict)
+    sampler = ScenarioSampler() if (config.scenarios == "random" and not config.uses_references) else None
+    env: gym.Env = OrbitRaisingEnv(scenario=Scenario.paper(), sampler=sampler, **config.env)
+    perturbation = config.perturbation_spec()
+    if perturbation != Perturbation():  # the identity perturbation needs no wrapper
+        env = PerturbationWrapper(env, perturbation)
+    if config.mode == "residual":
+        env = ResidualDDPWrapper(env, load_references(files), residual_scale=config.residual_scale)
+    elif config.mode == "bc":
+        env = ScenarioPoolWrapper(env, [r.scenario for r in load_references(files)])
+    return Monitor(env)
+
+
+class ScenarioPoolWrapper(gym.Wrapper):
+    """Each reset runs a scenario drawn uniformly (``np_random``) from a fixed pool.
+
+    Used by behaviour-cloned agents, which fine-tune on the scenarios they cloned.
+    """
+
+    def __init__(self, env: gym.Env, scenarios: Sequence[Scenario]) -> None:
+        super().__init__(env)
+        if not scenarios:
+            raise ValueError("scenarios must not be empty")
+        self.scenarios = list(scenarios)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            super().reset(seed=seed)  # seeds np_random
+        options = dict(options or {})
+        if "scenario" not in options:
+            options["scenario"] = self.scenarios[int(self.np_random.integers(len(self.scenarios)))]
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_vec_env(config: TrainConfig, files: Sequence[str]):
+    """The (un-normalised) SB3 VecEnv of ``n_envs`` training envs, seeded from ``config.seed``."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [functools.partial(make_single_env, config.to_dict(), list(files), i) for i in range(config.n_envs)]
+    venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
+    venv.seed(config.seed)
+    return venv
+
+
+def normalize(venv, config: TrainConfig, gamma: float):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    n = config.normalize
+    return VecNormalize(venv, norm_obs=bool(n["obs"]), norm_reward=bool(n["reward"]),
+                        clip_obs=float(n["clip_obs"]), gamma=gamma)
+
+
+# ---------------------------------------------------------------------------- the run
+def _write_json(path: pathlib.Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    tmp.replace(path)
+
+
+def latest_checkpoint(run_dir: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path | None, int] | None:
+    """``(model_zip, vecnormalize_pkl or None, steps)`` of the newest checkpoint, or None."""
+    best = None
+    for p in (run_dir / "checkpoints").glob(f"{CHECKPOINT_PREFIX}_*_steps.zip"):
+        m = re.fullmatch(rf"{CHECKPOINT_PREFIX}_(\d+)_steps\.zip", p.name)
+        if m and (best is None or int(m.group(1)) > best[2]):
+            vn = p.with_name(f"{CHECKPOINT_PREFIX}_vecnormalize_{m.group(1)}_steps.pkl")
+            best = (p, vn if vn.exists() else None, int(m.group(1)))
+    return best
+
+
+def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
+          progress: bool = True, reference_workers: int | None = None) -> pathlib.Path:
+    """Runs (or resumes) one training run into ``run_dir``; returns the final model's path.
+
+    Raises:
+        ValueError: ``run_dir`` already holds a run and ``resume`` is false, or ``resume``
+            finds no checkpoint, or the stored configuration differs from ``config``.
+    """
+    import torch
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    run_dir = pathlib.Path(run_dir)
+    config_path = run_dir / "config.toml"
+    if resume:
+        if not config_path.exists():
+            raise ValueError(f"--resume: {run_dir} holds no run (no config.toml)")
+        stored = TrainConfig.load(config_path)
+        if stored.replace(total_timesteps=config.total_timesteps) != config:
+            raise ValueError(f"--resume: the configuration differs from the one in {config_path}")
+    elif config_path.exists():
+        raise ValueError(f"{run_dir} already holds a run: pass --resume, or choose another --out")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(config.to_toml())
+    set_random_seed(config.seed)
+    torch.set_num_threads(1)  # small MLPs: threads cost more than they give, and envs need the cores
+
+    files = reference_files(config, reference_workers, progress) if config.uses_references else []
+    cls = algo_class(config.algo)
+    gamma = float(config.algo_kwargs.get("gamma", 0.99))
+    venv = make_vec_env(config, files)
+    done = 0
+    info: dict[str, Any] = {"format": RUN_FORMAT, "seed": config.seed, "algo": config.algo,
+                            "mode": config.mode, "reference_files": [pathlib.Path(f).name for f in files],
+                            "references_path": str(config.references_path()) if files else None}
+    t0 = time.time()
+    if resume:
+        ckpt = latest_checkpoint(run_dir)
+        if ckpt is None:
+            raise ValueError(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+        model_path, vn_path, done = ckpt
+        env = VecNormalize.load(str(vn_path), venv) if vn_path else normalize(venv, config, gamma)
+        model = cls.load(str(model_path), env=env, device="cpu", tensorboard_log=str(run_dir / "tb"))
+        if config.algo != "ppo" and (run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_replay_buffer_{done}_steps.pkl").exists():
+            model.load_replay_buffer(str(run_dir / "checkpoints" / f"{CHECKPOINT_PREFIX}_replay_buffer_{done}_steps.pkl"))
+        info["resumed_from_steps"] = done
+    else:
+        env = normalize(venv, config, gamma)
+        kwargs = dict(config.algo_kwargs)
+        model = cls("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0,
+                    tensorboard_log=str(run_dir / "tb"), **kwargs)
+        if config.mode == "bc":
+            from .bc import pretrain_from_references
+
+            info["bc"] = pretrain_from_references(model, env, load_references(files), config, progress)
+    _write_json(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
+    callback = CheckpointCallback(
+        save_freq=max(config.checkpoint_every_steps // config.n_envs, 1),
+        save_path=str(run_dir / "checkpoints"), name_prefix=CHECKPOINT_PREFIX,
+        save_vecnormalize=True, save_replay_buffer=config.algo != "ppo",
+    )
+    remaining = config.total_timesteps - done
+    status = "finished"
+    final = run_dir / "model.zip"
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress,
+                        reset_num_timesteps=not resume, tb_log_name="run")
+    except BaseException:
+        # Keep what the run reached: the model, its statistics and the record of why it stopped.
+        status = "interrupted"
+        final = run_dir / "interrupted.zip"
+        raise
+    finally:
+        model.save(str(final))
+        env.save(str(final.with_name("vecnormalize.pkl" if status == "finished" else "interrupted_vecnormalize.pkl")))
+        _write_json(run_dir / "run.json", {**info, "status": status, "timesteps": int(model.num_timesteps),
+                                           "wall_s": time.time() - t0})
+        env.close()
+    return final
+
+
+# ---------------------------------------------------------------------------- trained agents
+@dataclass
+class Agent:
+    """A trained agent ready to score: its model, normalisation and environment stack.
+
+    Attributes:
+        name: Run name (the directory's name).
+        config: The run's :class:`TrainConfig`.
+        model: The SB3 model.
+        obs_normalizer: The saved ``VecNormalize`` (observation statistics), or None.
+    """
+
+    name: str
+    config: TrainConfig
+    model: Any
+    obs_normalizer: Any = None
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        return dict(self.config.env)
+
+    def wrap_env(self, env: gym.Env, reference_fn: Callable[[Scenario], Any]) -> gym.Env:
+        """The wrappers the agent was trained with (residual: the DDP of each scenario)."""
+        if self.config.mode == "residual":
+            from .wrappers import ResidualDDPWrapper
+
+            return ResidualDDPWrapper(env, reference_fn, residual_scale=self.config.residual_scale)
+        return env
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        obs = np.asarray(observation, dtype=np.float32)
+        if self.obs_normalizer is not None:
+            obs = self.obs_normalizer.normalize_obs(obs)
+        return self.model.predict(obs, state=state, episode_start=episode_start,
+                                  deterministic=deterministic)
+
+
+def load_agent(path: str | pathlib.Path) -> Agent:
+    """Loads a run directory (or its ``model.zip``) written by :func:`train`."""
+    path = pathlib.Path(path)
+    run_dir = path if path.is_dir() else path.parent
+    model_path = run_dir / "model.zip" if path.is_dir() else path
+    if not model_path.exists():
+        raise ValueError(f"--model {str(path)!r}: no model file {model_path}")
+    config = TrainConfig.load(run_dir / "config.toml")
+    model = algo_class(config.algo).load(str(model_path), device="cpu")
+    vn_path = run_dir / "vecnormalize.pkl"
+    normalizer = None
+    if vn_path.exists():
+        with open(vn_path, "rb") as fh:
+            normalizer = pickle.load(fh)
+        normalizer.training = False
+    return Agent(name=run_dir.name, config=config, model=model, obs_normalizer=normalizer)
+
+
+# ---------------------------------------------------------------------------- CLI
+def _run(args: argparse.Namespace) -> int:
+    config = TrainConfig.load(args.config)
+    changes = {k: v for k, v in (("total_timesteps", args.total_timesteps), ("seed", args.seed),
+                                 ("n_envs", args.n_envs)) if v is not None}
+    if changes:
+        config = config.replace(**changes)
+    out = pathlib.Path(args.out or f"runs/{pathlib.Path(str(args.config)).stem}-seed{config.seed}")
+    if args.resume:
+        config = TrainConfig.load(out / "config.toml").replace(**changes)
+    t0 = time.time()
+    final = train(config, out, resume=args.resume, progress=not args.no_progress)
+    print(f"trained {config.algo} ({config.mode}) for {config.total_timesteps} steps in "
+          f"{time.time() - t0:.0f} s: {final}")
+    return 0
+
+
+def register_cli(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("train", help="train an SB3 agent (PPO/SAC/TD3) on the orbit-raising env")
+    p.add_argument("--config", default="ppo_residual",
+                   help="TOML file or packaged config name (training/configs/; default ppo_residual)")
+    p.add_argument("--out", help="run directory (default runs/<config>-seed<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
+    p.add_argument("--total-timesteps", type=int, help="override total_timesteps")
+    p.add_argument("--seed", type=int, help="override seed")
+    p.add_argument("--n-envs", type=int, help="override n_envs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=_run)
