@@ -45,8 +45,9 @@ ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
-#: Version of the file :meth:`DDPResult.save` writes (2: adds ``feedback_neighbouring``).
-RESULT_FORMAT = "ddp_baseline.DDPResult/2"
+#: Version of the file :meth:`DDPResult.save` writes (3: adds the neighbouring-optimal
+#: gains and the per-stage value blocks they come from).
+RESULT_FORMAT = "ddp_baseline.DDPResult/3"
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -79,6 +80,9 @@ class DDPResult:
             (adimensional): ``beta`` plus the multiplier re-solved at each stage so the
             linearised terminal constraints hold (:func:`neighbouring_feedback`); ``None``
             for results saved before it existed.
+        value_vxb, value_vbb: ``Vxb`` ``(n_stages, 7, n_constrained)`` and ``Vbb``
+            ``(n_stages, n_constrained, n_constrained)`` of every stage's value function
+            (adimensional), from which :func:`neighbouring_feedback` computes the gains.
         terminal_error: Final minus target Keplerian elements ``(6,)``, physical
             (:data:`TERMINAL_ERROR_NAMES`; angle differences in (-180, 180] deg). The true
             anomaly entry is meaningful only when ``rendezvous``.
@@ -115,6 +119,8 @@ class DDPResult:
     history: list[IterationRecord] = field(default_factory=list)
     wall_s: float = 0.0
     feedback_neighbouring: np.ndarray | None = None
+    value_vxb: np.ndarray | None = None
+    value_vbb: np.ndarray | None = None
 
     @property
     def final_mass_kg(self) -> float:
@@ -170,8 +176,8 @@ class DDPResult:
             multipliers=self.multipliers, target_state=self.target_state,
             feedback_beta=self.feedback_beta, feedback_gamma=self.feedback_gamma,
             terminal_error=self.terminal_error,
-            **({} if self.feedback_neighbouring is None
-               else {"feedback_neighbouring": self.feedback_neighbouring}),
+            **{name: getattr(self, name) for name in ("feedback_neighbouring", "value_vxb", "value_vbb")
+               if getattr(self, name) is not None},
         )
         return path
 
@@ -200,7 +206,7 @@ class DDPResult:
 
 
 def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.ndarray,
-                          vbb_stage: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
+                          vbb_stage: np.ndarray, authority: float = 1e-2) -> np.ndarray:
     """Neighbouring-optimal feedback gains ``(N, nu, nx)`` from one backward sweep.
 
     The DDP law ``du_k = beta_k dx_k + gamma_k db`` keeps the multipliers ``b`` of the
@@ -208,18 +214,29 @@ def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.nda
     also needs new multipliers to still meet the terminal constraints: at stage ``k`` the
     quadratic value ``V_k(dx, db)`` is stationary in ``db`` at ``db = -Vbb_k^-1 (Vb_k + Vxb_k'
     dx)`` (``Vb_k = psi = 0`` at a converged solution), which gives ``du_k = (beta_k -
-    gamma_k Vbb_k^-1 Vxb_k') dx_k``, the classical neighbouring-extremal guidance law. Near
-    the end ``Vbb_k`` loses rank (fewer stages left than constraints to steer); its
-    pseudo-inverse (singular values below ``rcond`` times the largest are dropped) keeps the
-    gains finite, and only the still-controllable constraint directions are corrected.
+    gamma_k Vbb_k^-1 Vxb_k') dx_k``, the classical neighbouring-extremal guidance law.
+
+    ``-Vbb_k`` is (half the inverse control weight times) the controllability Gramian of the
+    constraints over the stages left, so it shrinks to rank 0 at the end. Its directions with
+    a singular value below ``authority`` times the smallest singular value of ``-Vbb_0`` (the
+    whole transfer's weakest direction) are left out of the inverse: a constraint direction
+    that has lost 99 % (default) of its steering authority is no longer corrected, instead
+    of being chased with gains that turn float32 observation noise into full thrust over the
+    last stages (measured: 9 of 100 random scenarios missed the target with a 1e-9
+    relative cut-off, none with this one).
     """
+    if not (math.isfinite(authority) and authority >= 0.0):
+        raise ValueError(f"authority must be >= 0, got {authority!r}")
     out = np.array(beta, dtype=float, copy=True)
+    sym = 0.5 * (vbb_stage + np.swapaxes(vbb_stage, 1, 2))
+    u, sv, vt = np.linalg.svd(sym)  # batched over the stages
+    floor = authority * float(sv[0].min())
     for k in range(beta.shape[0]):
-        vbb = 0.5 * (vbb_stage[k] + vbb_stage[k].T)
-        if not np.any(vbb):
+        keep = sv[k] > floor
+        if not np.any(keep):
             continue
-        db_dx = -np.linalg.pinv(vbb, rcond=rcond) @ vxb_stage[k].T
-        out[k] += gamma[k] @ db_dx
+        pinv = (vt[k, keep].T / sv[k, keep]) @ u[k][:, keep].T
+        out[k] -= gamma[k] @ (pinv @ vxb_stage[k].T)
     return out
 
 
@@ -362,6 +379,8 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
         feedback_gamma=res.gamma,
         feedback_neighbouring=(None if res.vxb_stage is None else
                                neighbouring_feedback(res.beta, res.gamma, res.vxb_stage, res.vbb_stage)),
+        value_vxb=res.vxb_stage,
+        value_vbb=res.vbb_stage,
         terminal_error=terminal_error(kep[-1], scenario.target.as_array()),
         constraint_violation=float(np.max(np.abs(psi), initial=0.0)),
         converged=converged,

@@ -140,3 +140,30 @@ def test_residual_run_on_the_paper_reference(tmp_path, paper_reference):
     assert agent.config.mode == "residual"
     record = json.loads((tmp_path / "run" / "run.json").read_text())
     assert len(record["reference_files"]) == 1
+
+
+def test_a_terminated_run_keeps_its_model_and_record(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    config = tiny(tmp_path, total_timesteps=10**6, checkpoint_every_steps=600)
+    (tmp_path / "c.toml").write_text(config.to_toml())
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "orbit_env.cli", "train", "--config", str(tmp_path / "c.toml"),
+                             "--out", str(run), "--no-progress"])
+    try:
+        deadline = time.time() + 120
+        while latest_checkpoint(run) is None and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        assert latest_checkpoint(run) is not None, "no checkpoint within 120 s"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode != 0
+    record = json.loads((run / "run.json").read_text())
+    assert record["status"] == "interrupted" and record["timesteps"] >= 600
+    assert (run / "interrupted.zip").exists() and (run / "interrupted_vecnormalize.pkl").exists()
+    assert not (run / "model.zip").exists()

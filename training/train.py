@@ -21,6 +21,8 @@ import json
 import pathlib
 import pickle
 import re
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -156,6 +158,11 @@ def latest_checkpoint(run_dir: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path
     return best
 
 
+def _raise_on_sigterm(signum, frame):
+    # A scheduler's SIGTERM becomes an exception, so the run saves what it reached.
+    raise SystemExit(f"terminated by signal {signum}")
+
+
 def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
           progress: bool = True, reference_workers: int | None = None) -> pathlib.Path:
     """Runs (or resumes) one training run into ``run_dir``; returns the final model's path.
@@ -221,6 +228,8 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
     remaining = config.total_timesteps - done
     status = "finished"
     final = run_dir / "model.zip"
+    in_main = threading.current_thread() is threading.main_thread()  # signals: main thread only
+    previous_handler = signal.signal(signal.SIGTERM, _raise_on_sigterm) if in_main else None
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress,
@@ -231,6 +240,8 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
         final = run_dir / "interrupted.zip"
         raise
     finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous_handler)
         model.save(str(final))
         env.save(str(final.with_name("vecnormalize.pkl" if status == "finished" else "interrupted_vecnormalize.pkl")))
         _write_json(run_dir / "run.json", {**info, "status": status, "timesteps": int(model.num_timesteps),
