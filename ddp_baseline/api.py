@@ -24,6 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from orbit_env.elements import KeplerianElements
 from orbit_env.propagate import (
     check_kepler_regular,
     check_thrust,
@@ -33,7 +34,6 @@ from orbit_env.propagate import (
     target_state,
     terminal_error,
 )
-from orbit_env.elements import KeplerianElements
 from orbit_env.scenario import Scenario
 
 from .model import Problem

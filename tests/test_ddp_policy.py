@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import ddp_baseline
-from orbit_env import Scenario
 from orbit_env.envs import OrbitRaisingEnv
 from orbit_env.envs.episode import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES
 from training.ddp_policy import DDPPolicy, NominalPolicy, wrapped_difference
@@ -34,14 +33,6 @@ def play(policy, env, seed: int = 0, options: dict | None = None) -> tuple[dict,
     # after the last stage the policy returns zeros
     np.testing.assert_array_equal(policy.predict(obs)[0], np.zeros(3))
     return info, actions
-
-
-@pytest.fixture(scope="module")
-def paper() -> tuple[Scenario, ddp_baseline.DDPResult]:
-    scenario = Scenario.paper()
-    res = ddp_baseline.solve(scenario)
-    assert res.converged, res.status
-    return scenario, res
 
 
 @pytest.fixture(scope="module")

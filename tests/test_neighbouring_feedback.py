@@ -16,14 +16,7 @@ import pytest
 import ddp_baseline
 from ddp_baseline.api import neighbouring_feedback
 from orbit_env.envs import OrbitRaisingEnv
-from orbit_env.scenario import Scenario
 from training.ddp_policy import DDPPolicy
-
-
-@pytest.fixture(scope="module")
-def paper():
-    scenario = Scenario.paper()
-    return scenario, ddp_baseline.solve(scenario)
 
 
 def replay(result, mode, start):

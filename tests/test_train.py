@@ -37,6 +37,7 @@ def test_packaged_configs_load_and_round_trip(path):
 @pytest.mark.parametrize("change, field", [
     ({"algo": "dqn"}, "algo"), ({"mode": "imitation"}, "mode"), ({"n_envs": 0}, "n_envs"),
     ({"residual_scale": 1.5}, "residual_scale"), ({"total_timesteps": -1}, "total_timesteps"),
+    ({"total_timesteps": 2.5}, "total_timesteps"),
     ({"vec_env": "ray"}, "vec_env"), ({"perturbation": "storm"}, "preset"),
     ({"bc": {"epoch": 3}}, "bc"), ({"mode": "bc", "algo": "sac"}, "bc"),
 ])

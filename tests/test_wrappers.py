@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ddp_baseline
-from orbit_env import Scenario, ScenarioSampler
+from orbit_env import ScenarioSampler
 from orbit_env.envs import OrbitRaisingEnv
 from training.ddp_policy import DDPPolicy
 from training.wrappers import (
@@ -20,14 +20,6 @@ from training.wrappers import (
     ResidualDDPWrapper,
     rotate_perpendicular,
 )
-
-
-@pytest.fixture(scope="module")
-def paper() -> tuple[Scenario, ddp_baseline.DDPResult]:
-    scenario = Scenario.paper()
-    res = ddp_baseline.solve(scenario)
-    assert res.converged, res.status
-    return scenario, res
 
 
 @pytest.fixture(scope="module")

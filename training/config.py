@@ -12,7 +12,7 @@ Keys (top level):
   corrects the DDP closed-loop control of the episode's scenario:
   :class:`training.wrappers.ResidualDDPWrapper`) or ``"bc"`` (behaviour cloning of DDP
   controls into the policy network, then RL fine-tuning).
-* ``total_timesteps`` (int > 0), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
+* ``total_timesteps`` (int >= 0; 0 skips RL, e.g. behaviour cloning only), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
   ``vec_env`` (``"subproc"``: one process per env, or ``"dummy"``: in process).
 * ``scenarios``: ``"random"`` (the environment's :class:`~orbit_env.ScenarioSampler` for
   ``scratch``; a reference set of ``train``-split draws for ``residual`` and ``bc``) or
@@ -98,7 +98,7 @@ class TrainConfig:
         _check_choice("mode", self.mode, MODES)
         _check_choice("vec_env", self.vec_env, VEC_ENVS)
         _check_choice("scenarios", self.scenarios, SCENARIO_SOURCES)
-        _check_int("total_timesteps", self.total_timesteps, 1)
+        _check_int("total_timesteps", self.total_timesteps, 0)  # 0: no RL (e.g. BC only)
         _check_int("seed", self.seed, 0)
         _check_int("n_envs", self.n_envs, 1)
         _check_int("checkpoint_every_steps", self.checkpoint_every_steps, 1)

@@ -66,7 +66,37 @@ def _stages(stage: np.ndarray, n_stages: int) -> np.ndarray:
     return stage
 
 
-class DDPPolicy:
+class MemorylessPolicy:
+    """SB3-style ``predict`` around a batched :meth:`actions` (no recurrent state)."""
+
+    def actions(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """SB3-style prediction.
+
+        Args:
+            observation: One observation ``(16,)`` or a batch ``(n, 16)`` of this scenario.
+            state, episode_start, deterministic: Ignored (the policy is memoryless and
+                deterministic); accepted for SB3 compatibility.
+
+        Returns:
+            ``(actions, None)``: thrust / ``u_max_N`` with the norm clipped to 1, shape
+            ``(3,)`` or ``(n, 3)`` like the input, ``dtype`` (default float32); zeros at
+            stage ``n_stages`` (the episode's end).
+        """
+        obs, single = _check_observation(observation)
+        action = self.actions(obs)
+        return (action[0] if single else action), None
+
+
+class DDPPolicy(MemorylessPolicy):
     """A :class:`ddp_baseline.DDPResult` played in ``orbit_env/OrbitRaising-v0``.
 
     * ``"open_loop"``: stage ``k`` gets the DDP thrust ``u_k`` [N].
@@ -187,28 +217,9 @@ class DDPPolicy:
         stage, dx = self.state_deviation(obs)
         return self._thrust_N[stage] + np.einsum("nij,nj->ni", self._gain_N[stage], dx)
 
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """SB3-style prediction.
-
-        Args:
-            observation: One observation ``(16,)`` or a batch ``(n, 16)`` of this scenario.
-            state, episode_start, deterministic: Ignored (the policy is memoryless and
-                deterministic); accepted for SB3 compatibility.
-
-        Returns:
-            ``(actions, None)``: thrust / ``u_max_N`` with the norm clipped to 1, shape
-            ``(3,)`` or ``(n, 3)`` like the input, ``dtype`` (default float32); zeros at
-            stage ``n_stages`` (the episode's end).
-        """
-        obs, single = _check_observation(observation)
-        action = clip_norm(self.thrust_N(obs) / self.u_max_N).astype(self.dtype)
-        return (action[0] if single else action), None
+    def actions(self, obs: np.ndarray) -> np.ndarray:
+        """Thrust / ``u_max_N`` with the norm clipped to 1 for a batch ``(n, 16)`` -> ``(n, 3)``."""
+        return clip_norm(self.thrust_N(obs) / self.u_max_N).astype(self.dtype)
 
     @staticmethod
     def nominal(scenario: Scenario) -> NominalPolicy:
@@ -216,7 +227,7 @@ class DDPPolicy:
         return NominalPolicy(scenario)
 
 
-class NominalPolicy:
+class NominalPolicy(MemorylessPolicy):
     """The constant nominal thrust ``scenario.nominal_thrust_N`` (the DDP's first guess).
 
     Same ``predict`` interface as :class:`DDPPolicy`: ``(16,)`` or ``(n, 16)`` observations
@@ -236,16 +247,8 @@ class NominalPolicy:
     def __repr__(self) -> str:
         return f"NominalPolicy(nominal_thrust_N={self.scenario.nominal_thrust_N})"
 
-    def predict(
-        self,
-        observation: Any,
-        state: Any = None,
-        episode_start: Any = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """``(actions, None)``, actions ``(3,)`` or ``(n, 3)`` like ``observation``."""
-        obs, single = _check_observation(observation)
+    def actions(self, obs: np.ndarray) -> np.ndarray:
+        """The nominal action for a batch ``(n, 16)`` -> ``(n, 3)``; zeros at the end."""
         _, stage = decode_observation(obs, self.scenario)
         stage = _stages(stage, self.n_stages)
-        action = np.where((stage < self.n_stages)[:, None], self._action, 0.0).astype(self.dtype)
-        return (action[0] if single else action), None
+        return np.where((stage < self.n_stages)[:, None], self._action, 0.0).astype(self.dtype)

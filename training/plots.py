@@ -67,6 +67,10 @@ def plot_thrust(trajectories: Mapping[str, Mapping[str, Any]], path: str | pathl
     axes[0].legend(fontsize=8, loc="best")
     axes[-1].set_xlabel("time [h]")
     fig.suptitle(title or "thrust, TNH: policy vs DDP")
+    return _save(fig, path)
+
+
+def _save(fig, path: pathlib.Path) -> pathlib.Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -110,11 +114,7 @@ def plot_elements(trajectories: Mapping[str, Mapping[str, Any]], path: str | pat
     for ax in axes[-1]:
         ax.set_xlabel("time [h]")
     fig.suptitle(title or "osculating elements: policy vs DDP")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def episode_plots(evaluation: Mapping[str, Any], out_dir: str | pathlib.Path,
