@@ -168,3 +168,15 @@ def test_a_terminated_run_keeps_its_model_and_record(tmp_path):
     assert record["status"] == "interrupted" and record["timesteps"] >= 600
     assert (run / "interrupted.zip").exists() and (run / "interrupted_vecnormalize.pkl").exists()
     assert not (run / "model.zip").exists()
+
+
+def test_dummy_and_subproc_vec_envs_train_the_same_model(tmp_path):
+    import torch
+
+    params = []
+    for vec in ("dummy", "subproc"):
+        train(tiny(tmp_path, vec_env=vec, total_timesteps=600), tmp_path / vec, progress=False)
+        policy = load_agent(tmp_path / vec).model.policy
+        params.append(torch.nn.utils.parameters_to_vector(policy.parameters()).detach().numpy())
+    # same seeds, same episodes: equal up to float32 summation order (measured 3e-8)
+    np.testing.assert_allclose(params[0], params[1], atol=1e-6)

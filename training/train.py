@@ -310,7 +310,7 @@ def load_agent(path: str | pathlib.Path) -> Agent:
 def _run(args: argparse.Namespace) -> int:
     config = TrainConfig.load(args.config)
     changes = {k: v for k, v in (("total_timesteps", args.total_timesteps), ("seed", args.seed),
-                                 ("n_envs", args.n_envs)) if v is not None}
+                                 ("n_envs", args.n_envs), ("vec_env", args.vec_env)) if v is not None}
     if changes:
         config = config.replace(**changes)
     out = pathlib.Path(args.out or f"runs/{pathlib.Path(str(args.config)).stem}-seed{config.seed}")
@@ -332,5 +332,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--total-timesteps", type=int, help="override total_timesteps")
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--n-envs", type=int, help="override n_envs")
+    p.add_argument("--vec-env", choices=("subproc", "dummy"),
+                   help="override vec_env (dummy is ~3x faster on 2 cores: benchmarks/RESULTS.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run)
