@@ -180,3 +180,20 @@ def test_dummy_and_subproc_vec_envs_train_the_same_model(tmp_path):
         params.append(torch.nn.utils.parameters_to_vector(policy.parameters()).detach().numpy())
     # same seeds, same episodes: equal up to float32 summation order (measured 3e-8)
     np.testing.assert_allclose(params[0], params[1], atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_off_policy_smoke_run_resumes_with_its_replay_buffer(tmp_path, algo):
+    config = tiny(tmp_path, algo=algo, n_envs=1, total_timesteps=300, checkpoint_every_steps=150,
+                  algo_kwargs={"learning_starts": 100, "buffer_size": 1000, "batch_size": 32,
+                               "policy_kwargs": {"net_arch": [16, 16]}})
+    run = tmp_path / "run"
+    train(config, run, progress=False)
+    assert (run / "checkpoints" / "model_replay_buffer_300_steps.pkl").exists()
+    train(config.replace(total_timesteps=450), run, resume=True, progress=False)
+    record = json.loads((run / "run.json").read_text())
+    assert record["resumed_from_steps"] == 300 and record["timesteps"] == 450
+    agent = load_agent(run)
+    obs, _ = OrbitRaisingEnv().reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)

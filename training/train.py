@@ -16,6 +16,7 @@ the configuration's ``total_timesteps``.
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
 import json
 import pathlib
@@ -212,7 +213,7 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
         info["resumed_from_steps"] = done
     else:
         env = normalize(venv, config, gamma)
-        kwargs = dict(config.algo_kwargs)
+        kwargs = copy.deepcopy(config.algo_kwargs)  # SB3 writes into policy_kwargs
         model = cls("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0,
                     tensorboard_log=str(run_dir / "tb"), **kwargs)
         if config.mode == "bc":
