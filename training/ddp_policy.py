@@ -103,7 +103,7 @@ class DDPPolicy(MemorylessPolicy):
     * ``"closed_loop"`` (default): ``u_k + force_N * K_k @ dx`` with ``dx = x - x_k`` the
       deviation of the observed state from the DDP state (adimensional, in the result's
       element set; angle components wrapped into ``(-pi, pi]``), ``K_k`` the
-      neighouring-optimal gains ``(3, 7)`` (``result.feedback_neighbouring``: the DDP gains
+      neighbouring-optimal gains ``(3, 7)`` (``result.feedback_neighbouring``: the DDP gains
       with the multipliers re-solved at every stage, so the linearised terminal constraints
       still hold after a disturbance; see :func:`ddp_baseline.api.neighbouring_feedback`)
       and ``force_N`` the scenario's reference force (the gains' unit).
