@@ -100,6 +100,7 @@ def scaling_table(stages, repeat: int) -> str:
         beta = np.zeros((n, 3, 7))
         gamma = np.zeros((n, 3, nc))
         value0 = np.empty(2 + nc + nc * nc)
+        vxb_stage, vbb_stage = np.zeros((n, 7, nc)), np.zeros((n, nc, nc))
         psi = pb.constraint(xs[-1])
         jac = pb.constraint_jacobian()
         b = np.ones(nc)
@@ -107,7 +108,7 @@ def scaling_table(stages, repeat: int) -> str:
         t_b, _ = _best(lambda: backward_sweep(
             fz, fzz, True, u, pb.weight, pb.u_max, jac.T @ b, np.zeros((7, 7)),
             np.ascontiguousarray(jac.T), psi, 0.0, 0.0,
-            alpha, beta, gamma, value0, *model.global_args(False, xs)), repeat)
+            alpha, beta, gamma, value0, vxb_stage, vbb_stage, *model.global_args(False, xs)), repeat)
         t_f, _ = _best(lambda: model.forward(xs, u, alpha, beta, gamma, np.zeros(nc), 1.0), repeat)
         total = t_d + t_b + t_f
         rows.append(f"| {n} | {1e3 * t_d:.1f} | {1e3 * t_b:.1f} | {1e3 * t_f:.1f} | {1e3 * total:.1f} "

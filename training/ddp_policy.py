@@ -7,6 +7,8 @@ environment or a batch of observations of the same scenario (e.g. a ``DummyVecEn
 
 from __future__ import annotations
 
+import abc
+
 import math
 from typing import Any
 
@@ -66,11 +68,12 @@ def _stages(stage: np.ndarray, n_stages: int) -> np.ndarray:
     return stage
 
 
-class MemorylessPolicy:
+class MemorylessPolicy(abc.ABC):
     """SB3-style ``predict`` around a batched :meth:`actions` (no recurrent state)."""
 
-    def actions(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def actions(self, obs: np.ndarray) -> np.ndarray:
+        """Actions ``(n, 3)`` for a batch of observations ``(n, 16)``."""
 
     def predict(
         self,
