@@ -55,6 +55,13 @@ def finite_float(name: str, value: object) -> float:
     return out
 
 
+def check_int(name: str, value: object, minimum: int) -> int:
+    """``int(value)``, or a ``ValueError`` naming ``name`` unless it is an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 @dataclass(frozen=True)
 class KeplerianElements:
     """Osculating Keplerian elements in physical units.

@@ -43,6 +43,8 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from orbit_env.elements import check_int
+
 CONFIG_VERSION = 1
 ALGOS = ("ppo", "sac", "td3")
 MODES = ("scratch", "residual", "bc")
@@ -61,11 +63,6 @@ def _merge(name: str, defaults: dict[str, Any], given: dict[str, Any]) -> dict[s
     if unknown:
         raise ValueError(f"[{name}] has unknown key(s) {sorted(unknown)}; allowed: {sorted(defaults)}")
     return {**defaults, **given}
-
-
-def _check_int(name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
@@ -98,10 +95,10 @@ class TrainConfig:
         _check_choice("mode", self.mode, MODES)
         _check_choice("vec_env", self.vec_env, VEC_ENVS)
         _check_choice("scenarios", self.scenarios, SCENARIO_SOURCES)
-        _check_int("total_timesteps", self.total_timesteps, 0)  # 0: no RL (e.g. BC only)
-        _check_int("seed", self.seed, 0)
-        _check_int("n_envs", self.n_envs, 1)
-        _check_int("checkpoint_every_steps", self.checkpoint_every_steps, 1)
+        check_int("total_timesteps", self.total_timesteps, 0)  # 0: no RL (e.g. BC only)
+        check_int("seed", self.seed, 0)
+        check_int("n_envs", self.n_envs, 1)
+        check_int("checkpoint_every_steps", self.checkpoint_every_steps, 1)
         s = self.residual_scale
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and 0.0 < s <= 1.0):
             raise ValueError(f"residual_scale must be in (0, 1], got {s!r}")
@@ -111,10 +108,10 @@ class TrainConfig:
         object.__setattr__(self, "references", _merge("references", _DEFAULT_REFERENCES, self.references))
         object.__setattr__(self, "normalize", _merge("normalize", _DEFAULT_NORMALIZE, self.normalize))
         object.__setattr__(self, "bc", _merge("bc", _DEFAULT_BC, self.bc))
-        _check_int("references.n_scenarios", self.references["n_scenarios"], 1)
-        _check_int("references.seed", self.references["seed"], 0)
+        check_int("references.n_scenarios", self.references["n_scenarios"], 1)
+        check_int("references.seed", self.references["seed"], 0)
         for key in ("epochs", "batch_size", "rollouts_per_reference"):
-            _check_int(f"bc.{key}", self.bc[key], 1)
+            check_int(f"bc.{key}", self.bc[key], 1)
         self.perturbation_spec()  # validates
 
     # ------------------------------------------------------------------------------------

@@ -8,7 +8,6 @@ environment or a batch of observations of the same scenario (e.g. a ``DummyVecEn
 from __future__ import annotations
 
 import abc
-
 import math
 from typing import Any
 

@@ -40,6 +40,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from orbit_env.elements import check_int
 from orbit_env.envs import ELEMENT_NAMES, OrbitRaisingEnv
 from orbit_env.scenario import Scenario
 
@@ -167,7 +168,7 @@ def scenarios_for(kind: str, episodes: int, seed: int) -> tuple[list[Scenario], 
 
     if kind not in SCENARIO_KINDS:
         raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
-    _check_int("episodes", episodes, 1)
+    check_int("episodes", episodes, 1)
     if kind == "paper":
         return scenario_set("paper", 1, seed, split="test"), episodes
     return scenario_set("random", episodes, seed, split="test"), 1
@@ -212,12 +213,6 @@ def _perturbation_dict(perturbation: Any) -> dict[str, Any]:
         except ImportError:  # pragma: no cover - wrappers missing
             return {}
     return dict(perturbation.to_dict())
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def _env_kwargs(policy: Policy, env_kwargs: Mapping[str, Any] | None) -> dict[str, Any]:
@@ -364,8 +359,8 @@ def evaluate(
     scenarios = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
     if not scenarios:
         raise ValueError("scenarios must not be empty")
-    _check_int("episodes_per_scenario", episodes_per_scenario, 1)
-    _check_int("seed", seed, 0)
+    check_int("episodes_per_scenario", episodes_per_scenario, 1)
+    check_int("seed", seed, 0)
     perturbation = resolve_perturbation(perturbation)
     kwargs = _env_kwargs(policy, env_kwargs)
     ref_fn = reference_fn_for(cache_root, kwargs, ddp_options)
@@ -616,8 +611,8 @@ def _cli(args: argparse.Namespace) -> int:
         raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {args.scenarios!r}")
     if args.perturbation not in PERTURBATIONS:
         raise ValueError(f"perturbation must be one of {PERTURBATIONS}, got {args.perturbation!r}")
-    _check_int("episodes", args.episodes, 1)
-    _check_int("seed", args.seed, 0)
+    check_int("episodes", args.episodes, 1)
+    check_int("seed", args.seed, 0)
     policy = resolve_policy(args.model)
     scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed)
     n_total = len(scenarios) * per

@@ -188,7 +188,8 @@ def _temp_name(path: pathlib.Path, suffix: str) -> pathlib.Path:
     return path.parent / f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}{suffix}"
 
 
-def _write_json_atomic(path: pathlib.Path, obj: Any) -> None:
+def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
+    """Writes ``obj`` as JSON to ``path`` so a reader sees the old file or the new one, never half."""
     text = json.dumps(obj, indent=1, allow_nan=False) + "\n"
     tmp = _temp_name(path, ".tmp")
     try:
@@ -358,7 +359,7 @@ class ReferenceSet:
             if order is not None:
                 moved = {k: entries.pop(k) for k in order if k in entries}
                 entries.update(moved)
-            _write_json_atomic(self.index_path, {"format": FORMAT, "entries": entries})
+            write_json_atomic(self.index_path, {"format": FORMAT, "entries": entries})
             self._entries = entries
 
     def _store(self, request: _Request, result: DDPResult) -> dict[str, Any]:

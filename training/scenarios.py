@@ -12,6 +12,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from orbit_env.elements import check_int
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
@@ -20,17 +21,11 @@ SPLITS = tuple(SPLIT_CODE)
 SCENARIO_KINDS = ("paper", "random")
 
 
-def _check_count(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
-
-
 def random_scenarios(n: int, seed: int, split: str = "train",
                      sampler: ScenarioSampler | None = None) -> list[Scenario]:
     """``n`` scenarios of ``sampler`` (default ``ScenarioSampler()``) from ``(seed, split)``."""
-    n = _check_count("n", n)
-    seed = _check_count("seed", seed)
+    n = check_int("n", n, 0)
+    seed = check_int("seed", seed, 0)
     if split not in SPLIT_CODE:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     sampler = sampler or ScenarioSampler()

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import copy
 import functools
-import json
 import pathlib
 import pickle
 import re
@@ -36,6 +35,7 @@ from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
 from .config import TrainConfig
+from .references import write_json_atomic
 
 RUN_FORMAT = "orbit-raising.run/1"
 CHECKPOINT_PREFIX = "model"
@@ -83,6 +83,21 @@ def load_references(files: Sequence[str]):
     return [DDPResult.load(f) for f in files]
 
 
+def reference_scenarios(files: Sequence[str]) -> list[Scenario]:
+    """The scenarios of reference files, read from their sets' indexes (no result loaded)."""
+    from .references import ReferenceSet
+
+    indexes: dict[pathlib.Path, dict[str, dict]] = {}
+    out = []
+    for f in files:
+        path = pathlib.Path(f)  # <root>/results/<key>.npz
+        root = path.parent.parent
+        if root not in indexes:
+            indexes[root] = ReferenceSet(root, create=False).entries()
+        out.append(Scenario.from_dict(indexes[root][path.stem]["scenario"]))
+    return out
+
+
 def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int) -> gym.Env:
     """One training env: base env, perturbation, residual wrapper, Monitor (picklable factory)."""
     from stable_baselines3.common.monitor import Monitor
@@ -98,7 +113,7 @@ def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int
     if config.mode == "residual":
         env = ResidualDDPWrapper(env, load_references(files), residual_scale=config.residual_scale)
     elif config.mode == "bc":
-        env = ScenarioPoolWrapper(env, [r.scenario for r in load_references(files)])
+        env = ScenarioPoolWrapper(env, reference_scenarios(files))
     return Monitor(env)
 
 
@@ -142,12 +157,6 @@ def normalize(venv, config: TrainConfig, gamma: float):
 
 
 # ---------------------------------------------------------------------------- the run
-def _write_json(path: pathlib.Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    tmp.replace(path)
-
-
 def latest_checkpoint(run_dir: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path | None, int] | None:
     """``(model_zip, vecnormalize_pkl or None, steps)`` of the newest checkpoint, or None."""
     best = None
@@ -220,7 +229,7 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
             from .bc import pretrain_from_references
 
             info["bc"] = pretrain_from_references(model, env, load_references(files), config, progress)
-    _write_json(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
+    write_json_atomic(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
     callback = CheckpointCallback(
         save_freq=max(config.checkpoint_every_steps // config.n_envs, 1),
         save_path=str(run_dir / "checkpoints"), name_prefix=CHECKPOINT_PREFIX,
@@ -245,7 +254,7 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
             signal.signal(signal.SIGTERM, previous_handler)
         model.save(str(final))
         env.save(str(final.with_name("vecnormalize.pkl" if status == "finished" else "interrupted_vecnormalize.pkl")))
-        _write_json(run_dir / "run.json", {**info, "status": status, "timesteps": int(model.num_timesteps),
+        write_json_atomic(run_dir / "run.json", {**info, "status": status, "timesteps": int(model.num_timesteps),
                                            "wall_s": time.time() - t0})
         env.close()
     return final
