@@ -6,7 +6,8 @@ Public API:
   in physical units, and its adimensionalisation (paper eq. (2)).
 * :func:`propagate`: piecewise-constant thrust -> :class:`Trajectory`.
 * :class:`StageMap`: the discrete dynamics shared by the environment and the optimiser.
-* The environment ``orbit_env/OrbitRaising-v0`` (registered on import).
+* The environments ``orbit_env/OrbitRaising-v0`` (standard observation) and
+  ``orbit_env/OrbitRaising-v1`` (guidance observation), registered on import.
 """
 
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
@@ -36,17 +37,21 @@ __all__ = [
 __version__ = "0.1.0"
 
 ENV_ID = "orbit_env/OrbitRaising-v0"
+#: The same environment with the guidance observation (``observation="guidance"``).
+GUIDANCE_ENV_ID = "orbit_env/OrbitRaising-v1"
 
 
 def _register() -> None:
     from gymnasium.envs.registration import register, registry
 
-    if ENV_ID not in registry:
-        register(
-            id=ENV_ID,
-            entry_point="orbit_env.envs.orbit_raising:OrbitRaisingEnv",
-            vector_entry_point="orbit_env.envs.vector:OrbitRaisingVectorEnv",
-        )
+    for env_id, kwargs in ((ENV_ID, {}), (GUIDANCE_ENV_ID, {"observation": "guidance"})):
+        if env_id not in registry:
+            register(
+                id=env_id,
+                entry_point="orbit_env.envs.orbit_raising:OrbitRaisingEnv",
+                vector_entry_point="orbit_env.envs.vector:OrbitRaisingVectorEnv",
+                kwargs=kwargs,
+            )
 
 
 _register()

@@ -16,7 +16,7 @@ import numpy as np
 from ddp_baseline.api import DDPResult
 from orbit_env.elements import mee_to_kepler
 from orbit_env.envs.episode import decode_observation
-from orbit_env.envs.kernels import OBS_SIZE
+from orbit_env.envs.kernels import OBS_SIZE, OBS_SIZES
 from orbit_env.scenario import Scenario
 
 MODES = ("closed_loop", "closed_loop_beta", "open_loop")
@@ -40,13 +40,18 @@ def clip_norm(action: np.ndarray) -> np.ndarray:
 
 
 def _check_observation(observation: Any) -> tuple[np.ndarray, bool]:
-    """The observation as float64 ``(n, 16)`` and whether a single ``(16,)`` one was given."""
+    """The standard part as float64 ``(n, 16)`` and whether a single observation was given.
+
+    Accepts the standard layout (16 entries) and the guidance layout (43, whose first 16
+    entries are the standard ones).
+    """
     obs = np.asarray(observation, dtype=np.float64)
-    if obs.shape == (OBS_SIZE,):
-        return obs.reshape(1, OBS_SIZE), True
-    if obs.ndim == 2 and obs.shape[1] == OBS_SIZE:
-        return obs, False
-    raise ValueError(f"observation must have shape ({OBS_SIZE},) or (n, {OBS_SIZE}), got {obs.shape}")
+    sizes = sorted(OBS_SIZES.values())
+    if obs.ndim == 1 and obs.shape[0] in sizes:
+        return obs[:OBS_SIZE].reshape(1, OBS_SIZE), True
+    if obs.ndim == 2 and obs.shape[1] in sizes:
+        return obs[:, :OBS_SIZE], False
+    raise ValueError(f"observation must have shape (n_obs,) or (n, n_obs) with n_obs in {sizes}, got {obs.shape}")
 
 
 def _u_max(scenario: Scenario, what: str) -> float:

@@ -42,6 +42,9 @@ class EpisodeOptions:
         success_tolerance: Per-element tolerances, keys of :data:`ELEMENT_NAMES`.
         min_perigee_altitude_km: Re-entry altitude of the pericentre [km].
         max_eccentricity: Eccentricity at which the orbit counts as escaping.
+        observation: Observation layout: ``"standard"`` (16 entries) or ``"guidance"``
+            (43: the standard ones plus control sensitivities, errors per time to go and
+            the predicted phase error; :mod:`orbit_env.envs.guidance`).
     """
 
     elements: str = "mee"
@@ -51,9 +54,12 @@ class EpisodeOptions:
     success_tolerance: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_SUCCESS_TOLERANCE))
     min_perigee_altitude_km: float = 100.0
     max_eccentricity: float = 0.95
+    observation: str = "standard"
 
     def __post_init__(self) -> None:
         element_code(self.elements)
+        if self.observation not in K.OBSERVATIONS:
+            raise ValueError(f"observation must be one of {sorted(K.OBSERVATIONS)}, got {self.observation!r}")
         for name in ("terminal_weight", "failure_penalty"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
@@ -72,6 +78,11 @@ class EpisodeOptions:
             )
         if not 0.0 < self.max_eccentricity < 1.0:
             raise ValueError(f"max_eccentricity must be in (0, 1), got {self.max_eccentricity!r}")
+
+    @property
+    def observation_size(self) -> int:
+        """Length of the observation vector of this layout."""
+        return K.OBS_SIZES[self.observation]
 
     @property
     def element_code(self) -> int:
@@ -112,6 +123,7 @@ def configure(
     success_tolerance: Mapping[str, float] | None,
     min_perigee_altitude_km: float,
     max_eccentricity: float,
+    observation: str = "standard",
 ) -> tuple[EpisodeOptions, Scenario, Any]:
     """Validates the environment keyword arguments shared by the single and the vector env.
 
@@ -128,6 +140,7 @@ def configure(
         success_tolerance=success_tolerance or {},
         min_perigee_altitude_km=min_perigee_altitude_km,
         max_eccentricity=max_eccentricity,
+        observation=observation,
     )
     if sampler is not None and not isinstance(sampler, ScenarioSampler):
         raise ValueError(f"sampler must be an orbit_env.ScenarioSampler or None, got {type(sampler)!r}")
@@ -159,6 +172,7 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     params[K.P_STAGE_S] = scenario.stage_duration_s
     params[K.P_R_MIN] = (R_EARTH_KM + options.min_perigee_altitude_km) / ref.length_km
     params[K.P_E_MAX] = options.max_eccentricity
+    params[K.P_OBS_MODE] = K.OBSERVATIONS[options.observation]
     return x0, params, scenario.target.as_array()
 
 
@@ -178,8 +192,10 @@ def decode_observation(obs: np.ndarray, scenario: Scenario) -> tuple[np.ndarray,
     """Inverts the observation map: the MEE state and the stage index behind ``obs``.
 
     Args:
-        obs: Observations ``(..., 16)`` of an episode of ``scenario`` (see the environment
-            docstring); float32 observations give the state to float32 precision.
+        obs: Observations ``(..., 16)`` (standard layout) or ``(..., 43)`` (guidance layout,
+            whose first 16 entries are the standard ones) of an episode of ``scenario`` (see
+            the environment docstring); float32 observations give the state to float32
+            precision.
         scenario: The episode's scenario (it fixes ``L_ref``, ``m_ref`` and ``n_stages``).
 
     Returns:
@@ -188,8 +204,8 @@ def decode_observation(obs: np.ndarray, scenario: Scenario) -> tuple[np.ndarray,
         stage index ``(...,)`` (int64, ``0`` at reset, ``n_stages`` at the end).
     """
     o = np.asarray(obs, dtype=np.float64)
-    if o.shape[-1:] != (K.OBS_SIZE,):
-        raise ValueError(f"obs must have shape (..., {K.OBS_SIZE}), got {o.shape}")
+    if o.shape[-1] not in K.OBS_SIZES.values():
+        raise ValueError(f"obs must have shape (..., n) with n in {sorted(K.OBS_SIZES.values())}, got {o.shape}")
     ref = scenario.reference
     f = o[..., 1] / K.ECC_SCALE
     g = o[..., 2] / K.ECC_SCALE

@@ -17,6 +17,7 @@ from numba import njit, prange
 from ..dynamics import ELEMENTS_MEE, FRAME_TNH, STATE_SIZE
 from ..elements import angle_difference, kepler_to_mee_scalar, mee_to_kepler_scalar
 from ..stage_map import parallel_chunks, rk4_stage_work
+from .guidance import GUIDANCE_SIZE, observe_guidance_extra
 
 # Columns of the per-spacecraft parameter rows.
 P_DT = 0  # stage duration [t_ref]
@@ -32,9 +33,15 @@ P_UREF_N = 14  # u_ref [N]
 P_STAGE_S = 15  # stage duration [s]
 P_R_MIN = 16  # minimum perigee radius [L_ref]
 P_E_MAX = 17  # eccentricity at which the orbit counts as escaping
-N_PARAMS = 18
+P_OBS_MODE = 18  # observation layout: OBS_STANDARD or OBS_GUIDANCE
+N_PARAMS = 19
 
 OBS_SIZE = 16
+#: Observation layouts (the ``observation`` keyword argument of the environments).
+OBS_STANDARD = 0
+OBS_GUIDANCE = 1
+OBSERVATIONS = {"standard": OBS_STANDARD, "guidance": OBS_GUIDANCE}
+OBS_SIZES = {"standard": OBS_SIZE, "guidance": GUIDANCE_SIZE}
 #: Scale factors of the observation (documented in the environment's docstring).
 ECC_SCALE = 10.0
 ERR_SCALE = 10.0
@@ -71,7 +78,11 @@ def _as_mee(x, elements):
 
 @njit(cache=True, error_model="numpy")
 def observe(x, params, step, elements, obs):
-    """Writes the observation ``(16,)`` of state ``x`` at stage ``step`` into ``obs``."""
+    """Writes the observation of state ``x`` at stage ``step`` into ``obs``.
+
+    ``(16,)`` for the standard layout, ``(GUIDANCE_SIZE,)`` for the guidance layout
+    (``params[P_OBS_MODE]``; :mod:`orbit_env.envs.guidance`).
+    """
     p, f, g, h, k, L = _as_mee(x, elements)
     a = p / (1.0 - f * f - g * g)
     t = params[P_TARGET:P_TARGET + 6]
@@ -92,6 +103,9 @@ def observe(x, params, step, elements, obs):
     obs[13] = math.cos(dL)
     obs[14] = x[6] / params[P_M0]
     obs[15] = (params[P_N_STAGES] - step) / params[P_N_STAGES]
+    if params[P_OBS_MODE] == OBS_GUIDANCE:
+        observe_guidance_extra(x, elements, params[P_A_TARGET], t, params[P_UMAX], params[P_J2C], params[P_DT],
+                               params[P_N_STAGES], step, obs)
 
 
 @njit(cache=True, error_model="numpy")
@@ -226,7 +240,7 @@ def step_batch(x, actions, params, steps, n_sub, elements, out, parallel):
 
 @njit(cache=True, error_model="numpy")
 def observe_batch(x, params, steps, elements, obs, elem):
-    """Observations ``(B, 16)`` and physical elements ``(B, 6)`` of a batch of states."""
+    """Observations ``(B, obs_size)`` and physical elements ``(B, 6)`` of a batch of states."""
     for b in range(x.shape[0]):
         observe(x[b], params[b], steps[b], elements, obs[b])
         kepler_physical(x[b], params[b], elements, elem[b])
@@ -235,9 +249,9 @@ def observe_batch(x, params, steps, elements, obs, elem):
 class StepBuffers:
     """Preallocated outputs of :func:`step_batch` for a batch of ``n`` spacecraft."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, obs_size: int = OBS_SIZE) -> None:
         self.x = np.empty((n, STATE_SIZE))
-        self.obs = np.empty((n, OBS_SIZE))
+        self.obs = np.empty((n, obs_size))
         self.thrust_N = np.empty((n, 3))
         self.elements_phys = np.empty((n, 6))
         self.codes = np.empty(n, dtype=np.int64)

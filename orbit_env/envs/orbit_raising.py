@@ -26,9 +26,9 @@ def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
     return a
 
 
-def observation_space() -> spaces.Box:
-    """The 16-dimensional observation space (see the environment docstring)."""
-    return spaces.Box(-np.inf, np.inf, shape=(K.OBS_SIZE,), dtype=np.float32)
+def observation_space(size: int = K.OBS_SIZE) -> spaces.Box:
+    """The observation space: 16 entries (standard) or 43 (guidance; see the environment docstring)."""
+    return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
 
 def action_space() -> spaces.Box:
@@ -72,6 +72,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     | 12, 13| ``sin``, ``cos`` of ``L_target - L`` (``L_target`` the target true longitude) |
     | 14    | mass fraction ``m / m0`` |
     | 15    | time to go as a fraction of the time of flight |
+
+    With ``observation="guidance"`` (the default of ``orbit_env/OrbitRaising-v1``) the
+    observation has 43 entries: these 16, then the control sensitivities of ``a, f, g, h,
+    k, L`` to each TNH thrust component (18), the errors 7-11 divided by the time to go (5)
+    and the predicted phase error at the final time (4); the layout and its reasons are in
+    :mod:`orbit_env.envs.guidance`.
 
     ## Rewards
 
@@ -119,6 +125,10 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``terminal_weight`` (0.1), ``failure_penalty`` (10.0), ``success_tolerance`` (dict of
       per-element overrides), ``min_perigee_altitude_km`` (100), ``max_eccentricity`` (0.95).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
+    * ``observation`` (``"standard"`` default in v0, ``"guidance"`` in v1): the layout.
+
+    ``orbit_env/OrbitRaising-v1`` is this environment with ``observation="guidance"``;
+    ``v0`` keeps the standard layout.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -135,17 +145,18 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         min_perigee_altitude_km: float = 100.0,
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
+        observation: str = "standard",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.options, self.scenario, self.sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
-            min_perigee_altitude_km, max_eccentricity,
+            min_perigee_altitude_km, max_eccentricity, observation,
         )
         self.render_mode = render_mode
         self.action_space = action_space()
-        self.observation_space = observation_space()
-        self._buf = K.StepBuffers(1)
+        self.observation_space = observation_space(self.options.observation_size)
+        self._buf = K.StepBuffers(1, self.options.observation_size)
         self._state = np.empty((1, STATE_SIZE))
         self._params = np.empty((1, K.N_PARAMS))
         self._steps = np.zeros(1, dtype=np.int64)

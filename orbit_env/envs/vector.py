@@ -55,6 +55,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         min_perigee_altitude_km: float = 100.0,
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
+        observation: str = "standard",
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
@@ -62,7 +63,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
             raise ValueError("the native vector environment does not render; use render_mode=None")
         self.options, base, sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
-            min_perigee_altitude_km, max_eccentricity,
+            min_perigee_altitude_km, max_eccentricity, observation,
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
@@ -71,11 +72,11 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self.sampler = sampler
         self.scenarios: list[Scenario] = [base] * self.num_envs
         self.single_action_space = action_space()
-        self.single_observation_space = observation_space()
+        self.single_observation_space = observation_space(self.options.observation_size)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         n = self.num_envs
-        self._buf = K.StepBuffers(n)
+        self._buf = K.StepBuffers(n, self.options.observation_size)
         self._state = np.empty((n, STATE_SIZE))
         self._params = np.empty((n, K.N_PARAMS))
         self._targets = np.empty((n, 6))
@@ -151,7 +152,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
             # what the kernel just computed for them is discarded.
             idx = np.flatnonzero(self._prev_done)
             self._setup(idx, None)
-            sub_obs = np.empty((len(idx), K.OBS_SIZE))
+            sub_obs = np.empty((len(idx), self.options.observation_size))
             sub_el = np.empty((len(idx), 6))
             K.observe_batch(self._state[idx], self._params[idx], self._steps[idx], self.options.element_code,
                             sub_obs, sub_el)

@@ -1,0 +1,143 @@
+"""The guidance observation: the standard 16 entries plus what a feedback law needs.
+
+A feedback law that flies a fixed-time transfer on its own needs three things the
+standard observation leaves for the policy to infer, at a precision an MLP does not reach:
+
+* **control sensitivities**: how each slow element and the true longitude respond to thrust
+  in each TNH direction *now* (the Gauss matrix, scaled to "change over the whole time of
+  flight at full thrust"), so the optimal thrust, ``u = B(x)^T lambda`` for a quadratic
+  cost with a slowly varying multiplier ``lambda``, is a product the policy can form;
+* **errors per time to go**: the error left divided by the time left, which is what the
+  required control scales with and stays visible at the end, when the errors are small;
+* **predicted phase error**: where the spacecraft's mean longitude will be at the final
+  time if the semi-major axis goes linearly to its target (Keplerian mean motion plus the
+  J2 secular rates), against the target's mean longitude. The true-longitude target is met
+  by shaping the semi-major-axis profile, decades of radians before the end; the current
+  phase difference alone says nothing about it.
+
+Layout of the extra entries (after the 16 standard ones, see ``OrbitRaisingEnv``):
+
+| index  | observation |
+|--------|-------------|
+| 16-33  | ``B~[j, d]``, ``j`` in ``(a, f, g, h, k, L)``, ``d`` in ``(t, n, h)``, row-major: the rate of element ``j`` per unit action component ``d``, at the stage's predicted midpoint, times ``u_max / m`` and the time of flight; ``a`` scaled as observation 7 (``10 / a_target``), ``f, g, h, k`` by 10, ``L`` in rad |
+| 34-38  | observations 7-11 divided by ``tau + 1 / n_stages`` (``tau`` = observation 15), clipped to ``+-30`` |
+| 39, 40 | ``sin``, ``cos`` of the predicted phase error ``dphi`` (target minus predicted mean longitude at the final time) |
+| 41     | ``dphi / pi`` in ``(-1, 1]`` |
+| 42     | ``dphi / (pi (tau + 1 / n_stages))``, clipped to ``+-30`` |
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..dynamics import ELEMENTS_MEE, FRAME_TNH, rhs_mee
+from ..elements import angle_difference, kepler_to_mee_scalar
+
+STANDARD_SIZE = 16
+SENSITIVITY = 16  # first index of the 6 x 3 sensitivity block
+RATE_ERRORS = 34  # first of the 5 errors per time to go
+PHASE = 39  # sin, cos, dphi / pi, dphi / (pi tau)
+GUIDANCE_SIZE = 43
+CLIP = 30.0
+ERR_SCALE = 10.0
+
+
+@njit(cache=True, error_model="numpy")
+def mean_longitude(f, g, L):
+    """Mean longitude ``raan + argp + M`` [rad] of an ellipse with MEE ``f, g`` at true longitude ``L``."""
+    e = math.sqrt(f * f + g * g)
+    lon_peri = math.atan2(g, f)
+    nu = L - lon_peri
+    ecc_anomaly = 2.0 * math.atan2(math.sqrt(1.0 - e) * math.sin(0.5 * nu), math.sqrt(1.0 + e) * math.cos(0.5 * nu))
+    return lon_peri + ecc_anomaly - e * math.sin(ecc_anomaly)
+
+
+@njit(cache=True, error_model="numpy")
+def mean_motion_integral(a0, a1, duration):
+    """``int n dt`` (``mu = 1``) over ``duration`` while ``a`` goes linearly from ``a0`` to ``a1``."""
+    if abs(a1 - a0) < 1e-12 * a0:
+        return duration * a0 ** -1.5
+    return duration * 2.0 * (a0 ** -0.5 - a1 ** -0.5) / (a1 - a0)
+
+
+@njit(cache=True, error_model="numpy")
+def predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c):
+    """Target minus predicted mean longitude at the final time [rad], in ``(-pi, pi]``."""
+    e2 = f * f + g * g
+    a = p / (1.0 - e2)
+    drift = mean_motion_integral(a, a_target, time_to_go)
+    if j2c != 0.0:
+        # J2 secular rates of raan + argp + M, relative to the mean motion, evaluated on
+        # the mid-transfer orbit (the feedback corrects what this leaves).
+        hk2 = h * h + k * k
+        ci = (1.0 - hk2) / (1.0 + hk2)
+        a_mid = 0.5 * (a + a_target)
+        zeta = j2c / (a_mid * (1.0 - e2)) ** 2
+        rel = 0.75 * zeta * (math.sqrt(1.0 - e2) * (3.0 * ci * ci - 1.0) + 5.0 * ci * ci - 1.0 - 2.0 * ci)
+        drift *= 1.0 + rel
+    predicted = mean_longitude(f, g, L) + drift
+    tf, tg, tL = target[1], target[2], target[5]
+    return angle_difference(mean_longitude(tf, tg, tL), predicted)
+
+
+@njit(cache=True, error_model="numpy")
+def sensitivities(p, f, g, h, k, L, m, umax, j2c, out):
+    """``d(a, f, g, h, k, L)/dt`` per unit TNH thrust ``umax``, rows of ``out (6, 3)`` (adimensional)."""
+    x = np.empty(7)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6] = p, f, g, h, k, L, m
+    u = np.zeros(3)
+    base = np.empty(7)
+    pert = np.empty(7)
+    rhs_mee(x, u, FRAME_TNH, j2c, 0.0, base)
+    one_minus_e2 = 1.0 - f * f - g * g
+    for d in range(3):
+        u[:] = 0.0
+        u[d] = umax
+        rhs_mee(x, u, FRAME_TNH, j2c, 0.0, pert)
+        dp = pert[0] - base[0]
+        df = pert[1] - base[1]
+        dg = pert[2] - base[2]
+        # a = p / (1 - f^2 - g^2): chain rule (the rates are exactly affine in the thrust).
+        out[0, d] = dp / one_minus_e2 + 2.0 * p * (f * df + g * dg) / one_minus_e2 ** 2
+        out[1, d] = df
+        out[2, d] = dg
+        out[3, d] = pert[3] - base[3]
+        out[4, d] = pert[4] - base[4]
+        out[5, d] = pert[5] - base[5]
+
+
+@njit(cache=True, error_model="numpy")
+def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, obs):
+    """Writes entries ``16..42`` of the guidance observation into ``obs`` (see the module docstring).
+
+    ``obs[:16]`` must hold the standard entries already; ``target`` is the target MEE.
+    """
+    if elements == ELEMENTS_MEE:
+        p, f, g, h, k, L = x[0], x[1], x[2], x[3], x[4], x[5]
+    else:
+        p, f, g, h, k, L = kepler_to_mee_scalar(x[0], x[1], x[2], x[3], x[4], x[5])
+    m = x[6]
+    tof = n_stages * dt
+    tau_eff = (n_stages - step) / n_stages + 1.0 / n_stages
+    # Sensitivities at the stage midpoint: the true longitude advances ~ half a stage.
+    w = 1.0 + f * math.cos(L) + g * math.sin(L)
+    L_mid = L + 0.5 * dt * w * w / (p * math.sqrt(p))
+    sens = np.empty((6, 3))
+    sensitivities(p, f, g, h, k, L_mid, m, umax, j2c, sens)
+    for d in range(3):
+        sens[0, d] *= ERR_SCALE / a_target
+        for j in range(1, 5):
+            sens[j, d] *= ERR_SCALE
+    for j in range(6):
+        for d in range(3):
+            obs[SENSITIVITY + 3 * j + d] = sens[j, d] * tof
+    for j in range(5):
+        obs[RATE_ERRORS + j] = min(max(obs[7 + j] / tau_eff, -CLIP), CLIP)
+    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, (n_stages - step) * dt, j2c)
+    obs[PHASE] = math.sin(dphi)
+    obs[PHASE + 1] = math.cos(dphi)
+    obs[PHASE + 2] = dphi / math.pi
+    obs[PHASE + 3] = min(max(dphi / (math.pi * tau_eff), -CLIP), CLIP)
