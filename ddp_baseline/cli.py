@@ -2,6 +2,12 @@
 
 ``orbit_env.cli`` calls :func:`register` with its subparsers; the handler receives the
 parsed :class:`argparse.Namespace` and returns an exit code.
+
+Timing: the first solve in a process compiles the numba kernels (about a minute on a fresh
+install) or loads them from numba's disk cache (seconds). The command therefore solves the
+problem twice (:func:`timed_solve`): a warm-up solve, then the identical solve it reports.
+``solve_s`` is the second solve's wall time; ``compile_s`` is what the first took more (the
+one-off compilation or cache loading). Both are in the printed summary and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -10,11 +16,31 @@ import argparse
 import json
 import pathlib
 import sys
+from typing import Any, Callable
 
 from orbit_env.scenario import Scenario
 
 from .api import TERMINAL_ERROR_NAMES, DDPResult, solve
 from .solver import IterationRecord
+
+
+def timed_solve(scenario: Scenario, callback: Callable[[IterationRecord], None] | None = None,
+                **kwargs: Any) -> tuple[DDPResult, float]:
+    """Solves ``scenario`` twice: a warm-up, then the reported solve.
+
+    Args:
+        scenario, callback, kwargs: As for :func:`ddp_baseline.solve`; ``callback`` is
+            called by the reported solve only.
+
+    Returns:
+        ``(result, compile_s)``: the second solve's result (its ``wall_s`` is the solve
+        time without compilation) and the one-off overhead [s] of the first solve, i.e.
+        its wall time minus the second's (numba compilation or cache loading; 0 if the
+        kernels were already warm and the difference is timing noise).
+    """
+    warm_up = solve(scenario, **kwargs)
+    result = solve(scenario, callback=callback, **kwargs)
+    return result, max(warm_up.wall_s - result.wall_s, 0.0)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -46,8 +72,8 @@ def _progress(rec: IterationRecord) -> None:
           f"active {rec.n_active:4d}  {rec.wall_s:6.2f} s", flush=True)
 
 
-def format_summary(result: DDPResult) -> str:
-    """A human-readable summary of a result."""
+def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
+    """A human-readable summary of a result (and of the compilation time, if given [s])."""
     s = result.summary()
     lines = [
         "DDP solution of the paper case (Nugnes & Colombo, Tables 1-2)",
@@ -55,7 +81,9 @@ def format_summary(result: DDPResult) -> str:
         f"  rendezvous          : {s['rendezvous']}   revolutions k: {s['revolutions']}",
         f"  status              : {s['status']}",
         f"  iterations          : {s['iterations']}",
-        f"  wall time           : {s['wall_s']:.2f} s",
+        f"  solve time          : {s['wall_s']:.2f} s",
+        *([] if compile_s is None else
+          [f"  one-off compilation : {compile_s:.2f} s (numba, first solve of the process; not in the solve time)"]),
         f"  cost sum|u|^2 dt    : {s['cost_N2s']:.6f} N^2 s",
         f"  final mass          : {s['final_mass_kg']:.6f} kg",
         f"  max |thrust|        : {s['max_thrust_N']:.6f} N",
@@ -74,17 +102,19 @@ def run_paper(args: argparse.Namespace) -> int:
     scenario = Scenario.paper()
     print(f"Solving Scenario.paper() by DDP ({scenario.n_stages} stages, "
           f"elements={args.elements}, variant={getattr(args, 'variant', 'local')})", flush=True)
-    result = solve(
+    print("Warm-up solve (compiles the numba kernels on first use; timed separately)", flush=True)
+    result, compile_s = timed_solve(
         scenario, elements=args.elements, rendezvous=not getattr(args, "no_rendezvous", False),
         callback=None if getattr(args, "quiet", False) else _progress,
         variant=getattr(args, "variant", "local"),
         second_order=not getattr(args, "gauss_newton", False),
     )
-    text = format_summary(result)
+    text = format_summary(result, compile_s)
     print(text)
     result_path = result.save(out / "result.npz")
     (out / "summary.txt").write_text(text + "\n")
-    (out / "summary.json").write_text(json.dumps(result.summary(), indent=2) + "\n")
+    summary = {**result.summary(), "solve_s": result.wall_s, "compile_s": compile_s}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     written = [result_path, out / "summary.txt", out / "summary.json"]
     if not getattr(args, "no_plots", False):
         from .plots import paper_figures
