@@ -1,4 +1,4 @@
-"""The ``references``, ``train`` and ``evaluate`` subcommands of ``orbit-raising``."""
+"""The ``references``, ``train``, ``evaluate`` and ``models`` subcommands of ``orbit-raising``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import argparse
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds the training subcommands (called by :func:`orbit_env.cli.build_parser`)."""
-    from . import evaluate, references, train
+    from . import evaluate, packaged, references, train
 
     references.register_cli(subparsers)
     train.register_cli(subparsers)
     evaluate.register_cli(subparsers)
+    packaged.register_cli(subparsers)

@@ -130,20 +130,26 @@ Policy = Agent | Baseline
 
 
 def resolve_policy(spec: str | Policy) -> Policy:
-    """A baseline name (:data:`BASELINES`) or a path to a trained run / model zip.
+    """A baseline name (:data:`BASELINES`), a path to a trained run / model zip, or the name
+    of a packaged model (:func:`training.packaged.model_names`; an existing path wins).
 
     Raises:
-        ValueError: neither a baseline name nor an existing path.
+        ValueError: neither a baseline name, an existing path nor a packaged model.
     """
     if not isinstance(spec, str):
         return spec
     if spec in BASELINES:
         return Baseline(spec)
-    if not pathlib.Path(spec).exists():
-        raise ValueError(f"model must be a path to a trained run or model zip, or one of {BASELINES}, got {spec!r}")
+    from .packaged import model_names, resolve_model
+
+    try:
+        path = resolve_model(spec)
+    except ValueError:
+        raise ValueError(f"model must be a path to a trained run or model zip, a packaged model "
+                         f"{model_names()}, or one of {BASELINES}, got {spec!r}") from None
     from .train import load_agent  # lazy: pulls in torch / stable-baselines3
 
-    return load_agent(spec)
+    return load_agent(path)
 
 
 def policy_name(policy: Policy) -> str:
@@ -649,7 +655,8 @@ def _cli(args: argparse.Namespace) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True,
-                        help=f"trained run directory / model zip, or a baseline: {', '.join(BASELINES)}")
+                        help="trained run directory / model zip, a packaged model (orbit-raising models), "
+                             f"or a baseline: {', '.join(BASELINES)}")
     parser.add_argument("--scenarios", default="paper",
                         help="paper (the paper case, repeated --episodes times) or random "
                              "(--episodes held-out scenarios, split 'test'); default paper")

@@ -174,12 +174,18 @@ def _raise_on_sigterm(signum, frame):
 
 
 def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
-          progress: bool = True, reference_workers: int | None = None) -> pathlib.Path:
+          progress: bool = True, reference_workers: int | None = None,
+          init_from: str | pathlib.Path | None = None) -> pathlib.Path:
     """Runs (or resumes) one training run into ``run_dir``; returns the final model's path.
+
+    ``init_from`` (a run directory, model zip or packaged model name) starts a new run from
+    that model's weights and observation/reward statistics (fine-tuning; see
+    :func:`init_source` and :func:`initialise_from`) instead of a fresh network (and of behaviour cloning).
 
     Raises:
         ValueError: ``run_dir`` already holds a run and ``resume`` is false, or ``resume``
-            finds no checkpoint, or the stored configuration differs from ``config``.
+            finds no checkpoint, or the stored configuration differs from ``config``, or
+            ``init_from`` is given with ``resume`` or does not fit ``config``.
     """
     import torch
     from stable_baselines3.common.callbacks import CheckpointCallback
@@ -188,6 +194,9 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
 
     run_dir = pathlib.Path(run_dir)
     config_path = run_dir / "config.toml"
+    if resume and init_from is not None:
+        raise ValueError("init_from starts a new run: it cannot be combined with resume")
+    source = None if init_from is None else init_source(init_from, config)  # checked before writing
     if resume:
         if not config_path.exists():
             raise ValueError(f"--resume: {run_dir} holds no run (no config.toml)")
@@ -225,7 +234,10 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
         kwargs = copy.deepcopy(config.algo_kwargs)  # SB3 writes into policy_kwargs
         model = cls("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0,
                     tensorboard_log=str(run_dir / "tb"), **kwargs)
-        if config.mode == "bc":
+        if init_from is not None:
+            initialise_from(model, env, source)
+            info["init_from"] = str(source)
+        elif config.mode == "bc":
             from .bc import pretrain_from_references
 
             info["bc"] = pretrain_from_references(model, env, load_references(files), config, progress)
@@ -258,6 +270,45 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
                                            "wall_s": time.time() - t0})
         env.close()
     return final
+
+
+def init_source(spec: str | pathlib.Path, config: TrainConfig) -> pathlib.Path:
+    """The model a fine-tuning run starts from (run directory, model zip or packaged name).
+
+    Raises:
+        ValueError: no such model, or its ``algo``, ``mode`` or ``residual_scale`` differs
+            from ``config``'s.
+    """
+    from .packaged import resolve_model
+
+    path = resolve_model(spec)
+    source = TrainConfig.load((path if path.is_dir() else path.parent) / "config.toml")
+    for key in ("algo", "mode", "residual_scale"):
+        if getattr(source, key) != getattr(config, key):
+            raise ValueError(f"init_from {str(spec)!r}: its {key} is {getattr(source, key)!r}, "
+                             f"the configuration's {getattr(config, key)!r}")
+    return path
+
+
+def initialise_from(model: Any, env: Any, path: pathlib.Path) -> None:
+    """Copies a trained model's weights (and optimiser state) into ``model`` and its saved
+    VecNormalize statistics into ``env`` (``path``: from :func:`init_source`).
+
+    Raises:
+        ValueError: the network shapes differ (the configurations' ``policy_kwargs``).
+    """
+    run_dir = path if path.is_dir() else path.parent
+    try:
+        model.set_parameters(str(run_dir / "model.zip" if path.is_dir() else path), exact_match=True,
+                             device="cpu")
+    except RuntimeError as exc:  # torch: state dict keys or shapes differ
+        raise ValueError(f"init_from {str(path)!r}: its network does not fit the configuration's "
+                         f"policy_kwargs: {exc}") from None
+    vn_path = run_dir / "vecnormalize.pkl"
+    if vn_path.exists():
+        with open(vn_path, "rb") as fh:
+            stats = pickle.load(fh)
+        env.obs_rms, env.ret_rms = copy.deepcopy(stats.obs_rms), copy.deepcopy(stats.ret_rms)
 
 
 # ---------------------------------------------------------------------------- trained agents
@@ -299,8 +350,11 @@ class Agent:
 
 
 def load_agent(path: str | pathlib.Path) -> Agent:
-    """Loads a run directory (or its ``model.zip``) written by :func:`train`."""
-    path = pathlib.Path(path)
+    """Loads a run directory (or its ``model.zip``) written by :func:`train`, or a packaged
+    model by name (``load_agent("ppo_residual")``; see :mod:`training.packaged`)."""
+    from .packaged import resolve_model
+
+    path = resolve_model(path)
     run_dir = path if path.is_dir() else path.parent
     model_path = run_dir / "model.zip" if path.is_dir() else path
     if not model_path.exists():
@@ -327,7 +381,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.resume:
         config = TrainConfig.load(out / "config.toml").replace(**changes)
     t0 = time.time()
-    final = train(config, out, resume=args.resume, progress=not args.no_progress)
+    final = train(config, out, resume=args.resume, progress=not args.no_progress, init_from=args.init_from)
     print(f"trained {config.algo} ({config.mode}) for {config.total_timesteps} steps in "
           f"{time.time() - t0:.0f} s: {final}")
     return 0
@@ -339,6 +393,9 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
                    help="TOML file or packaged config name (training/configs/; default ppo_residual)")
     p.add_argument("--out", help="run directory (default runs/<config>-seed<seed>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint")
+    p.add_argument("--init-from", metavar="MODEL",
+                   help="fine-tune: start from a trained run's weights and normalisation statistics "
+                        "(run directory, model zip or packaged model name: orbit-raising models)")
     p.add_argument("--total-timesteps", type=int, help="override total_timesteps")
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--n-envs", type=int, help="override n_envs")
