@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: 
 
 import orbit_env  # noqa: E402, F401  (registers the env)
 from training.config import TrainConfig  # noqa: E402
+from training.packaged import ZOO_ALGOS, zoo_file  # noqa: E402
 from training.train import algo_class  # noqa: E402
 
 ZOO = pathlib.Path(__file__).resolve().parents[1] / "training" / "zoo"
@@ -27,7 +28,7 @@ FILES = {"ppo": "ppo_scratch", "sac": "sac_scratch"}
 
 
 def load(algo: str) -> dict:
-    data = yaml.safe_load((ZOO / f"{algo}.yml").read_text())
+    data = yaml.safe_load(zoo_file(algo).read_text())
     assert list(data) == [ENV_ID]  # rl-zoo3 looks the env id up in the file
     return data[ENV_ID]
 
@@ -42,6 +43,10 @@ def policy_kwargs(hyper: dict) -> dict:
 
 def test_one_file_per_algorithm():
     assert sorted(p.name for p in ZOO.glob("*.yml")) == sorted(f"{a}.yml" for a in FILES)
+    assert ZOO_ALGOS == tuple(sorted(FILES))
+    assert zoo_file("sac") == ZOO / "sac.yml"
+    with pytest.raises(ValueError, match=r"algo must be one of \('ppo', 'sac'\), got 'td3'"):
+        zoo_file("td3")
 
 
 @pytest.mark.parametrize("algo", sorted(FILES))

@@ -1,4 +1,4 @@
-"""Trained agents shipped with the package, by name.
+"""Trained agents and rl-zoo3 hyperparameter files shipped with the package, by name.
 
 A packaged model is a run directory under ``training/models/<name>/`` (installed with the
 package: ``pip install .`` puts it in site-packages) holding at least ``config.toml`` and
@@ -16,6 +16,16 @@ from typing import Any
 
 #: Where the packaged models live.
 MODELS_DIR = pathlib.Path(__file__).parent / "models"
+#: rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, keyed by the env id).
+ZOO_DIR = pathlib.Path(__file__).parent / "zoo"
+ZOO_ALGOS = ("ppo", "sac")
+
+
+def zoo_file(algo: str) -> pathlib.Path:
+    """The rl-zoo3 hyperparameter file of ``algo`` (``"ppo"`` or ``"sac"``), for ``-conf``."""
+    if algo not in ZOO_ALGOS:
+        raise ValueError(f"algo must be one of {ZOO_ALGOS}, got {algo!r}")
+    return ZOO_DIR / f"{algo}.yml"
 
 
 def _root(root: pathlib.Path | None) -> pathlib.Path:
