@@ -83,7 +83,8 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
         f"  iterations          : {s['iterations']}",
         f"  solve time          : {s['wall_s']:.2f} s",
         *([] if compile_s is None else
-          [f"  one-off compilation : {compile_s:.2f} s (numba compiling, or loading its disk cache, in the first solve; not in the solve time)"]),
+          [f"  one-off compilation : {compile_s:.2f} s (numba compiling, or loading its disk cache, "
+           "in the first solve; not in the solve time)"]),
         f"  cost sum|u|^2 dt    : {s['cost_N2s']:.6f} N^2 s",
         f"  final mass          : {s['final_mass_kg']:.6f} kg",
         f"  max |thrust|        : {s['max_thrust_N']:.6f} N",

@@ -89,15 +89,17 @@ def test_an_existing_path_wins_over_a_name(packaged_root, tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)
     assert packaged.resolve_model("alpha") == tmp_path.joinpath("alpha").relative_to(tmp_path)
     assert load_agent("alpha").config.seed == 1
+    assert ev.resolve_policy("alpha").config.seed == 1
     assert packaged.resolve_model(packaged_root / "alpha" / "model.zip") == packaged_root / "alpha" / "model.zip"
 
 
 def test_unknown_names_list_the_packaged_models(packaged_root):
-    with pytest.raises(ValueError, match=r"no packaged model of that name; packaged models: \['alpha', 'beta'\]"):
+    names = r"\['alpha', 'beta'\]"
+    with pytest.raises(ValueError, match=r"no packaged model of that name; packaged models: " + names):
         packaged.resolve_model("gamma")
-    with pytest.raises(ValueError, match=r"no model file .*'gamma'.*\['alpha', 'beta'\]"):
+    with pytest.raises(ValueError, match=r"no model file .*'gamma'.*" + names):
         load_agent("gamma")
-    with pytest.raises(ValueError, match=r"a packaged model \['alpha', 'beta'\], or one of .*'nominal'"):
+    with pytest.raises(ValueError, match=r"a packaged model " + names + r", or one of .*'nominal'"):
         ev.resolve_policy("gamma")
 
 

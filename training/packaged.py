@@ -94,7 +94,8 @@ def _cli(args: argparse.Namespace) -> int:
     width = max(len(r["name"]) for r in rows)
     print(f"{'name':<{width}}  {'algo':<4}  {'mode':<8}  {'steps':>9}  description")
     for r in rows:
-        print(f"{r['name']:<{width}}  {r['algo']:<4}  {r['mode']:<8}  {r['total_timesteps']:>9}  {r['description']}")
+        print(f"{r['name']:<{width}}  {r['algo']:<4}  {r['mode']:<8}  {r['total_timesteps']:>9}  "
+              f"{r['description']}")
     print(f"(in {MODELS_DIR}; use a name wherever a run directory is expected, e.g. "
           f"orbit-raising evaluate --model {rows[0]['name']})")
     return 0

@@ -180,7 +180,8 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
 
     ``init_from`` (a run directory, model zip or packaged model name) starts a new run from
     that model's weights and observation/reward statistics (fine-tuning; see
-    :func:`init_source` and :func:`initialise_from`) instead of a fresh network (and of behaviour cloning).
+    :func:`init_source` and :func:`initialise_from`) instead of a fresh network (behaviour
+    cloning is then skipped).
 
     Raises:
         ValueError: ``run_dir`` already holds a run and ``resume`` is false, or ``resume``
