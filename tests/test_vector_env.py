@@ -70,58 +70,124 @@ def test_spaces_and_reset_shapes():
     assert info["thrust_N"].shape == (3, 3) and info["end_reason"].shape == (3,)
 
 
-@pytest.mark.parametrize("elements", ["mee", "kepler"])
-def test_matches_sync_vector_env_across_episode_ends(elements):
-    n_envs, n_steps = 3, 20
-    native = make_native(n_envs, scenario=FAST, elements=elements)
-    sync = make_sync(n_envs, scenario=FAST, elements=elements)
-    assert sync.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
-    obs_n, info_n = native.reset(seed=0)
-    obs_s, info_s = sync.reset(seed=0)
-    np.testing.assert_array_equal(obs_n, obs_s)
-    np.testing.assert_array_equal(info_n["elements"], info_s["elements"])
-    first_obs = obs_s.copy()
-    ended_before = np.zeros(n_envs, dtype=bool)
-    n_ends = Counter()
-    for k, action in enumerate(_actions(n_steps, n_envs)):
-        obs_n, rew_n, term_n, trunc_n, info_n = native.step(action)
-        obs_s, rew_s, term_s, trunc_s, info_s = sync.step(action)
-        np.testing.assert_array_equal(obs_n, obs_s, err_msg=f"step {k}")
-        np.testing.assert_array_equal(rew_n, rew_s, err_msg=f"step {k}")
-        np.testing.assert_array_equal(term_n, term_s, err_msg=f"step {k}")
-        np.testing.assert_array_equal(trunc_n, trunc_s)
-        np.testing.assert_array_equal(info_n["cost_N2s"], info_s["cost_N2s"])
-        np.testing.assert_array_equal(info_n["elements"], info_s["elements"])
-        # sync: the sub-environments that stepped (not reset) report thrust_N
-        stepped = info_s.get("_thrust_N", np.zeros(n_envs, bool))
-        np.testing.assert_array_equal(stepped, ~ended_before)
-        if stepped.any():
-            np.testing.assert_array_equal(info_n["thrust_N"][stepped], info_s["thrust_N"][stepped])
-            np.testing.assert_array_equal(info_n["end_reason"][stepped], info_s["end_reason"][stepped])
-        assert np.all(info_n["thrust_N"][~stepped] == 0.0)
-        assert np.all(info_n["end_reason"][~stepped] == "running")
-        # Masks and the end-only entries.
-        np.testing.assert_array_equal(info_n["_terminal_error"], term_s)
-        np.testing.assert_array_equal(info_n["_is_success"], term_s)
-        # (sync has the key only once some sub-environment reported it)
-        np.testing.assert_array_equal(info_s.get("_terminal_error", np.zeros(n_envs, bool)), term_s)
-        if term_s.any():
-            np.testing.assert_array_equal(info_n["terminal_error"][term_s], info_s["terminal_error"][term_s])
-            np.testing.assert_array_equal(info_n["is_success"][term_s], info_s["is_success"][term_s])
-        assert np.all(np.isnan(info_n["terminal_error"][~term_s]))
-        assert not info_n["is_success"][~term_s].any()
-        # NEXT_STEP autoreset: the step after an end returns the first observation, reward 0.
-        if ended_before.any():
-            np.testing.assert_array_equal(obs_n[ended_before], first_obs[ended_before])
-            assert np.all(rew_n[ended_before] == 0.0) and not term_n[ended_before].any()
-            assert np.all(info_n["cost_N2s"][ended_before] == 0.0)
-        for b in np.flatnonzero(term_n):
-            n_ends[info_n["end_reason"][b]] += 1
-        ended_before = term_n.copy()
+def assert_same(a, b, where=""):
+    """``a`` and ``b`` equal in type, dtype, shape, keys and values (NaN equal to NaN)."""
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and set(a) == set(b), f"{where}: keys {sorted(a)} != {sorted(b)}"
+        for key in b:
+            assert_same(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(b, tuple):
+        assert isinstance(a, tuple) and len(a) == len(b), where
+        for j, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{j}]")
+    elif isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray), f"{where}: {type(a)} is not an array"
+        assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {a.dtype}{a.shape} != {b.dtype}{b.shape}"
+        if b.dtype == object:
+            for j, (x, y) in enumerate(zip(a, b)):
+                assert_same(x, y, f"{where}[{j}]")
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=where)
+    else:
+        assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"
+
+
+def make_pair(num_envs, autoreset_mode=AutoresetMode.NEXT_STEP, **kwargs):
+    """The native vector env and ``SyncVectorEnv`` of single envs, both from ``make_vec``."""
+    native = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                          autoreset_mode=autoreset_mode, **kwargs)
+    sync = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": autoreset_mode}, **kwargs)
+    assert isinstance(native.unwrapped, OrbitRaisingVectorEnv) and isinstance(sync, SyncVectorEnv)
+    assert native.metadata["autoreset_mode"] == sync.metadata["autoreset_mode"] == autoreset_mode
+    return native, sync
+
+
+def run_side_by_side(native, sync, actions, seed):
+    """Steps both with the same actions; every output equal. Returns the end reasons seen
+    and the number of truncations."""
+    assert_same(native.reset(seed=seed), sync.reset(seed=seed), "reset")
+    ends, truncations = Counter(), 0
+    for k, action in enumerate(actions):
+        out_n, out_s = native.step(action), sync.step(action)
+        assert_same(out_n, out_s, f"step {k}")
+        info = out_s[4].get("final_info", out_s[4])
+        for b in np.flatnonzero(out_s[2]):
+            ends[info["end_reason"][b]] += 1
+        truncations += int(out_s[3].sum())
+    return ends, truncations
+
+
+@pytest.mark.parametrize("elements, max_episode_steps", [("mee", None), ("kepler", None), ("mee", 6)])
+def test_matches_sync_vector_env_across_episode_ends(elements, max_episode_steps):
+    native, sync = make_pair(3, scenario=FAST, elements=elements, max_episode_steps=max_episode_steps)
+    ends, truncations = run_side_by_side(native, sync, _actions(24, 3), seed=0)
     # The comparison covered an early end (re-entry; with Keplerian elements the retro
-    # thrust first drives e through 0, the documented singular end) and the final time.
+    # thrust first drives e through 0, the documented singular end), the final time (no
+    # step limit) or truncations at the limit before the final time.
     early = "reentry" if elements == "mee" else "singular_elements"
-    assert n_ends[early] >= 3 and n_ends["final_time"] >= 2
+    assert ends[early] >= 3
+    if max_episode_steps is None:
+        assert ends["final_time"] >= 2 and truncations == 0
+    else:
+        assert ends["final_time"] == 0 and truncations >= 3
+
+
+@pytest.mark.parametrize("max_episode_steps", [None, 2])
+def test_matches_sync_vector_env_same_step_autoreset(max_episode_steps):
+    native, sync = make_pair(3, AutoresetMode.SAME_STEP, scenario=FAST, max_episode_steps=max_episode_steps)
+    ends, truncations = run_side_by_side(native, sync, _actions(20, 3, seed=1), seed=4)
+    assert sum(ends.values()) + truncations >= 6
+
+
+@pytest.mark.parametrize("autoreset_mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_sampler_scenarios_match_sync_vector_env(autoreset_mode):
+    """Sub-environment i is seeded with seed + i and draws its own scenarios, at reset and
+    at every autoreset, as the i-th single environment does."""
+    sampler = ScenarioSampler(base=FAST)
+    native, sync = make_pair(3, autoreset_mode, sampler=sampler, max_episode_steps=5)
+    ends, truncations = run_side_by_side(native, sync, _actions(22, 3, seed=2), seed=123)
+    assert sum(ends.values()) >= 3 and truncations >= 3
+    drawn = native.unwrapped.scenarios
+    assert len({s.initial for s in drawn}) == 3  # each sub-environment its own draws
+    assert drawn == [env.unwrapped.scenario for env in sync.envs]
+    # Reseeding reproduces the first draws.
+    assert_same(native.reset(seed=123), sync.reset(seed=123))
+
+
+def test_reset_seeds_masks_and_options_match_sync_vector_env():
+    native, sync = make_pair(3, scenario=FAST, sampler=ScenarioSampler(base=FAST))
+    assert_same(native.reset(seed=[7, None, 9])[1]["_scenario"], np.ones(3, bool))
+    sync.reset(seed=[7, None, 9])
+    a = _actions(4, 3, seed=6)
+    for action in a:
+        native.step(action), sync.step(action)
+    mask = np.array([False, True, False])
+    # reset_mask: only sub-environment 1 is reset (with seed 11 + 1), the others keep going.
+    assert_same(native.reset(seed=11, options={"reset_mask": mask}),
+                sync.reset(seed=11, options={"reset_mask": mask.copy()}))
+    seeded = np.array([True, False, True])
+    out_n = native.reset(seed=[5, None, 6], options={"reset_mask": seeded})
+    assert_same(out_n, sync.reset(seed=[5, None, 6], options={"reset_mask": seeded.copy()}))
+    assert out_n[1]["_scenario"].tolist() == [True, False, True]
+    for k, action in enumerate(_actions(10, 3, seed=8)):
+        assert_same(native.step(action), sync.step(action), f"step {k}")
+    # options["scenario"] runs that scenario in every sub-environment.
+    s = FAST.replace(initial=FAST.initial.__class__(**{**FAST.initial.__dict__, "a_km": 7100.0}))
+    assert_same(native.reset(seed=0, options={"scenario": s}), sync.reset(seed=0, options={"scenario": s}))
+    assert native.unwrapped.scenarios == [s] * 3
+
+
+@pytest.mark.parametrize("options", [{"scenario": None}, {"scenario": "paper"}, {"seed": 1},
+                                     {"scenario": Scenario.paper(n_stages=8, tof_s=8 * 144.0)}])
+def test_refuses_what_the_single_env_refuses(options):
+    native, sync = make_pair(2, scenario=FAST)
+    single = gym.make(ENV_ID, scenario=FAST)
+    if "scenario" in options and isinstance(options["scenario"], Scenario):
+        options = {"scenario": options["scenario"].replace(u_max_N=None)}
+    for env in (single, sync, native):
+        with pytest.raises(ValueError):
+            env.reset(options=options)
 
 
 def test_native_obs_buffers_are_not_aliased():
@@ -138,28 +204,21 @@ def test_native_obs_buffers_are_not_aliased():
 def test_parallel_kernel_matches_serial():
     n = 80
     assert n >= PARALLEL_BATCH_THRESHOLD
-    par = make_native(n, scenario=FAST)
+    par = make_native(n, scenario=FAST, parallel=True)
     ser = make_native(n, scenario=FAST)
-    assert par.unwrapped._parallel is True
-    ser.unwrapped._parallel = False  # force the serial kernel for the reference
-    par.reset(seed=0)
-    ser.reset(seed=0)
+    assert par.unwrapped._parallel is True and ser.unwrapped._parallel is False  # serial by default
+    assert_same(par.reset(seed=0), ser.reset(seed=0))
     ends = 0
-    for action in _actions(14, n, seed=3):
+    for k, action in enumerate(_actions(14, n, seed=3)):
         out_p = par.step(action)
-        out_s = ser.step(action)
-        for a, b in zip(out_p[:4], out_s[:4]):
-            np.testing.assert_array_equal(a, b)
-        for key in ("cost_N2s", "elements", "thrust_N", "end_reason", "is_success", "_terminal_error"):
-            np.testing.assert_array_equal(out_p[4][key], out_s[4][key])
-        np.testing.assert_array_equal(out_p[4]["terminal_error"], out_s[4]["terminal_error"])  # NaN == NaN
+        assert_same(out_p, ser.step(action), f"step {k}")
         ends += int(out_p[2].sum())
     assert ends > n  # every spacecraft ended at least once, some twice
 
 
 def test_parallel_kernel_matches_single_env():
     n = 70
-    vec = make_native(n, scenario=FAST)
+    vec = make_native(n, scenario=FAST, parallel=True)
     vec.reset(seed=0)
     singles = [gym.make(ENV_ID, scenario=FAST) for _ in (0, 1, 2)]
     columns = [0, 1, n - 1]

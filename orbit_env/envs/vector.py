@@ -2,23 +2,54 @@
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Sequence
 
 import numpy as np
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..dynamics import STATE_SIZE
+from ..propagate import terminal_error
 from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from ..stage_map import PARALLEL_BATCH_THRESHOLD
 from . import kernels as K
-from ..propagate import terminal_error
 from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
 from .orbit_raising import action_space, check_action, observation_space
+from .vector_info import add_masked, object_array
+
+_REASON_NAMES = np.array([K.END_REASONS[c] for c in sorted(K.END_REASONS)], dtype=object)
+_AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 
-_REASON_NAMES = np.array([K.END_REASONS[c] for c in sorted(K.END_REASONS)])
+@dataclass
+class StepArrays:
+    """One step of every spacecraft, before any autoreset (arrays over the batch, ``N``).
+
+    Attributes:
+        obs: Observations ``(N, obs_dim)`` float32.
+        rewards: ``(N,)`` float64.
+        terminated, truncated: ``(N,)`` bool (``truncated``: the ``max_episode_steps`` limit).
+        cost_N2s: Episode cost so far ``(N,)`` [N^2 s].
+        elements: Osculating elements ``(N, 6)`` (``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``).
+        thrust_N: Applied thrust ``(N, 3)`` [N], TNH.
+        end_reason: ``(N,)`` object array of ``str``.
+        terminal_error: ``(N, 6)``, valid where ``terminated`` (zero elsewhere).
+        is_success: ``(N,)`` bool, false where not ``terminated``.
+    """
+
+    obs: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    cost_N2s: np.ndarray
+    elements: np.ndarray
+    thrust_N: np.ndarray
+    end_reason: np.ndarray
+    terminal_error: np.ndarray
+    is_success: np.ndarray
 
 
 class OrbitRaisingVectorEnv(VectorEnv):
@@ -27,17 +58,40 @@ class OrbitRaisingVectorEnv(VectorEnv):
     Same spaces, rewards, episode ends and keyword arguments as
     :class:`orbit_env.envs.OrbitRaisingEnv` (see its docstring), batched on the first axis.
     Made by ``gymnasium.make_vec("orbit_env/OrbitRaising-v0", num_envs=N,
-    vectorization_mode="vector_entry_point", **kwargs)``. One ``step`` integrates every
-    spacecraft in a single numba call (multi-threaded from 64 spacecraft on).
+    vectorization_mode="vector_entry_point", **kwargs)``; one ``step`` integrates every
+    spacecraft in a single numba call.
 
-    Autoreset follows Gymnasium's ``NEXT_STEP`` mode: the step after a sub-environment's
-    episode ends resets it (a new scenario if ``sampler`` is set), ignores its action and
-    returns its first observation with reward 0.
+    It behaves as ``gymnasium.vector.SyncVectorEnv`` of ``gymnasium.make(env_id, **kwargs)``
+    with the same seeds and actions: same observations, rewards, ``terminated`` /
+    ``truncated``, info keys, ``_key`` masks and dtypes (``tests/test_vector_env.py`` steps
+    both side by side). In particular:
 
-    ``info`` holds ``cost_N2s`` ``(N,)``, ``elements`` ``(N, 6)``, ``thrust_N`` ``(N, 3)``
-    and ``end_reason`` ``(N,)``; ``terminal_error`` ``(N, 6)`` and ``is_success`` ``(N,)``
-    are valid where the mask ``_terminal_error`` / ``_is_success`` is true (NaN / False
-    elsewhere). Rendering is not offered here: render a single environment instead.
+    * ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i`` (a list of seeds is taken
+      as is); with a ``sampler``, sub-environment ``i`` draws its scenarios from its own
+      generator, as the ``i``-th single environment would. ``options`` go to every
+      sub-environment; ``options["reset_mask"]`` (bool ``(N,)``) resets only those marked.
+    * ``max_episode_steps`` truncates as ``gymnasium.wrappers.TimeLimit`` does.
+    * ``autoreset_mode`` (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default; the step
+      after an end resets that sub-environment, ignores its action and returns its reset
+      observation and info with reward 0) or ``SAME_STEP`` (the ending step returns the
+      reset observation and info, the last ones in ``info["final_obs"]`` /
+      ``info["final_info"]``).
+    * ``info`` at reset: ``cost_N2s`` ``(N,)``, ``elements`` ``(N, 6)``, ``scenario``
+      ``(N,)`` object; at a step also ``thrust_N`` ``(N, 3)`` and ``end_reason`` ``(N,)``
+      object, and where an episode terminated ``terminal_error`` ``(N, 6)`` and
+      ``is_success`` ``(N,)``; every key ``k`` with its mask ``_k``, zero / ``None`` where
+      the mask is false.
+
+    Differences: no rendering, and every scenario must keep the first one's ``n_substeps``
+    (one kernel call per step); both are refused with ``ValueError``.
+
+    ## Threads
+
+    ``parallel=False`` (default) steps the batch in one thread. ``parallel=True`` uses
+    numba's threaded kernel from 64 spacecraft on: on an idle machine it is up to about
+    1.5x faster at large batches, but when the other cores are busy its threads wait for
+    each other at every step and it becomes several times *slower* than the serial kernel
+    (``benchmarks/env_speed.py --load``, ``benchmarks/RESULTS.md``), so it is opt-in.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -55,17 +109,36 @@ class OrbitRaisingVectorEnv(VectorEnv):
         min_perigee_altitude_km: float = 100.0,
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        parallel: bool = False,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None:
             raise ValueError("the native vector environment does not render; use render_mode=None")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer))
+            or max_episode_steps < 1
+        ):
+            raise ValueError(f"max_episode_steps must be None or an integer >= 1, got {max_episode_steps!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = None
+        if mode not in _AUTORESET_MODES:
+            raise ValueError(f"autoreset_mode must be one of {[m.value for m in _AUTORESET_MODES]}, got {autoreset_mode!r}")
+        if not isinstance(parallel, bool):
+            raise ValueError(f"parallel must be a bool, got {parallel!r}")
         self.options, base, sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
             min_perigee_altitude_km, max_eccentricity,
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         if sampler is not None and sampler.base.n_substeps != base.n_substeps:
             raise ValueError("sampler.base.n_substeps must equal scenario.n_substeps (one kernel call per step)")
         self.sampler = sampler
@@ -82,46 +155,70 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._steps = np.zeros(n, dtype=np.int64)
         self._cost_N2s = np.zeros(n)
         self._cost_scale = np.ones(n)
-        self._prev_done = np.zeros(n, dtype=bool)
-        self._parallel = n >= PARALLEL_BATCH_THRESHOLD
+        self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
+        self._rngs: list[np.random.Generator | None] = [None] * n
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._parallel = parallel and n >= PARALLEL_BATCH_THRESHOLD
         self._started = False
 
-    def _setup(self, index: np.ndarray, scenario: Scenario | None) -> None:
-        for b in index:
-            if scenario is not None:
-                s = scenario
+    # ------------------------------------------------------------------------------ core
+    def sub_env_rng(self, index: int) -> np.random.Generator:
+        """Sub-environment ``index``'s generator (its ``np_random``: draws its scenarios)."""
+        if self._rngs[index] is None:
+            self._rngs[index], _ = seeding.np_random()
+        return self._rngs[index]
+
+    def reset_sub_envs(
+        self, index: np.ndarray, seeds: Sequence[int | None] | None = None,
+        options: Sequence[dict[str, Any] | None] | None = None,
+    ) -> dict[str, Any]:
+        """Resets the sub-environments ``index`` as ``OrbitRaisingEnv.reset`` would each.
+
+        Args:
+            index: Sub-environment indices ``(k,)``.
+            seeds: ``None`` or one seed (or ``None``) per index.
+            options: ``None`` or one reset-options dict (or ``None``) per index.
+
+        Returns:
+            Their reset infos as arrays over ``index``: ``cost_N2s`` ``(k,)``, ``elements``
+            ``(k, 6)``, ``scenario`` ``(k,)`` object. Their observations are in ``self._obs``.
+        """
+        index = np.asarray(index, dtype=np.int64)
+        picked = []
+        for j, b in enumerate(index):
+            seed = None if seeds is None else seeds[j]
+            if seed is not None:
+                self._rngs[b], _ = seeding.np_random(seed)
+            opts = {} if options is None or options[j] is None else options[j]
+            unknown = set(opts) - {"scenario"}
+            if unknown:
+                raise ValueError(f"reset options may only contain 'scenario', got {sorted(unknown)}")
+            if "scenario" in opts:
+                s = check_scenario(opts["scenario"], self.options)
+                if s.n_substeps != self.scenarios[0].n_substeps:
+                    raise ValueError("a reset scenario must keep n_substeps (one kernel call per step)")
             elif self.sampler is not None:
-                s = check_scenario(self.sampler.sample(self.np_random), self.options)
+                s = check_scenario(self.sampler.sample(self.sub_env_rng(b)), self.options)
             else:
                 s = self.scenarios[b]
+            picked.append(s)
+        for b, s in zip(index, picked):  # nothing changes unless every option is valid
             self.scenarios[b] = s
             self._state[b], self._params[b], self._targets[b] = episode_setup(s, self.options)
             self._cost_scale[b] = s.u_max_N**2 * s.tof_s
         self._steps[index] = 0
         self._cost_N2s[index] = 0.0
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        options = options or {}
-        unknown = set(options) - {"scenario"}
-        if unknown:
-            raise ValueError(f"reset options may only contain 'scenario', got {sorted(unknown)}")
-        scenario = options.get("scenario")
-        if scenario is not None:
-            check_scenario(scenario, self.options)
-            if scenario.n_substeps != self.scenarios[0].n_substeps:
-                raise ValueError("a reset scenario must keep n_substeps (one kernel call per step)")
-        self._setup(np.arange(self.num_envs), scenario)
-        self._prev_done[:] = False
+        self._autoreset[index] = False
+        obs = np.empty((len(index), self._buf.obs.shape[1]))
+        elements = np.empty((len(index), 6))
+        K.observe_batch(self._state[index], self._params[index], self._steps[index], self.options.element_code,
+                        obs, elements)
+        self._obs[index] = obs
         self._started = True
-        K.observe_batch(self._state, self._params, self._steps, self.options.element_code,
-                        self._buf.obs, self._buf.elements_phys)
-        info = {"cost_N2s": self._cost_N2s.copy(), "elements": self._buf.elements_phys.copy()}
-        return self._buf.obs.astype(np.float32), info
+        return {"cost_N2s": np.zeros(len(index)), "elements": elements, "scenario": object_array(picked)}
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step_arrays(self, actions: np.ndarray) -> StepArrays:
+        """Steps every spacecraft once (no autoreset: the caller resets the ended ones)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
         a = check_action(actions, (self.num_envs,))
@@ -131,10 +228,10 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._state[:] = buf.x
         self._steps += 1
         self._cost_N2s += buf.stage_cost_N2s
-        codes = buf.codes.copy()
+        codes = buf.codes
         rewards = -buf.stage_cost_N2s / self._cost_scale
         terminated = codes != K.RUNNING
-        err = np.full((self.num_envs, 6), np.nan)
+        err = np.zeros((self.num_envs, 6))
         success = np.zeros(self.num_envs, dtype=bool)
         if terminated.any():
             ended = np.flatnonzero(terminated)
@@ -142,39 +239,94 @@ class OrbitRaisingVectorEnv(VectorEnv):
             rewards[ended] -= terminal_penalty(err[ended], self.options)
             rewards[ended] -= self.options.failure_penalty * (codes[ended] != K.FINAL_TIME)
             success[ended] = is_success(err[ended], codes[ended], self.options)
-        obs = buf.obs
-        elements_phys = buf.elements_phys
-        thrust = buf.thrust_N.copy()
-        cost = self._cost_N2s.copy()
-        if self._prev_done.any():
-            # NEXT_STEP autoreset: the spacecraft that ended last step start a new episode;
-            # what the kernel just computed for them is discarded.
-            idx = np.flatnonzero(self._prev_done)
-            self._setup(idx, None)
-            sub_obs = np.empty((len(idx), K.OBS_SIZE))
-            sub_el = np.empty((len(idx), 6))
-            K.observe_batch(self._state[idx], self._params[idx], self._steps[idx], self.options.element_code,
-                            sub_obs, sub_el)
-            obs[idx] = sub_obs
-            elements_phys[idx] = sub_el
-            rewards[idx] = 0.0
-            terminated[idx] = False
-            codes[idx] = K.RUNNING
-            err[idx] = np.nan
-            success[idx] = False
-            thrust[idx] = 0.0
-            cost[idx] = 0.0
-        ended_mask = terminated.copy()
-        info = {
-            "cost_N2s": cost,
-            "elements": elements_phys.copy(),
-            "thrust_N": thrust,
-            "end_reason": _REASON_NAMES[codes],
-            "terminal_error": err,
-            "_terminal_error": ended_mask,
-            "is_success": success,
-            "_is_success": ended_mask.copy(),
-        }
-        self._prev_done = terminated
-        truncated = np.zeros(self.num_envs, dtype=bool)
-        return obs.astype(np.float32), rewards, terminated, truncated, info
+        if self.max_episode_steps is None:
+            truncated = np.zeros(self.num_envs, dtype=bool)
+        else:
+            truncated = self._steps >= self.max_episode_steps
+        obs = buf.obs.astype(np.float32)
+        self._obs[:] = obs
+        return StepArrays(
+            obs=obs, rewards=rewards, terminated=terminated, truncated=truncated,
+            cost_N2s=self._cost_N2s.copy(), elements=buf.elements_phys.copy(), thrust_N=buf.thrust_N.copy(),
+            end_reason=_REASON_NAMES[codes], terminal_error=err, is_success=success,
+        )
+
+    # ------------------------------------------------------------------------------ Gymnasium API
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)
+        n = self.num_envs
+        if seed is None:
+            seeds: list[int | None] = [None] * n
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ValueError(f"seed must be None, an int or a list of num_envs={n} seeds, got {len(seeds)}")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=bool)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({n},) with a True entry, "
+                             f"got {mask!r}")
+        index = np.flatnonzero(mask)
+        part = self.reset_sub_envs(index, [seeds[b] for b in index], [options] * len(index))
+        info: dict[str, Any] = {}
+        for key, values in part.items():
+            full = np.full((n,) + values.shape[1:], None, dtype=object) if values.dtype == object \
+                else np.zeros((n,) + values.shape[1:], dtype=values.dtype)
+            full[index] = values
+            add_masked(info, key, full, mask)
+        return self._obs.copy(), info
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        pending = self._autoreset.copy()
+        r = self.step_arrays(actions)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            # Ended last step: reset now; what the kernel just computed for them is discarded.
+            stepped = ~pending
+            r.rewards[pending] = 0.0
+            r.terminated &= stepped
+            r.truncated &= stepped
+            reset = pending
+        else:
+            stepped = ~(r.terminated | r.truncated)
+            reset = ~stepped
+        info: dict[str, Any] = {}
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and reset.any():
+            add_masked(info, "final_obs", object_array(list(r.obs)), reset)
+            final: dict[str, Any] = {}
+            self._step_info(final, r, reset)
+            info["final_info"], info["_final_info"] = final, reset.copy()
+        cost = r.cost_N2s
+        elements = r.elements
+        scenarios = np.full(self.num_envs, None, dtype=object)
+        if reset.any():
+            index = np.flatnonzero(reset)
+            part = self.reset_sub_envs(index)
+            cost[index] = part["cost_N2s"]
+            elements[index] = part["elements"]
+            scenarios[index] = part["scenario"]
+        everyone = np.ones(self.num_envs, dtype=bool)
+        add_masked(info, "cost_N2s", cost, everyone)
+        add_masked(info, "elements", elements, everyone)
+        add_masked(info, "scenario", scenarios, reset)
+        self._step_info(info, r, stepped, include_common=False)
+        self._autoreset = (r.terminated | r.truncated) if self.autoreset_mode == AutoresetMode.NEXT_STEP \
+            else np.zeros(self.num_envs, dtype=bool)
+        return self._obs.copy(), r.rewards, r.terminated, r.truncated, info
+
+    @staticmethod
+    def _step_info(info: dict[str, Any], r: StepArrays, mask: np.ndarray, include_common: bool = True) -> None:
+        """The single environments' step infos of the sub-environments ``mask``."""
+        if include_common:
+            add_masked(info, "cost_N2s", r.cost_N2s, mask)
+            add_masked(info, "elements", r.elements, mask)
+        add_masked(info, "thrust_N", r.thrust_N, mask)
+        add_masked(info, "end_reason", r.end_reason, mask)
+        ended = mask & r.terminated
+        add_masked(info, "terminal_error", r.terminal_error, ended)
+        add_masked(info, "is_success", r.is_success, ended)
