@@ -76,8 +76,8 @@ def assert_same(a, b, where=""):
         assert isinstance(a, dict) and set(a) == set(b), f"{where}: keys {sorted(a)} != {sorted(b)}"
         for key in b:
             assert_same(a[key], b[key], f"{where}[{key!r}]")
-    elif isinstance(b, tuple):
-        assert isinstance(a, tuple) and len(a) == len(b), where
+    elif isinstance(b, (tuple, list)):
+        assert type(a) is type(b) and len(a) == len(b), where
         for j, (x, y) in enumerate(zip(a, b)):
             assert_same(x, y, f"{where}[{j}]")
     elif isinstance(b, np.ndarray):

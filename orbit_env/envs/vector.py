@@ -217,6 +217,10 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._started = True
         return {"cost_N2s": np.zeros(len(index)), "elements": elements, "scenario": object_array(picked)}
 
+    def observations(self) -> np.ndarray:
+        """A copy of every sub-environment's latest observation ``(N, obs_dim)`` float32."""
+        return self._obs.copy()
+
     def step_arrays(self, actions: np.ndarray) -> StepArrays:
         """Steps every spacecraft once (no autoreset: the caller resets the ended ones)."""
         if not self._started:
@@ -280,7 +284,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
                 else np.zeros((n,) + values.shape[1:], dtype=values.dtype)
             full[index] = values
             add_masked(info, key, full, mask)
-        return self._obs.copy(), info
+        return self.observations(), info
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         pending = self._autoreset.copy()
@@ -317,7 +321,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._step_info(info, r, stepped, include_common=False)
         self._autoreset = (r.terminated | r.truncated) if self.autoreset_mode == AutoresetMode.NEXT_STEP \
             else np.zeros(self.num_envs, dtype=bool)
-        return self._obs.copy(), r.rewards, r.terminated, r.truncated, info
+        return self.observations(), r.rewards, r.terminated, r.truncated, info
 
     @staticmethod
     def _step_info(info: dict[str, Any], r: StepArrays, mask: np.ndarray, include_common: bool = True) -> None:

@@ -1,0 +1,147 @@
+"""``training.vec_env.BatchedVecEnv`` against SB3's ``DummyVecEnv`` of the single env.
+
+Both are stepped side by side with the same seeds and actions over several episodes
+(early ends, the final time, step limits, sampled scenarios): observations, rewards, dones,
+every info entry (``terminal_observation``, ``TimeLimit.truncated`` included) and the reset
+infos must be equal.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.envs.registration import register, registry
+from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
+
+import orbit_env
+from orbit_env import ScenarioSampler
+from test_vector_env import FAST, _actions, assert_same
+from training.vec_env import BatchedVecEnv
+
+ENV_ID = orbit_env.ENV_ID
+# A second id on the same entry points with registered default kwargs, as further versions
+# of the environment are registered.
+OTHER_ID = "orbit_env/OrbitRaisingBatchedTest-v0"
+if OTHER_ID not in registry:
+    register(id=OTHER_ID, entry_point="orbit_env.envs.orbit_raising:OrbitRaisingEnv",
+             vector_entry_point="orbit_env.envs.vector:OrbitRaisingVectorEnv",
+             kwargs={"scenario": FAST, "elements": "kepler", "rendezvous": False})
+
+
+def make_pair(num_envs, env_id=ENV_ID, seed=0, **kwargs):
+    batched = BatchedVecEnv(num_envs, env_id, **kwargs)
+    dummy = DummyVecEnv([lambda: gym.make(env_id, **kwargs) for _ in range(num_envs)])
+    batched.seed(seed)
+    dummy.seed(seed)
+    return batched, dummy
+
+
+def run_side_by_side(batched, dummy, actions):
+    """Every output equal; returns (episode ends, truncations) seen."""
+    assert_same(batched.reset(), dummy.reset(), "reset")
+    assert_same(batched.reset_infos, dummy.reset_infos, "reset_infos")
+    ends = truncations = 0
+    for k, action in enumerate(actions.astype(np.float32)):  # SB3 passes float32 actions
+        out_b, out_d = batched.step(action), dummy.step(action)
+        assert_same(out_b[:3], out_d[:3], f"step {k}")
+        assert len(out_b[3]) == len(out_d[3])
+        for j, (ib, id_) in enumerate(zip(out_b[3], out_d[3])):
+            assert_same(ib, id_, f"step {k} info {j}")
+        assert_same(batched.reset_infos, dummy.reset_infos, f"step {k} reset_infos")
+        ends += int(out_d[2].sum())
+        truncations += sum(info["TimeLimit.truncated"] for info in out_d[3])
+    return ends, truncations
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"scenario": FAST},
+    {"scenario": FAST, "elements": "kepler", "max_episode_steps": 6},
+    {"sampler": ScenarioSampler(base=FAST), "max_episode_steps": 5},
+])
+def test_matches_dummy_vec_env(kwargs):
+    batched, dummy = make_pair(3, seed=17, **kwargs)
+    assert batched.observation_space == dummy.observation_space
+    assert batched.action_space == dummy.action_space
+    ends, truncations = run_side_by_side(batched, dummy, _actions(22, 3, seed=4))
+    assert ends >= 6
+    assert (truncations > 0) == ("max_episode_steps" in kwargs)
+    # The same scenarios (sampler draws) in every environment.
+    assert batched.get_attr("scenario") == dummy.get_attr("scenario")
+    assert batched.get_attr("cost_scale_N2s") == dummy.get_attr("cost_scale_N2s")
+    # reseeding: the next reset repeats the first
+    batched.seed(17)
+    dummy.seed(17)
+    assert_same(batched.reset(), dummy.reset())
+
+
+def test_registered_kwargs_and_spaces_come_from_the_env():
+    batched, dummy = make_pair(2, env_id=OTHER_ID, seed=3)
+    native = batched.venv_native
+    assert native.options.elements == "kepler" and native.options.rendezvous is False
+    assert batched.observation_space == gym.make(OTHER_ID).observation_space
+    run_side_by_side(batched, dummy, _actions(12, 2, seed=5))
+
+
+def test_set_options_seeds_and_attributes():
+    s = FAST.replace(initial=FAST.initial.__class__(**{**FAST.initial.__dict__, "a_km": 7100.0}))
+    batched, dummy = make_pair(2, scenario=FAST, sampler=ScenarioSampler(base=FAST))
+    for venv in (batched, dummy):
+        venv.set_options([{"scenario": s}, {}])
+    run_side_by_side(batched, dummy, _actions(10, 2, seed=7))
+    assert batched.get_attr("scenario", indices=[0]) != [s]  # autoresets draw again
+    assert batched.get_attr("render_mode") == [None, None]
+    assert batched.env_method("get_wrapper_attr", "scenario") == batched.get_attr("scenario")
+    assert batched.env_method("has_wrapper_attr", "sampler") == [True, True]
+    assert batched.env_is_wrapped(gym.Wrapper) == [False, False]
+    batched.set_attr("sampler", None)
+    assert batched.venv_native.sampler is None
+    with pytest.raises(ValueError, match="every env"):
+        batched.set_attr("sampler", None, indices=[0])
+    with pytest.raises(ValueError, match="per environment"):
+        batched.set_attr("scenario", s)
+    with pytest.raises(AttributeError, match="get_wrapper_attr"):
+        batched.env_method("reset")
+    batched.set_options({"scenario": None})
+    with pytest.raises(ValueError, match="scenario"):
+        batched.reset()
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"num_envs": 0}, "num_envs"), ({"num_envs": 2, "autoreset_mode": "same_step"}, "autoreset_mode"),
+    ({"num_envs": 2, "env_id": "CartPole-v1"}, "vector entry point"),
+    ({"num_envs": 2, "max_episode_steps": 0}, "max_episode_steps"),
+])
+def test_refuses_bad_arguments(bad, match):
+    with pytest.raises((ValueError, gym.error.Error), match=match):
+        BatchedVecEnv(**bad)
+
+
+def test_vec_monitor_and_vec_normalize_match_dummy_vec_env():
+    batched, dummy = make_pair(3, scenario=FAST, seed=2)
+    wrapped = [VecNormalize(VecMonitor(v), gamma=0.9) for v in (batched, dummy)]
+    assert_same(wrapped[0].reset(), wrapped[1].reset())
+    episodes = 0
+    for k, action in enumerate(_actions(20, 3, seed=9).astype(np.float32)):
+        (ob, rb, db, ib), (od, rd, dd, id_) = wrapped[0].step(action), wrapped[1].step(action)
+        assert_same((ob, rb, db), (od, rd, dd), f"step {k}")
+        for x, y in zip(ib, id_):
+            assert ("episode" in x) == ("episode" in y)
+            if "episode" in y:
+                episodes += 1
+                assert (x["episode"]["r"], x["episode"]["l"]) == (y["episode"]["r"], y["episode"]["l"])
+    assert episodes >= 6
+
+
+def test_ppo_trains_the_same_model_on_batched_and_dummy():
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    params = []
+    for venv in make_pair(4, scenario=FAST, seed=0):
+        model = PPO("MlpPolicy", VecNormalize(VecMonitor(venv)), n_steps=16, batch_size=32, n_epochs=2,
+                    seed=0, device="cpu")
+        model.learn(128)
+        params.append(torch.nn.utils.parameters_to_vector(model.policy.parameters()).detach().numpy())
+    np.testing.assert_array_equal(params[0], params[1])
