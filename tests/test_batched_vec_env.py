@@ -145,3 +145,38 @@ def test_ppo_trains_the_same_model_on_batched_and_dummy():
         model.learn(128)
         params.append(torch.nn.utils.parameters_to_vector(model.policy.parameters()).detach().numpy())
     np.testing.assert_array_equal(params[0], params[1])
+
+
+# ------------------------------------------------------------------------------ training runs
+@pytest.mark.parametrize("change, reason", [
+    ({"mode": "residual"}, "ResidualDDPWrapper"), ({"mode": "bc"}, "ScenarioPoolWrapper"),
+    ({"perturbation": "missed-thrust"}, "PerturbationWrapper"),
+])
+def test_batched_training_refuses_per_env_wrappers(change, reason):
+    from training.config import TrainConfig
+
+    TrainConfig(vec_env="dummy", **change)  # fine in process
+    with pytest.raises(ValueError, match=f"vec_env 'batched'.*{reason}"):
+        TrainConfig(vec_env="batched", **change)
+
+
+def test_cli_trains_on_the_batched_env_the_model_dummy_trains(tmp_path):
+    import torch
+
+    from orbit_env.cli import main
+    from test_train import tiny
+    from training.train import load_agent
+
+    config = tmp_path / "c.toml"
+    config.write_text(tiny(tmp_path, total_timesteps=600, n_envs=3).to_toml())
+    params = []
+    for vec in ("batched", "dummy"):
+        assert main(["train", "--config", str(config), "--vec-env", vec, "--out", str(tmp_path / vec),
+                     "--no-progress"]) == 0
+        agent = load_agent(tmp_path / vec)
+        assert agent.config.vec_env == vec
+        params.append(torch.nn.utils.parameters_to_vector(agent.model.policy.parameters()).detach().numpy())
+        params.append(agent.obs_normalizer.obs_rms.mean)
+    # Same seeds, same episodes, same rollouts: the same model and normalisation.
+    np.testing.assert_array_equal(params[0], params[2])
+    np.testing.assert_array_equal(params[1], params[3])

@@ -13,7 +13,9 @@ Keys (top level):
   :class:`training.wrappers.ResidualDDPWrapper`) or ``"bc"`` (behaviour cloning of DDP
   controls into the policy network, then RL fine-tuning).
 * ``total_timesteps`` (int >= 0; 0 skips RL, e.g. behaviour cloning only), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
-  ``vec_env`` (``"subproc"``: one process per env, or ``"dummy"``: in process).
+  ``vec_env`` (``"subproc"``: one process per env, ``"dummy"``: in process, one by one, or
+  ``"batched"``: every env in one compiled call, :class:`training.vec_env.BatchedVecEnv`;
+  ``mode = "scratch"`` without ``perturbation`` only, see :func:`batched_unsupported`).
 * ``scenarios``: ``"random"`` (the environment's :class:`~orbit_env.ScenarioSampler` for
   ``scratch``; a reference set of ``train``-split draws for ``residual`` and ``bc``) or
   ``"paper"``.
@@ -48,7 +50,7 @@ from orbit_env.elements import check_int
 CONFIG_VERSION = 1
 ALGOS = ("ppo", "sac", "td3")
 MODES = ("scratch", "residual", "bc")
-VEC_ENVS = ("subproc", "dummy")
+VEC_ENVS = ("subproc", "dummy", "batched")
 SCENARIO_SOURCES = ("random", "paper")
 CONFIG_DIR = pathlib.Path(__file__).parent / "configs"
 
@@ -113,6 +115,9 @@ class TrainConfig:
         for key in ("epochs", "batch_size", "rollouts_per_reference"):
             check_int(f"bc.{key}", self.bc[key], 1)
         self.perturbation_spec()  # validates
+        reason = batched_unsupported(self)
+        if self.vec_env == "batched" and reason:
+            raise ValueError(f"vec_env 'batched' cannot run this configuration: {reason}; use 'dummy' or 'subproc'")
 
     # ------------------------------------------------------------------------------------
     def perturbation_spec(self):
@@ -174,6 +179,24 @@ class TrainConfig:
     def to_toml(self) -> str:
         """The configuration as TOML text (what a run directory's ``config.toml`` holds)."""
         return dumps_toml(self.to_dict())
+
+
+def batched_unsupported(config: TrainConfig) -> str | None:
+    """Why ``vec_env = "batched"`` cannot run ``config`` (``None`` if it can).
+
+    The batched env steps bare environments: the per-environment Python wrappers of the
+    other modes and of perturbed training have no batched counterpart.
+    """
+    if config.mode == "residual":
+        return ("mode 'residual' runs each env's DDP closed-loop policy in Python inside "
+                "ResidualDDPWrapper, one env at a time")
+    if config.mode == "bc":
+        return "mode 'bc' draws each env's scenarios from its reference pool (ScenarioPoolWrapper), one env at a time"
+    from .wrappers import Perturbation
+
+    if config.perturbation_spec() != Perturbation():
+        return "a perturbation applies PerturbationWrapper's per-env draws to each env's actions, one env at a time"
+    return None
 
 
 def resolve_config_path(path_or_name: str | pathlib.Path) -> pathlib.Path:

@@ -34,7 +34,7 @@ from orbit_env.envs import OrbitRaisingEnv
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
-from .config import TrainConfig
+from .config import VEC_ENVS, TrainConfig
 from .references import write_json_atomic
 
 RUN_FORMAT = "orbit-raising.run/1"
@@ -142,10 +142,24 @@ def make_vec_env(config: TrainConfig, files: Sequence[str]):
     """The (un-normalised) SB3 VecEnv of ``n_envs`` training envs, seeded from ``config.seed``."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    fns = [functools.partial(make_single_env, config.to_dict(), list(files), i) for i in range(config.n_envs)]
-    venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
+    if config.vec_env == "batched":
+        venv = make_batched_vec_env(config)
+    else:
+        fns = [functools.partial(make_single_env, config.to_dict(), list(files), i) for i in range(config.n_envs)]
+        venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
     venv.seed(config.seed)
     return venv
+
+
+def make_batched_vec_env(config: TrainConfig):
+    """The envs of a ``scratch`` run without perturbation in one :class:`BatchedVecEnv`
+    (``VecMonitor`` in place of each env's ``Monitor``)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .vec_env import BatchedVecEnv
+
+    sampler = ScenarioSampler() if config.scenarios == "random" else None
+    return VecMonitor(BatchedVecEnv(config.n_envs, scenario=Scenario.paper(), sampler=sampler, **config.env))
 
 
 def normalize(venv, config: TrainConfig, gamma: float):
@@ -342,7 +356,8 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--total-timesteps", type=int, help="override total_timesteps")
     p.add_argument("--seed", type=int, help="override seed")
     p.add_argument("--n-envs", type=int, help="override n_envs")
-    p.add_argument("--vec-env", choices=("subproc", "dummy"),
-                   help="override vec_env (dummy is ~3x faster on 2 cores: benchmarks/RESULTS.md)")
+    p.add_argument("--vec-env", choices=VEC_ENVS,
+                   help="override vec_env (batched: scratch runs without perturbation; "
+                        "speeds in benchmarks/RESULTS.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run)
