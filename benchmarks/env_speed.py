@@ -2,8 +2,12 @@
 
 Run by hand on a quiet machine (not a test)::
 
-    python benchmarks/env_speed.py            # ~2 s per cell
+    python benchmarks/env_speed.py            # ~1 s per cell, idle then loaded phase
     python benchmarks/env_speed.py --quick    # ~0.3 s per cell, a smoke run
+
+The loaded phase repeats every cell with ``--load`` busy-loop processes (default 1, the
+other core of a 2-core machine) started by the benchmark itself, to show what the serial
+and the threaded kernel do when the machine is shared.
 
 Every cell steps the paper scenario (600 stages, 4 RK4 steps a stage, J2, MEE) with the
 nominal constant action (0.6 N tangential of 1.5 N), after a warm-up that compiles the numba
@@ -19,6 +23,7 @@ import argparse
 import datetime as dt
 import os
 import platform
+import subprocess
 import sys
 import time
 
@@ -29,6 +34,7 @@ import numpy as np
 import orbit_env
 from orbit_env import Scenario
 from orbit_env.envs import OrbitRaisingEnv
+from orbit_env.stage_map import PARALLEL_BATCH_THRESHOLD
 
 ACTION = np.array([0.6 / 1.5, 0.0, 0.0])
 
@@ -72,62 +78,81 @@ def vector_rate(env, num_envs: int, seconds: float) -> float:
     return _timed(lambda: env.step(actions), seconds, num_envs)
 
 
+def busy_loops(n: int) -> list[subprocess.Popen]:
+    """``n`` processes spinning on a core each (the "loaded machine" of the benchmark)."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario) -> list[tuple[str, int, float]]:
+    """Rows ``(label, spacecraft, spacecraft-steps/s)`` of one phase."""
+    rows = [("single env, raw `OrbitRaisingEnv`", 1, single_env_rate(OrbitRaisingEnv(scenario=scenario), seconds)),
+            ("single env, `gymnasium.make`", 1,
+             single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds))]
+    for n in counts:
+        for parallel in (False, True):
+            if parallel and n < PARALLEL_BATCH_THRESHOLD:
+                continue  # below the threshold the threaded option runs the serial kernel
+            native = gym.make_vec(orbit_env.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                                  scenario=scenario, parallel=parallel)
+            label = "native, threaded kernel (`parallel=True`)" if parallel else "native, serial kernel (default)"
+            rows.append((label, n, vector_rate(native, n, seconds)))
+            native.close()
+        if n <= sync_max:
+            sync = gym.vector.SyncVectorEnv([lambda: gym.make(orbit_env.ENV_ID, scenario=scenario) for _ in range(n)])
+            rows.append(("`SyncVectorEnv` of `gymnasium.make`", n, vector_rate(sync, n, seconds)))
+            sync.close()
+    return rows
+
+
+def print_phase(title: str, rows: list[tuple[str, int, float]]) -> None:
+    raw = rows[0][2]
+    print(f"\n## {title}\n")
+    print(f"load average at the end (1, 5, 15 min): {', '.join(f'{v:.2f}' for v in os.getloadavg())}\n")
+    print("| environment | spacecraft | spacecraft-steps/s | vs single raw | vs SyncVectorEnv |")
+    print("|---|---:|---:|---:|---:|")
+    sync = {n: r for label, n, r in rows if label.startswith("`SyncVectorEnv")}
+    for label, n, rate in rows:
+        vs_sync = f"{rate / sync[n]:.1f}x" if label.startswith("native") and n in sync else ""
+        print(f"| {label} | {n} | {rate:,.0f} | {rate / raw:.2f}x | {vs_sync} |")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short cells (~0.3 s): a smoke run")
-    parser.add_argument("--seconds", type=float, default=None, help="time per cell (default 2, quick 0.3)")
-    parser.add_argument("--counts", type=int, nargs="+", default=[1, 64, 1024],
-                        help="numbers of spacecraft for the vector rows (default 1 64 1024)")
+    parser.add_argument("--seconds", type=float, default=None, help="time per cell (default 1, quick 0.3)")
+    parser.add_argument("--counts", type=int, nargs="+", default=[1, 8, 64, 256, 1024],
+                        help="numbers of spacecraft for the vector rows (default 1 8 64 256 1024)")
     parser.add_argument("--sync-max", type=int, default=1024,
                         help="largest count also run through SyncVectorEnv (default 1024; it is slow)")
+    parser.add_argument("--load", type=int, default=1,
+                        help="busy-loop processes of the loaded phase (default 1: the other core of 2)")
+    parser.add_argument("--phases", choices=("both", "idle", "loaded"), default="both")
     args = parser.parse_args(argv)
-    seconds = args.seconds if args.seconds is not None else (0.3 if args.quick else 2.0)
+    seconds = args.seconds if args.seconds is not None else (0.3 if args.quick else 1.0)
     scenario = Scenario.paper()
-
-    rows = []  # (label, num_envs, steps/s)
-    raw = single_env_rate(OrbitRaisingEnv(scenario=scenario), seconds)
-    rows.append(("single env, raw `OrbitRaisingEnv`", 1, raw))
-    made = single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds)
-    rows.append(("single env, `gymnasium.make` (checker + order wrappers)", 1, made))
-    skipped = []
-    for n in args.counts:
-        native = gym.make_vec(orbit_env.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                              scenario=scenario)
-        kernel = "threaded" if native.unwrapped._parallel else "serial"
-        rows.append((f"native vector env ({kernel} kernel)", n, vector_rate(native, n, seconds)))
-        native.close()
-    for n in args.counts:
-        if n > args.sync_max:
-            skipped.append(n)
-            continue
-        sync = gym.vector.SyncVectorEnv(
-            [lambda: gym.make(orbit_env.ENV_ID, scenario=scenario) for _ in range(n)]
-        )
-        rows.append(("`gymnasium.vector.SyncVectorEnv` of `gymnasium.make`", n, vector_rate(sync, n, seconds)))
-        sync.close()
+    phases = []
+    if args.phases in ("both", "idle"):
+        phases.append(("as found (no load added)", measure(args.counts, args.sync_max, seconds, scenario)))
+    if args.phases in ("both", "loaded"):
+        procs = busy_loops(args.load)
+        try:
+            rows = measure(args.counts, args.sync_max, seconds, scenario)
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()
+        phases.append((f"loaded: {args.load} busy-loop process(es) started by the benchmark", rows))
 
     print(f"# Environment throughput ({'quick' if args.quick else 'full'} run)\n")
     print(f"- date: {dt.datetime.now(dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}")
     print(f"- machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, numba {numba.__version__} with {numba.get_num_threads()} threads "
           f"({numba.threading_layer() if _threading_layer_known() else 'threading layer not started'})")
-    print(f"- load average at the end (1, 5, 15 min): {', '.join(f'{v:.2f}' for v in os.getloadavg())} "
-          "(the threaded kernel loses most of its speed when other processes hold cores)")
     print(f"- python {sys.version.split()[0]}, numpy {np.__version__}, gymnasium {gym.__version__}")
     print(f"- scenario: paper, {scenario.n_stages} stages x {scenario.n_substeps} RK4 steps, J2, MEE; "
-          f"nominal action; {seconds:g} s per cell after warm-up\n")
-    print("| environment | spacecraft | spacecraft-steps/s | vs single raw |")
-    print("|---|---:|---:|---:|")
-    for label, n, rate in rows:
-        print(f"| {label} | {n} | {rate:,.0f} | {rate / raw:.2f}x |")
-    natives = {n: r for label, n, r in rows if label.startswith("native")}
-    syncs = {n: r for label, n, r in rows if label.startswith("`gymnasium.vector")}
-    common = [n for n in args.counts if n in natives and n in syncs]
-    if common:
-        print("\nnative vector env vs SyncVectorEnv at the same count: "
-              + ", ".join(f"{n}: {natives[n] / syncs[n]:.1f}x" for n in common))
-    if skipped:
-        print(f"\nSyncVectorEnv not run at {skipped} (above --sync-max {args.sync_max}).")
+          f"nominal action; {seconds:g} s per cell after warm-up")
+    for title, rows in phases:
+        print_phase(title, rows)
     return 0
 
 

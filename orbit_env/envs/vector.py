@@ -38,6 +38,7 @@ class StepArrays:
         end_reason: ``(N,)`` object array of ``str``.
         terminal_error: ``(N, 6)``, valid where ``terminated`` (zero elsewhere).
         is_success: ``(N,)`` bool, false where not ``terminated``.
+        n_terminated: The number of terminated sub-environments.
     """
 
     obs: np.ndarray
@@ -50,6 +51,7 @@ class StepArrays:
     end_reason: np.ndarray
     terminal_error: np.ndarray
     is_success: np.ndarray
+    n_terminated: int
 
 
 class OrbitRaisingVectorEnv(VectorEnv):
@@ -237,7 +239,8 @@ class OrbitRaisingVectorEnv(VectorEnv):
         terminated = codes != K.RUNNING
         err = np.zeros((self.num_envs, 6))
         success = np.zeros(self.num_envs, dtype=bool)
-        if terminated.any():
+        n_terminated = int(np.count_nonzero(terminated))
+        if n_terminated:
             ended = np.flatnonzero(terminated)
             err[ended] = terminal_error(buf.elements_phys[ended], self._targets[ended])
             rewards[ended] -= terminal_penalty(err[ended], self.options)
@@ -252,7 +255,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         return StepArrays(
             obs=obs, rewards=rewards, terminated=terminated, truncated=truncated,
             cost_N2s=self._cost_N2s.copy(), elements=buf.elements_phys.copy(), thrust_N=buf.thrust_N.copy(),
-            end_reason=_REASON_NAMES[codes], terminal_error=err, is_success=success,
+            end_reason=_REASON_NAMES[codes], terminal_error=err, is_success=success, n_terminated=n_terminated,
         )
 
     # ------------------------------------------------------------------------------ Gymnasium API
@@ -287,50 +290,55 @@ class OrbitRaisingVectorEnv(VectorEnv):
         return self.observations(), info
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        n = self.num_envs
         pending = self._autoreset.copy()
+        n_pending = int(np.count_nonzero(pending))
         r = self.step_arrays(actions)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             # Ended last step: reset now; what the kernel just computed for them is discarded.
+            reset, n_reset = pending, n_pending
             stepped = ~pending
-            r.rewards[pending] = 0.0
-            r.terminated &= stepped
-            r.truncated &= stepped
-            reset = pending
+            if n_pending:
+                r.rewards[pending] = 0.0
+                r.terminated &= stepped
+                r.truncated &= stepped
         else:
-            stepped = ~(r.terminated | r.truncated)
-            reset = ~stepped
+            reset = r.terminated | r.truncated
+            n_reset = int(np.count_nonzero(reset))
+            stepped = ~reset
         info: dict[str, Any] = {}
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and reset.any():
-            add_masked(info, "final_obs", object_array(list(r.obs)), reset)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and n_reset:
+            add_masked(info, "final_obs", object_array(list(r.obs)), reset, n_reset)
             final: dict[str, Any] = {}
-            self._step_info(final, r, reset)
+            add_masked(final, "cost_N2s", r.cost_N2s, reset, n_reset)
+            add_masked(final, "elements", r.elements, reset, n_reset)
+            self._step_info(final, r, reset, n_reset)
             info["final_info"], info["_final_info"] = final, reset.copy()
-        cost = r.cost_N2s
-        elements = r.elements
-        scenarios = np.full(self.num_envs, None, dtype=object)
-        if reset.any():
+        cost, elements = r.cost_N2s, r.elements
+        scenarios = np.full(n, None, dtype=object)
+        if n_reset:
             index = np.flatnonzero(reset)
             part = self.reset_sub_envs(index)
             cost[index] = part["cost_N2s"]
             elements[index] = part["elements"]
             scenarios[index] = part["scenario"]
-        everyone = np.ones(self.num_envs, dtype=bool)
-        add_masked(info, "cost_N2s", cost, everyone)
-        add_masked(info, "elements", elements, everyone)
-        add_masked(info, "scenario", scenarios, reset)
-        self._step_info(info, r, stepped, include_common=False)
-        self._autoreset = (r.terminated | r.truncated) if self.autoreset_mode == AutoresetMode.NEXT_STEP \
-            else np.zeros(self.num_envs, dtype=bool)
+        everyone = np.ones(n, dtype=bool)
+        add_masked(info, "cost_N2s", cost, everyone, n, copy=False)
+        add_masked(info, "elements", elements, everyone, n, copy=False)
+        add_masked(info, "scenario", scenarios, reset, n_reset, copy=False)
+        self._step_info(info, r, stepped, n - n_reset)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = r.terminated | r.truncated
         return self.observations(), r.rewards, r.terminated, r.truncated, info
 
     @staticmethod
-    def _step_info(info: dict[str, Any], r: StepArrays, mask: np.ndarray, include_common: bool = True) -> None:
-        """The single environments' step infos of the sub-environments ``mask``."""
-        if include_common:
-            add_masked(info, "cost_N2s", r.cost_N2s, mask)
-            add_masked(info, "elements", r.elements, mask)
-        add_masked(info, "thrust_N", r.thrust_N, mask)
-        add_masked(info, "end_reason", r.end_reason, mask)
-        ended = mask & r.terminated
-        add_masked(info, "terminal_error", r.terminal_error, ended)
-        add_masked(info, "is_success", r.is_success, ended)
+    def _step_info(info: dict[str, Any], r: StepArrays, mask: np.ndarray, count: int) -> None:
+        """``thrust_N``, ``end_reason`` and the end entries of the sub-environments ``mask``
+        (``count`` of them) that stepped."""
+        add_masked(info, "thrust_N", r.thrust_N, mask, count, copy=False)
+        add_masked(info, "end_reason", r.end_reason, mask, count, copy=False)
+        if r.n_terminated:
+            ended = mask & r.terminated
+            count = int(np.count_nonzero(ended))
+            add_masked(info, "terminal_error", r.terminal_error, ended, count)
+            add_masked(info, "is_success", r.is_success, ended, count)

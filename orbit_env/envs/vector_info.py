@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 
-def add_masked(info: dict[str, Any], key: str, values: np.ndarray, mask: np.ndarray) -> None:
+def add_masked(info: dict[str, Any], key: str, values: np.ndarray, mask: np.ndarray,
+               count: int | None = None, copy: bool = True) -> None:
     """Sets ``info[key]`` (``values`` where ``mask``, zero elsewhere) and ``info["_" + key]``.
 
     Args:
@@ -23,11 +24,14 @@ def add_masked(info: dict[str, Any], key: str, values: np.ndarray, mask: np.ndar
         values: Per-sub-environment values ``(N, ...)``; their dtype is the entry's dtype.
         mask: ``(N,)`` bool, the sub-environments that report ``key``. Nothing is written
             when no sub-environment reports it (``SyncVectorEnv`` has no such key then).
+        count: ``mask``'s number of true entries, if known.
+        copy: With ``False``, ``values`` itself is stored when every entry is reported.
     """
-    if not mask.any():
+    count = int(np.count_nonzero(mask)) if count is None else count
+    if count == 0:
         return
-    if mask.all():
-        out = np.array(values, copy=True)
+    if count == len(mask):
+        out = values.copy() if copy else values
     else:
         out = np.full(values.shape, None, dtype=object) if values.dtype == object else np.zeros_like(values)
         out[mask] = values[mask]
