@@ -1,96 +1,136 @@
-"""Training throughput: environment stacks and SB3 vectorisation, side by side in one run.
+"""Training throughput: PPO on the batched env against SB3's DummyVecEnv and SubprocVecEnv.
 
-Run by hand (``python benchmarks/train_speed.py``); results go in ``benchmarks/RESULTS.md``.
-Measures (steps per second, random actions unless stated):
+Run by hand (``python benchmarks/train_speed.py``, a few minutes); results go in
+``benchmarks/RESULTS.md``. Every cell builds the training stack of ``orbit-raising train``
+(:func:`training.train.make_vec_env` + ``VecNormalize``) for one ``vec_env`` and times
+``PPO.learn`` (collection and updates, one torch thread) over whole rollouts:
 
-* the bare env, the residual stack (``ResidualDDPWrapper``, DDP closed loop per step);
-* SB3 ``DummyVecEnv`` and ``SubprocVecEnv`` of the scratch env for several ``n_envs``;
-* the native vector env (``gymnasium.make_vec``) for reference;
-* PPO ``learn`` (collection + updates) with the packaged ``ppo_scratch`` hyperparameters.
+* ``--counts`` (default 8 64 256 envs) with the same light PPO update for every
+  vectorisation (``n_steps=256, batch_size=2048, n_epochs=1``), so the env stepping shows;
+* the packaged configurations at their own ``n_envs`` and hyperparameters, one rollout
+  and its update each: ``ppo_scratch`` (all three) and ``ppo_residual`` on the paper case
+  (``dummy`` and ``subproc``; ``batched`` cannot run residual configs).
+
+``SubprocVecEnv`` workers are forked (``start_method="fork"``): with forkserver, 256
+workers would each import the project before the first step.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import functools
+import os
 import platform
+import sys
+import tempfile
 import time
 
-import gymnasium as gym
 import numpy as np
 
-import orbit_env
-from orbit_env.envs import OrbitRaisingEnv
-from orbit_env.sampler import ScenarioSampler
-from orbit_env.scenario import Scenario
+LIGHT_PPO = {"n_steps": 256, "batch_size": 2048, "n_epochs": 1, "gamma": 0.999}
 
 
-def steps_per_s_single(env: gym.Env, steps: int) -> float:
-    rng = np.random.default_rng(0)
-    env.reset(seed=0)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, done, _, _ = env.step(rng.uniform(-1, 1, env.action_space.shape))
-        if done:
-            env.reset()
-    return steps / (time.perf_counter() - t0)
+def build_venv(config, files):
+    """The (normalised) training VecEnv of ``config``; subproc workers forked."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from training.train import make_single_env, make_vec_env, normalize
+
+    if config.vec_env == "subproc":
+        fns = [functools.partial(make_single_env, config.to_dict(), list(files), i) for i in range(config.n_envs)]
+        venv = SubprocVecEnv(fns, start_method="fork")
+        venv.seed(config.seed)
+    else:
+        venv = make_vec_env(config, files)
+    return normalize(venv, config, float(config.algo_kwargs.get("gamma", 0.99)))
 
 
-def steps_per_s_vec(venv, steps: int) -> float:
-    n = venv.num_envs
-    rng = np.random.default_rng(0)
-    venv.reset()
-    t0 = time.perf_counter()
-    for _ in range(steps // n):
-        venv.step(rng.uniform(-1, 1, (n, 3)).astype(np.float32))
-    rate = (steps // n) * n / (time.perf_counter() - t0)
-    venv.close()
-    return rate
-
-
-def scratch_env() -> gym.Env:
-    return OrbitRaisingEnv(sampler=ScenarioSampler())
-
-
-def main() -> None:
+def ppo_rate(config, files, rollouts: int) -> float:
+    """PPO steps per second over ``rollouts`` rollouts (and their updates)."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    import ddp_baseline
-    from training.wrappers import ResidualDDPWrapper
-
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--steps", type=int, default=24000)
-    args = parser.parse_args()
-    rows = []
-    print(f"machine: {platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores")
-    rows.append(("bare env (paper case)", steps_per_s_single(OrbitRaisingEnv(), args.steps)))
-    rows.append(("bare env + sampler (scratch)", steps_per_s_single(scratch_env(), args.steps)))
-    ref = ddp_baseline.solve(Scenario.paper())
-    rows.append(("residual stack (DDP closed loop)",
-                 steps_per_s_single(ResidualDDPWrapper(OrbitRaisingEnv(), [ref]), args.steps)))
-    for n in (1, 2, 4):
-        rows.append((f"DummyVecEnv x{n}", steps_per_s_vec(DummyVecEnv([scratch_env] * n), args.steps)))
-    for n in (2, 4):
-        rows.append((f"SubprocVecEnv x{n}", steps_per_s_vec(SubprocVecEnv([scratch_env] * n), args.steps)))
-    native = gym.make_vec(orbit_env.ENV_ID, num_envs=4, vectorization_mode="vector_entry_point")
-    native.reset(seed=0)
-    t0 = time.perf_counter()
-    for _ in range(args.steps // 4):
-        native.step(np.random.default_rng(0).uniform(-1, 1, (4, 3)))
-    rows.append(("native vector env x4 (no SB3)", (args.steps // 4) * 4 / (time.perf_counter() - t0)))
-    for vec, n in (("dummy", 4), ("subproc", 4)):
-        cls = DummyVecEnv if vec == "dummy" else SubprocVecEnv
-        venv = cls([functools.partial(scratch_env)] * n)
-        model = PPO("MlpPolicy", venv, n_steps=600, batch_size=600, n_epochs=10, seed=0, device="cpu")
+    venv = build_venv(config, files)
+    try:
+        model = PPO("MlpPolicy", venv, seed=config.seed, device="cpu", verbose=0, **config.algo_kwargs)
+        steps = rollouts * config.n_envs * config.algo_kwargs["n_steps"]
         t0 = time.perf_counter()
-        model.learn(4 * 2400)
-        rows.append((f"PPO learn, {vec} x{n} (10 epochs/update)", 4 * 2400 / (time.perf_counter() - t0)))
+        model.learn(steps)
+        return steps / (time.perf_counter() - t0)
+    finally:
         venv.close()
-    print(f"{'configuration':45s} {'steps/s':>10s}")
-    for name, rate in rows:
-        print(f"{name:45s} {rate:10.0f}")
+
+
+def table(title: str, cells: dict[tuple[str, int], float], kinds: list[str], counts: list[int]) -> None:
+    print(f"\n## {title}\n")
+    print("| n_envs | " + " | ".join(f"{k} [steps/s]" for k in kinds) + " | batched / dummy | batched / subproc |")
+    print("|---:|" + "---:|" * (len(kinds) + 2))
+    for n in counts:
+        rates = [cells.get((k, n)) for k in kinds]
+        row = " | ".join(f"{r:,.0f}" if r else "-" for r in rates)
+        b, d, s = (cells.get((k, n)) for k in ("batched", "dummy", "subproc"))
+        ratio = lambda x, y: f"{x / y:.2f}x" if x and y else "-"  # noqa: E731
+        print(f"| {n} | {row} | {ratio(b, d)} | {ratio(b, s)} |")
+
+
+def main(argv=None) -> int:
+    import torch
+
+    from training.config import TrainConfig
+    from training.train import reference_files
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--counts", type=int, nargs="+", default=[8, 64, 256])
+    parser.add_argument("--rollouts", type=int, default=2, help="rollouts per light-PPO cell (default 2)")
+    parser.add_argument("--subproc-max", type=int, default=256, help="largest n_envs run with SubprocVecEnv")
+    parser.add_argument("--no-configs", action="store_true", help="skip the packaged-configuration cells")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    kinds = ["batched", "dummy", "subproc"]
+
+    light: dict[tuple[str, int], float] = {}
+    base = TrainConfig.load("ppo_scratch").replace(algo_kwargs=dict(LIGHT_PPO))
+    for kind in kinds:  # warm-up: numba kernels loaded, torch and SB3 initialised
+        ppo_rate(base.replace(n_envs=8, vec_env=kind), [], 1)
+    for n in args.counts:
+        for kind in kinds:
+            if kind == "subproc" and n > args.subproc_max:
+                continue
+            light[(kind, n)] = ppo_rate(base.replace(n_envs=n, vec_env=kind), [], args.rollouts)
+            print(f"light PPO {kind} x{n}: {light[(kind, n)]:,.0f} steps/s", file=sys.stderr)
+
+    packaged: dict[tuple[str, str], float] = {}
+    if not args.no_configs:
+        scratch = TrainConfig.load("ppo_scratch")
+        for kind in kinds:
+            packaged[("ppo_scratch", kind)] = ppo_rate(scratch.replace(vec_env=kind), [], 1)
+        with tempfile.TemporaryDirectory() as tmp:
+            residual = TrainConfig.load("ppo_residual").replace(
+                scenarios="paper", references={"n_scenarios": 1, "seed": 0, "path": os.path.join(tmp, "refs")})
+            files = reference_files(residual, workers=1, progress=False)
+            for kind in ("dummy", "subproc"):
+                packaged[("ppo_residual", kind)] = ppo_rate(residual.replace(vec_env=kind), files, 1)
+
+    print("# Training throughput (PPO steps/s)\n")
+    print(f"- date: {dt.datetime.now(dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}")
+    print(f"- machine: {platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; "
+          f"load average at the end {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    import stable_baselines3
+
+    print(f"- python {sys.version.split()[0]}, numpy {np.__version__}, torch {torch.__version__} (1 thread), "
+          f"SB3 {stable_baselines3.__version__}")
+    table(f"Light PPO update ({LIGHT_PPO}), scratch env with ScenarioSampler, {args.rollouts} rollouts per cell",
+          light, kinds, args.counts)
+    if packaged:
+        print("\n## Packaged configurations (their n_envs and hyperparameters, one rollout + update)\n")
+        print("| config | n_envs | " + " | ".join(kinds) + " |")
+        print("|---|---:|" + "---:|" * len(kinds))
+        for name in ("ppo_scratch", "ppo_residual"):
+            n = TrainConfig.load(name).n_envs
+            cells = " | ".join(f"{packaged[(name, k)]:,.0f}" if (name, k) in packaged else "n/a" for k in kinds)
+            print(f"| {name} | {n} | {cells} |")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -89,11 +89,13 @@ class OrbitRaisingVectorEnv(VectorEnv):
 
     ## Threads
 
-    ``parallel=False`` (default) steps the batch in one thread. ``parallel=True`` uses
-    numba's threaded kernel from 64 spacecraft on: on an idle machine it is up to about
-    1.5x faster at large batches, but when the other cores are busy its threads wait for
-    each other at every step and it becomes several times *slower* than the serial kernel
-    (``benchmarks/env_speed.py --load``, ``benchmarks/RESULTS.md``), so it is opt-in.
+    ``parallel=False`` (default) steps the batch in one thread: faster than
+    ``SyncVectorEnv`` at every batch size, loaded machine or not (1.3-11x from 1 to 1024
+    spacecraft, ``benchmarks/RESULTS.md``). ``parallel=True`` uses numba's threaded kernel
+    from 64 spacecraft on. It only pays on an otherwise idle machine (0.84M spacecraft-steps/s
+    at 64 on 2 idle cores); when other processes hold cores, its threads wait for each other
+    at every step and it fell to 3-90k spacecraft-steps/s, below ``SyncVectorEnv`` up to 256
+    spacecraft (``benchmarks/env_speed.py`` shows both, idle and with a busy loop beside).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -204,7 +206,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
             else:
                 s = self.scenarios[b]
             picked.append(s)
-        for b, s in zip(index, picked):  # nothing changes unless every option is valid
+        for b, s in zip(index, picked):  # the states change only once every option is valid
             self.scenarios[b] = s
             self._state[b], self._params[b], self._targets[b] = episode_setup(s, self.options)
             self._cost_scale[b] = s.u_max_N**2 * s.tof_s
