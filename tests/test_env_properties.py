@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import orbit_env
 from orbit_env import KeplerianElements, Scenario, ScenarioSampler
 from orbit_env.constants import R_EARTH_KM
+from test_vector_env import assert_same
 
 pytestmark = pytest.mark.filterwarnings("error")
 
@@ -131,10 +132,9 @@ def test_vector_env_matches_single_env(scenario, data):
     actions = data.draw(hnp.arrays(np.float64, (n, 2, 3), elements=component))
     vec = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", scenario=scenario)
     sync = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID, scenario=scenario)] * 2)
-    np.testing.assert_array_equal(vec.reset(seed=0)[0], sync.reset(seed=0)[0])
-    for action in actions:
+    assert_same(vec.reset(seed=0), sync.reset(seed=0))
+    for k, action in enumerate(actions):
         out_v = vec.step(action)
         out_s = sync.step(action)
-        for a, b in zip(out_v[:4], out_s[:4]):
-            np.testing.assert_array_equal(a, b)
+        assert_same(out_v, out_s, f"step {k}")  # observations, rewards, flags, infos and masks
         assert np.all(np.isfinite(out_v[0])) and np.all(np.isfinite(out_v[1]))
