@@ -57,6 +57,7 @@ def run_side_by_side(batched, dummy, actions):
 @pytest.mark.parametrize("kwargs", [
     {"scenario": FAST},
     {"scenario": FAST, "elements": "kepler", "max_episode_steps": 6},
+    {"scenario": FAST, "max_episode_steps": FAST.n_stages},  # truncated and terminated at once
     {"sampler": ScenarioSampler(base=FAST), "max_episode_steps": 5},
 ])
 def test_matches_dummy_vec_env(kwargs):
@@ -65,7 +66,8 @@ def test_matches_dummy_vec_env(kwargs):
     assert batched.action_space == dummy.action_space
     ends, truncations = run_side_by_side(batched, dummy, _actions(22, 3, seed=4))
     assert ends >= 6
-    assert (truncations > 0) == ("max_episode_steps" in kwargs)
+    # TimeLimit.truncated: the limit cut the episode before it terminated
+    assert (truncations > 0) == (kwargs.get("max_episode_steps", FAST.n_stages) < FAST.n_stages)
     # The same scenarios (sampler draws) in every environment.
     assert batched.get_attr("scenario") == dummy.get_attr("scenario")
     assert batched.get_attr("cost_scale_N2s") == dummy.get_attr("cost_scale_N2s")

@@ -118,19 +118,21 @@ def run_side_by_side(native, sync, actions, seed):
     return ends, truncations
 
 
-@pytest.mark.parametrize("elements, max_episode_steps", [("mee", None), ("kepler", None), ("mee", 6)])
+@pytest.mark.parametrize("elements, max_episode_steps", [("mee", None), ("kepler", None), ("mee", 6), ("mee", 8)])
 def test_matches_sync_vector_env_across_episode_ends(elements, max_episode_steps):
     native, sync = make_pair(3, scenario=FAST, elements=elements, max_episode_steps=max_episode_steps)
     ends, truncations = run_side_by_side(native, sync, _actions(24, 3), seed=0)
     # The comparison covered an early end (re-entry; with Keplerian elements the retro
-    # thrust first drives e through 0, the documented singular end), the final time (no
-    # step limit) or truncations at the limit before the final time.
+    # thrust first drives e through 0, the documented singular end), the final time and
+    # truncations: before the final time (limit 6) or at the same step (limit 8 = n_stages).
     early = "reentry" if elements == "mee" else "singular_elements"
     assert ends[early] >= 3
     if max_episode_steps is None:
         assert ends["final_time"] >= 2 and truncations == 0
-    else:
+    elif max_episode_steps < FAST.n_stages:
         assert ends["final_time"] == 0 and truncations >= 3
+    else:
+        assert ends["final_time"] >= 2 and truncations >= 2
 
 
 @pytest.mark.parametrize("max_episode_steps", [None, 2])
