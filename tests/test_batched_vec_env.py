@@ -85,6 +85,13 @@ def test_registered_kwargs_and_spaces_come_from_the_env():
     run_side_by_side(batched, dummy, _actions(12, 2, seed=5))
 
 
+def test_guidance_env_id():
+    batched, dummy = make_pair(2, env_id=orbit_env.GUIDANCE_ENV_ID, seed=5, scenario=FAST)
+    assert batched.observation_space == dummy.observation_space
+    assert batched.observation_space.shape[0] > 16
+    assert run_side_by_side(batched, dummy, _actions(12, 2, seed=3))[0] >= 2
+
+
 def test_set_options_seeds_and_attributes():
     s = FAST.replace(initial=FAST.initial.__class__(**{**FAST.initial.__dict__, "a_km": 7100.0}))
     batched, dummy = make_pair(2, scenario=FAST, sampler=ScenarioSampler(base=FAST))

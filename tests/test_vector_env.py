@@ -19,7 +19,10 @@ from orbit_env import Scenario, ScenarioSampler
 from orbit_env.envs import OrbitRaisingVectorEnv
 from orbit_env.stage_map import PARALLEL_BATCH_THRESHOLD
 
-pytestmark = pytest.mark.filterwarnings("error")
+# Warnings are errors, except Gymnasium's note that v0 has a newer version (v1 is the
+# guidance-observation variant, not a replacement).
+pytestmark = [pytest.mark.filterwarnings("error"),
+              pytest.mark.filterwarnings("ignore:.*is out of date:DeprecationWarning")]
 
 ENV_ID = orbit_env.ENV_ID
 # Short episodes with a strong engine, so re-entry (early end) and the final time both
@@ -133,6 +136,18 @@ def test_matches_sync_vector_env_across_episode_ends(elements, max_episode_steps
         assert ends["final_time"] == 0 and truncations >= 3
     else:
         assert ends["final_time"] >= 2 and truncations >= 2
+
+
+def test_guidance_observation_matches_sync_vector_env():
+    """``orbit_env/OrbitRaising-v1`` (registered kwargs: the guidance observation)."""
+    native = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                          scenario=FAST, max_episode_steps=6)
+    sync = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=3, vectorization_mode="sync", scenario=FAST,
+                        max_episode_steps=6)
+    assert native.single_observation_space == sync.single_observation_space
+    assert native.single_observation_space.shape[0] > 16
+    ends, truncations = run_side_by_side(native, sync, _actions(16, 3), seed=1)
+    assert ends["reentry"] >= 2 and truncations >= 2
 
 
 @pytest.mark.parametrize("max_episode_steps", [None, 2])

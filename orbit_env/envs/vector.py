@@ -113,6 +113,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         min_perigee_altitude_km: float = 100.0,
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
+        observation: str = "standard",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         parallel: bool = False,
@@ -136,7 +137,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
             raise ValueError(f"parallel must be a bool, got {parallel!r}")
         self.options, base, sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
-            min_perigee_altitude_km, max_eccentricity,
+            min_perigee_altitude_km, max_eccentricity, observation,
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
@@ -148,11 +149,11 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self.sampler = sampler
         self.scenarios: list[Scenario] = [base] * self.num_envs
         self.single_action_space = action_space()
-        self.single_observation_space = observation_space()
+        self.single_observation_space = observation_space(self.options.observation_size)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         n = self.num_envs
-        self._buf = K.StepBuffers(n)
+        self._buf = K.StepBuffers(n, self.options.observation_size)
         self._state = np.empty((n, STATE_SIZE))
         self._params = np.empty((n, K.N_PARAMS))
         self._targets = np.empty((n, 6))
