@@ -85,7 +85,9 @@ class OrbitRaisingVectorEnv(VectorEnv):
       the mask is false.
 
     Differences: no rendering, and every scenario must keep the first one's ``n_substeps``
-    (one kernel call per step); both are refused with ``ValueError``.
+    (one kernel call per step); both are refused with ``ValueError``. ``autoreset_mode``
+    and ``parallel`` are keywords of this class only (``make_vec(..., autoreset_mode=...)``
+    in this mode; ``SyncVectorEnv`` takes its mode from ``vector_kwargs``).
 
     ## Threads
 
