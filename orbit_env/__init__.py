@@ -7,7 +7,7 @@ Public API:
 * :func:`propagate`: piecewise-constant thrust -> :class:`Trajectory`.
 * :class:`StageMap`: the discrete dynamics shared by the environment and the optimiser.
 * The environments ``orbit_env/OrbitRaising-v0`` (standard observation) and
-  ``orbit_env/OrbitRaising-v1`` (guidance observation), registered on import.
+  ``orbit_env/OrbitRaisingGuidance-v0`` (guidance observation), registered on import.
 """
 
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
@@ -38,7 +38,7 @@ __version__ = "0.1.0"
 
 ENV_ID = "orbit_env/OrbitRaising-v0"
 #: The same environment with the guidance observation (``observation="guidance"``).
-GUIDANCE_ENV_ID = "orbit_env/OrbitRaising-v1"
+GUIDANCE_ENV_ID = "orbit_env/OrbitRaisingGuidance-v0"
 
 
 def _register() -> None:

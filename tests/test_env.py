@@ -20,10 +20,7 @@ from orbit_env.constants import G0_M_S2, R_EARTH_KM
 from orbit_env.envs import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES, OrbitRaisingEnv
 
 # Any warning not caught on purpose is a failure.
-# Warnings are errors, except Gymnasium's note that v0 has a newer version (v1 is the
-# guidance-observation variant, not a replacement).
-pytestmark = [pytest.mark.filterwarnings("error"),
-              pytest.mark.filterwarnings("ignore:.*is out of date:DeprecationWarning")]
+pytestmark = pytest.mark.filterwarnings("error")
 
 ENV_ID = orbit_env.ENV_ID
 ELEMENTS = ["mee", "kepler"]
@@ -83,7 +80,7 @@ def test_gymnasium_env_checker(kwargs):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env, skip_render_check=True)
-    other = [w for w in caught if not _infinite_bound_warning(w.message) and "is out of date" not in str(w.message)]
+    other = [w for w in caught if not _infinite_bound_warning(w.message)]
     assert not other, [str(w.message) for w in other]
 
 
@@ -94,7 +91,7 @@ def test_gymnasium_env_checker_render():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env)
-    other = [w for w in caught if not _infinite_bound_warning(w.message) and "is out of date" not in str(w.message)]
+    other = [w for w in caught if not _infinite_bound_warning(w.message)]
     assert not other, [str(w.message) for w in other]
 
 
@@ -105,7 +102,7 @@ def test_sb3_env_checker():
         warnings.simplefilter("always")
         check_env(gym.make(ENV_ID), warn=True)
         check_env(gym.make(ENV_ID, elements="kepler"), warn=True)
-    other = [w for w in caught if not _infinite_bound_warning(w.message) and "is out of date" not in str(w.message)]
+    other = [w for w in caught if not _infinite_bound_warning(w.message)]
     assert not other, [str(w.message) for w in other]
 
 

@@ -22,10 +22,7 @@ from orbit_env import KeplerianElements, Scenario, ScenarioSampler
 from orbit_env.constants import R_EARTH_KM
 from test_vector_env import assert_same
 
-# Warnings are errors, except Gymnasium's note that v0 has a newer version (v1 is the
-# guidance-observation variant, not a replacement).
-pytestmark = [pytest.mark.filterwarnings("error"),
-              pytest.mark.filterwarnings("ignore:.*is out of date:DeprecationWarning")]
+pytestmark = pytest.mark.filterwarnings("error")
 
 ENV_ID = orbit_env.ENV_ID
 END_REASONS = {"final_time", "reentry", "escape", "non_finite_state", "singular_elements"}

@@ -19,10 +19,7 @@ from orbit_env import Scenario, ScenarioSampler
 from orbit_env.envs import OrbitRaisingVectorEnv
 from orbit_env.stage_map import PARALLEL_BATCH_THRESHOLD
 
-# Warnings are errors, except Gymnasium's note that v0 has a newer version (v1 is the
-# guidance-observation variant, not a replacement).
-pytestmark = [pytest.mark.filterwarnings("error"),
-              pytest.mark.filterwarnings("ignore:.*is out of date:DeprecationWarning")]
+pytestmark = pytest.mark.filterwarnings("error")
 
 ENV_ID = orbit_env.ENV_ID
 # Short episodes with a strong engine, so re-entry (early end) and the final time both
@@ -139,7 +136,7 @@ def test_matches_sync_vector_env_across_episode_ends(elements, max_episode_steps
 
 
 def test_guidance_observation_matches_sync_vector_env():
-    """``orbit_env/OrbitRaising-v1`` (registered kwargs: the guidance observation)."""
+    """``orbit_env/OrbitRaisingGuidance-v0`` (registered kwargs: the guidance observation)."""
     native = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
                           scenario=FAST, max_episode_steps=6)
     sync = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=3, vectorization_mode="sync", scenario=FAST,

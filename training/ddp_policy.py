@@ -42,7 +42,7 @@ def clip_norm(action: np.ndarray) -> np.ndarray:
 def _check_observation(observation: Any) -> tuple[np.ndarray, bool]:
     """The standard part as float64 ``(n, 16)`` and whether a single observation was given.
 
-    Accepts the standard layout (16 entries) and the guidance layout (43, whose first 16
+    Accepts the standard layout (16 entries) and the guidance layout (54, whose first 16
     entries are the standard ones).
     """
     obs = np.asarray(observation, dtype=np.float64)

@@ -43,8 +43,9 @@ class EpisodeOptions:
         min_perigee_altitude_km: Re-entry altitude of the pericentre [km].
         max_eccentricity: Eccentricity at which the orbit counts as escaping.
         observation: Observation layout: ``"standard"`` (16 entries) or ``"guidance"``
-            (43: the standard ones plus control sensitivities, errors per time to go and
-            the predicted phase error; :mod:`orbit_env.envs.guidance`).
+            (54: the standard ones plus control sensitivities, errors per time to go, the
+            predicted phase and final errors and an analytic law's multipliers;
+            :mod:`orbit_env.envs.guidance`).
     """
 
     elements: str = "mee"
@@ -192,7 +193,7 @@ def decode_observation(obs: np.ndarray, scenario: Scenario) -> tuple[np.ndarray,
     """Inverts the observation map: the MEE state and the stage index behind ``obs``.
 
     Args:
-        obs: Observations ``(..., 16)`` (standard layout) or ``(..., 43)`` (guidance layout,
+        obs: Observations ``(..., 16)`` (standard layout) or ``(..., 54)`` (guidance layout,
             whose first 16 entries are the standard ones) of an episode of ``scenario`` (see
             the environment docstring); float32 observations give the state to float32
             precision.

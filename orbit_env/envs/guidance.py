@@ -24,6 +24,19 @@ Layout of the extra entries (after the 16 standard ones, see ``OrbitRaisingEnv``
 | 39, 40 | ``sin``, ``cos`` of the predicted phase error ``dphi`` (target minus predicted mean longitude at the final time) |
 | 41     | ``dphi / pi`` in ``(-1, 1]`` |
 | 42     | ``dphi / (pi (tau + 1 / n_stages))``, clipped to ``+-30`` |
+| 43-47  | predicted final errors of ``a, f, g, h, k`` (scaled as observations 7-11) if no thrust changed the elements but the J2 secular drift of the node and the pericentre acted over the time to go |
+| 48-53  | linear-guidance multipliers ``lambda^`` of ``a, f, g, h, k, L`` (see below); ``L``'s is 0 |
+
+The linear-guidance multipliers are the minimum-energy solution of the transfer linearised
+about a linear semi-major-axis profile, with the Gramian of the slow elements replaced by
+its orbit-averaged diagonal (the sensitivity rows of ``a, f, g, h, k`` are nearly
+orthogonal over a revolution for near-circular orbits): ``lambda^_j = dx_j / (tau
+<|B~_j|^2>)`` with ``dx_j`` the predicted final error (43-47) and ``<.>`` the average over
+the true longitude. The phase adds to ``a``'s multiplier the minimum-energy correction of
+a tangential-thrust double integrator, ``du_t = 6 dphi / (b n' T^2)`` (``b = da/dt`` per
+unit action, ``n' = dn/da``, ``T`` the time to go, at least one orbital period). ``B~^T
+lambda^`` is thus an analytic feedback law; a policy can learn the correction that makes it
+optimal. Each multiplier is clipped so that its own thrust stays within ``u_max``.
 """
 
 from __future__ import annotations
@@ -40,7 +53,11 @@ STANDARD_SIZE = 16
 SENSITIVITY = 16  # first index of the 6 x 3 sensitivity block
 RATE_ERRORS = 34  # first of the 5 errors per time to go
 PHASE = 39  # sin, cos, dphi / pi, dphi / (pi tau)
-GUIDANCE_SIZE = 43
+PREDICTED_ERRORS = 43  # 5 predicted final errors under the free J2 drift
+MULTIPLIERS = 48  # 6 linear-guidance multipliers
+GUIDANCE_SIZE = 54
+N_AVERAGE = 12  # true-longitude samples of the orbit averages
+LAW_BOUND = 1.0  # largest thrust of one multiplier's term [u_max]
 CLIP = 30.0
 ERR_SCALE = 10.0
 
@@ -64,21 +81,30 @@ def mean_motion_integral(a0, a1, duration):
 
 
 @njit(cache=True, error_model="numpy")
+def secular_rates(a, e2, ci, j2c):
+    """J2 secular rates of ``raan``, ``argp`` and ``M`` relative to the mean motion."""
+    zeta = j2c / (a * (1.0 - e2)) ** 2
+    d_raan = -1.5 * zeta * ci
+    d_argp = 0.75 * zeta * (5.0 * ci * ci - 1.0)
+    d_mean = 0.75 * zeta * math.sqrt(1.0 - e2) * (3.0 * ci * ci - 1.0)
+    return d_raan, d_argp, d_mean
+
+
+@njit(cache=True, error_model="numpy")
+def cos_inclination(h, k):
+    hk2 = h * h + k * k
+    return (1.0 - hk2) / (1.0 + hk2)
+
+
+@njit(cache=True, error_model="numpy")
 def predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c):
     """Target minus predicted mean longitude at the final time [rad], in ``(-pi, pi]``."""
     e2 = f * f + g * g
     a = p / (1.0 - e2)
     drift = mean_motion_integral(a, a_target, time_to_go)
-    if j2c != 0.0:
-        # J2 secular rates of raan + argp + M, relative to the mean motion, evaluated on
-        # the mid-transfer orbit (the feedback corrects what this leaves).
-        hk2 = h * h + k * k
-        ci = (1.0 - hk2) / (1.0 + hk2)
-        a_mid = 0.5 * (a + a_target)
-        zeta = j2c / (a_mid * (1.0 - e2)) ** 2
-        rel = 0.75 * zeta * (math.sqrt(1.0 - e2) * (3.0 * ci * ci - 1.0) + 5.0 * ci * ci - 1.0 - 2.0 * ci)
-        drift *= 1.0 + rel
-    predicted = mean_longitude(f, g, L) + drift
+    # J2 secular rates evaluated on the mid-transfer orbit (the feedback corrects the rest).
+    d_raan, d_argp, d_mean = secular_rates(0.5 * (a + a_target), e2, cos_inclination(h, k), j2c)
+    predicted = mean_longitude(f, g, L) + drift * (1.0 + d_raan + d_argp + d_mean)
     tf, tg, tL = target[1], target[2], target[5]
     return angle_difference(mean_longitude(tf, tg, tL), predicted)
 
@@ -136,8 +162,50 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
             obs[SENSITIVITY + 3 * j + d] = sens[j, d] * tof
     for j in range(5):
         obs[RATE_ERRORS + j] = min(max(obs[7 + j] / tau_eff, -CLIP), CLIP)
-    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, (n_stages - step) * dt, j2c)
+    time_to_go = (n_stages - step) * dt
+    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c)
     obs[PHASE] = math.sin(dphi)
     obs[PHASE + 1] = math.cos(dphi)
     obs[PHASE + 2] = dphi / math.pi
     obs[PHASE + 3] = min(max(dphi / (math.pi * tau_eff), -CLIP), CLIP)
+    # Predicted final errors under the free J2 drift of the node and the pericentre.
+    e2 = f * f + g * g
+    a = p / (1.0 - e2)
+    ci = cos_inclination(h, k)
+    d_raan, d_argp, _ = secular_rates(0.5 * (a + a_target), e2, ci, j2c)
+    turns = mean_motion_integral(a, a_target, time_to_go)
+    raan_f = math.atan2(k, h) + d_raan * turns
+    peri_f = math.atan2(g, f) + (d_raan + d_argp) * turns
+    e = math.sqrt(e2)
+    tan_half_i = math.sqrt(h * h + k * k)
+    pred = obs[PREDICTED_ERRORS:PREDICTED_ERRORS + 5]
+    pred[0] = obs[7]
+    pred[1] = ERR_SCALE * (target[1] - e * math.cos(peri_f))
+    pred[2] = ERR_SCALE * (target[2] - e * math.sin(peri_f))
+    pred[3] = ERR_SCALE * (target[3] - tan_half_i * math.cos(raan_f))
+    pred[4] = ERR_SCALE * (target[4] - tan_half_i * math.sin(raan_f))
+    # Linear-guidance multipliers (module docstring): orbit-averaged squared sensitivities.
+    avg = np.zeros(5)
+    for q in range(N_AVERAGE):
+        sensitivities(p, f, g, h, k, L + 2.0 * math.pi * q / N_AVERAGE, m, umax, j2c, sens)
+        for j in range(5):
+            scale = ERR_SCALE / a_target if j == 0 else ERR_SCALE
+            for d in range(3):
+                avg[j] += (sens[j, d] * scale * tof) ** 2 / N_AVERAGE
+    # The law's time to go is at least one revolution: below that the osculating (J2
+    # short-period) part of the errors, which the law does not model, would set its gain.
+    period = 2.0 * math.pi * a ** 1.5
+    T = max(time_to_go, period)
+    lam = obs[MULTIPLIERS:MULTIPLIERS + 6]
+    for j in range(5):
+        lam[j] = pred[j] / (T / tof * avg[j])
+    # Phase: tangential double-integrator correction, converted to a's multiplier.
+    a_mid = 0.5 * (a + a_target)
+    b = 2.0 * a_mid ** 1.5 * umax / m
+    n_prime = -1.5 * a_mid ** -2.5
+    du_t = 6.0 * dphi / (b * n_prime * T * T)
+    lam[0] += du_t / math.sqrt(avg[0])
+    lam[5] = 0.0
+    for j in range(5):
+        bound = LAW_BOUND / math.sqrt(avg[j])
+        lam[j] = min(max(lam[j], -bound), bound)

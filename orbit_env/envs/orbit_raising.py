@@ -27,7 +27,7 @@ def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
 
 
 def observation_space(size: int = K.OBS_SIZE) -> spaces.Box:
-    """The observation space: 16 entries (standard) or 43 (guidance; see the environment docstring)."""
+    """The observation space: 16 entries (standard) or 54 (guidance; see the environment docstring)."""
     return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
 
@@ -73,11 +73,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     | 14    | mass fraction ``m / m0`` |
     | 15    | time to go as a fraction of the time of flight |
 
-    With ``observation="guidance"`` (the default of ``orbit_env/OrbitRaising-v1``) the
-    observation has 43 entries: these 16, then the control sensitivities of ``a, f, g, h,
-    k, L`` to each TNH thrust component (18), the errors 7-11 divided by the time to go (5)
-    and the predicted phase error at the final time (4); the layout and its reasons are in
-    :mod:`orbit_env.envs.guidance`.
+    With ``observation="guidance"`` (the default of ``orbit_env/OrbitRaisingGuidance-v0``) the
+    observation has 54 entries: these 16, then the control sensitivities of ``a, f, g, h,
+    k, L`` to each TNH thrust component (18), the errors 7-11 divided by the time to go (5),
+    the predicted phase error at the final time (4), the predicted final errors under the
+    J2 drift (5) and the multipliers of an analytic linear-guidance law (6); the layout and
+    its reasons are in :mod:`orbit_env.envs.guidance`.
 
     ## Rewards
 
@@ -127,8 +128,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
     * ``observation`` (``"standard"`` default in v0, ``"guidance"`` in v1): the layout.
 
-    ``orbit_env/OrbitRaising-v1`` is this environment with ``observation="guidance"``;
-    ``v0`` keeps the standard layout.
+    ``orbit_env/OrbitRaisingGuidance-v0`` is this environment with ``observation="guidance"``;
+    ``OrbitRaising-v0`` keeps the standard layout.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}

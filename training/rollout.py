@@ -1,0 +1,146 @@
+"""Batched episodes of many scenarios at once, through the environment's own step kernel.
+
+:func:`rollout` flies one episode of each scenario together (one compiled call a stage,
+the call the environments make), with a policy that maps a batch of observations to a
+batch of actions, and returns everything imitation learning needs: the observations the
+policy saw, the physical states behind them, the actions, and the episode outcomes scored
+exactly as ``OrbitRaisingEnv`` scores them (``terminal_error``, ``is_success``, cost).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from orbit_env.dynamics import STATE_SIZE
+from orbit_env.envs import kernels as K
+from orbit_env.envs.episode import EpisodeOptions, episode_setup, is_success
+from orbit_env.propagate import terminal_error
+from orbit_env.scenario import Scenario
+
+#: ``policy(observations (n, obs_size) float32, stage (n,) int, states (n, 7) physical MEE)
+#: -> actions (n, 3)``; learned policies use the observations only, experts the states.
+BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    """One episode per scenario.
+
+    Attributes:
+        observations: ``(R, N, obs_size)`` float32, the observation before stage ``k``'s action.
+        states: ``(R, N + 1, 7)`` physical MEE states (``p_km, f, g, h, k, L, m_kg``).
+        actions: ``(R, N, 3)`` the actions applied (before the norm bound).
+        alive: ``(R, N)`` whether stage ``k`` was flown (the episode had not ended before it).
+        end_code: ``(R,)`` :data:`orbit_env.envs.kernels.END_REASONS` code.
+        terminal_error: ``(R, 6)`` final minus target elements (env units).
+        success: ``(R,)`` ``info["is_success"]`` of the environment.
+        cost_N2s: ``(R,)`` the control cost flown.
+    """
+
+    observations: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    alive: np.ndarray
+    end_code: np.ndarray
+    terminal_error: np.ndarray
+    success: np.ndarray
+    cost_N2s: np.ndarray
+
+
+def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: EpisodeOptions,
+            action_noise: Callable[[np.ndarray, int], np.ndarray] | None = None) -> Rollout:
+    """Flies one episode of every scenario (all with the same ``n_stages`` and substeps).
+
+    Args:
+        policy: Batch policy (see :data:`BatchPolicy`), called once per stage on all episodes.
+        scenarios: The episodes' scenarios.
+        options: Episode options (observation layout, rendezvous, tolerances).
+        action_noise: Optional ``noise(actions, stage) -> actions`` applied before the step
+            (e.g. exploration noise for expert demonstrations); the recorded actions are
+            the noisy ones.
+    """
+    scenarios = list(scenarios)
+    if options.elements != "mee":
+        raise ValueError("rollout works on MEE episodes (options.elements == 'mee')")
+    R = len(scenarios)
+    n_stages = {s.n_stages for s in scenarios}
+    n_sub = {s.n_substeps for s in scenarios}
+    if len(n_stages) != 1 or len(n_sub) != 1:
+        raise ValueError("rollout needs scenarios with one n_stages and one n_substeps")
+    N, n_sub = n_stages.pop(), n_sub.pop()
+    obs_size = options.observation_size
+    x = np.empty((R, STATE_SIZE))
+    params = np.empty((R, K.N_PARAMS))
+    targets = np.empty((R, 6))
+    for r, s in enumerate(scenarios):
+        x[r], params[r], targets[r] = episode_setup(s, options)
+    steps = np.zeros(R, dtype=np.int64)
+    buf = K.StepBuffers(R, obs_size)
+    obs = np.empty((R, obs_size))
+    elem = np.empty((R, 6))
+    K.observe_batch(x, params, steps, options.element_code, obs, elem)
+    out_obs = np.zeros((R, N, obs_size), dtype=np.float32)
+    out_states = np.empty((R, N + 1, STATE_SIZE))
+    out_actions = np.zeros((R, N, 3))
+    alive = np.zeros((R, N), dtype=bool)
+    running = np.ones(R, dtype=bool)
+    end_code = np.full(R, K.RUNNING, dtype=np.int64)
+    final_elements = elem.copy()
+    cost = np.zeros(R)
+    to_phys = np.ones((R, STATE_SIZE))
+    to_phys[:, 0] = [s.reference.length_km for s in scenarios]
+    to_phys[:, 6] = [s.reference.mass_kg for s in scenarios]
+    out_states[:, 0] = x
+    for k in range(N):
+        obs32 = obs.astype(np.float32)
+        out_obs[:, k] = obs32
+        actions = np.asarray(policy(obs32, steps.copy(), x * to_phys), dtype=np.float64).reshape(R, 3)
+        if action_noise is not None:
+            actions = action_noise(actions, k)
+        actions = np.where(running[:, None], actions, 0.0)
+        out_actions[:, k] = actions
+        alive[:, k] = running
+        K.step_batch(x, actions, params, steps, n_sub, options.element_code, buf, R >= 64)
+        upd = running.copy()
+        x[upd] = buf.x[upd]
+        obs[upd] = buf.obs[upd]
+        steps[upd] += 1
+        cost[upd] += buf.stage_cost_N2s[upd]
+        ended = upd & (buf.codes != K.RUNNING)
+        end_code[ended] = buf.codes[ended]
+        final_elements[ended] = buf.elements_phys[ended]
+        running &= ~ended
+        out_states[:, k + 1] = x
+        if not running.any():
+            out_states[:, k + 2:] = x[:, None]
+            break
+    err = terminal_error(final_elements, targets)
+    success = is_success(err, end_code, options)
+    return Rollout(out_obs, out_states * to_phys[:, None], out_actions, alive, end_code, err, success, cost)
+
+
+def observe_states(states: np.ndarray, stages: np.ndarray, scenarios: Sequence[Scenario],
+                   which: np.ndarray, options: EpisodeOptions) -> np.ndarray:
+    """Observations ``(n, obs_size)`` (float32) of physical MEE states at given stages.
+
+    Args:
+        states: ``(n, 7)`` physical MEE states; stages: ``(n,)``; scenarios: the episodes;
+        which: ``(n,)`` index into ``scenarios`` of each state; options: the layout.
+    """
+    n = len(states)
+    params_by_scenario = np.stack([episode_setup(s, options)[1] for s in scenarios])
+    params = params_by_scenario[which]
+    x = np.array(states, dtype=np.float64, copy=True)
+    length = np.array([s.reference.length_km for s in scenarios])[which]
+    mass = np.array([s.reference.mass_kg for s in scenarios])[which]
+    x[:, 0] /= length
+    x[:, 6] /= mass
+    if options.elements != "mee":
+        raise ValueError("observe_states works on MEE episodes")
+    obs = np.empty((n, options.observation_size))
+    elem = np.empty((n, 6))
+    K.observe_batch(x, params, np.asarray(stages, dtype=np.int64), options.element_code, obs, elem)
+    return obs.astype(np.float32)
