@@ -24,7 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from orbit_env.elements import KeplerianElements
+from orbit_env.dynamics import element_code
+from orbit_env.elements import KeplerianElements, check_bool
 from orbit_env.propagate import (
     check_kepler_regular,
     check_thrust,
@@ -267,7 +268,8 @@ def solve(
         elements: ``"mee"`` or ``"kepler"`` (refused for singular orbits).
         rendezvous: Also constrain the fast angle (continuation); ``False`` stops after the
             slow-element stage.
-        callback: Called with an :class:`IterationRecord` after every iteration.
+        callback: Called with an :class:`IterationRecord` after every iteration; an
+            exception it raises propagates out of :func:`solve` unchanged.
         initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; default the constant
             ``scenario.nominal_thrust_N``.
         **options: Fields of :class:`DDPOptions`.
@@ -286,6 +288,12 @@ def solve(
         raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
                          f"{sorted(DDPOptions.__dataclass_fields__)}")
     opts = DDPOptions(**options)
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
+    element_code(elements)
+    rendezvous = check_bool("rendezvous", rendezvous)
+    if callback is not None and not callable(callback):
+        raise ValueError(f"callback must be callable or None, got {callback!r}")
     if elements == "kepler":
         check_kepler_regular(scenario)
     x0 = initial_state(scenario, elements)
@@ -299,9 +307,13 @@ def solve(
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
 
+    user_callback = None if callback is None else _GuardedCallback(callback)
+
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
-            return solve_problem(OrbitModel(prob), u, b, opts, callback, phase, scale, t0, tol)
+            return solve_problem(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
+        except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
+            raise err.original
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
             xs = prob.rollout(u)
             nc = len(prob.idx)
@@ -349,6 +361,27 @@ def solve(
         status = f"slow: {res.status} (rendezvous not attempted)"
     return _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
                         iterations, revolutions, history, t0)
+
+
+class _CallbackError(Exception):
+    """Carries an exception raised by the user's callback past the solver's own handlers."""
+
+    def __init__(self, original: BaseException) -> None:
+        super().__init__(str(original))
+        self.original = original
+
+
+class _GuardedCallback:
+    """Wraps a user callback so that what it raises is told apart from solver errors."""
+
+    def __init__(self, callback: Callable[[IterationRecord], None]) -> None:
+        self.callback = callback
+
+    def __call__(self, record: IterationRecord) -> None:
+        try:
+            self.callback(record)
+        except Exception as exc:
+            raise _CallbackError(exc) from exc
 
 
 def _finite(res: CoreResult) -> bool:

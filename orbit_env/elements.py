@@ -36,23 +36,40 @@ The two differ by a rotation about ``h`` through the flight-path angle ``gamma``
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 TWO_PI = 2.0 * math.pi
+#: The angles of :class:`KeplerianElements` stored modulo 360 deg.
+ANGLE_FIELDS = ("raan_deg", "argp_deg", "nu_deg")
+
+
+def is_real(value: object) -> bool:
+    """Whether ``value`` is a real number: an int or float (Python or NumPy), not a bool or str."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def finite_float(name: str, value: object) -> float:
-    """``float(value)``, or a ``ValueError`` naming ``name`` if it is not a finite real number."""
-    try:
-        out = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    """``float(value)``, or a ``ValueError`` naming ``name`` if it is not a finite real number.
+
+    Strings (``"7000"``) and booleans are refused: a number must be given as a number.
+    """
+    if not is_real(value):
+        raise ValueError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    out = float(value)  # type: ignore[arg-type]
     if not math.isfinite(out):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return out
+
+
+def check_bool(name: str, value: object) -> bool:
+    """``bool(value)``, or a ``ValueError`` naming ``name`` unless it is a bool (Python or NumPy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a bool (True or False), got {value!r}")
+    return bool(value)
 
 
 def check_int(name: str, value: object, minimum: int) -> int:
@@ -74,7 +91,10 @@ class KeplerianElements:
         argp_deg: Argument of pericentre [deg].
         nu_deg: True anomaly [deg].
 
-    The three angles accept any finite value (they are used modulo 360 deg).
+    The three angles accept any finite value and are stored reduced modulo 360 deg with
+    ``math.fmod`` (exact in floating point; the sign is kept, so a value in ``(-360, 360)``
+    is stored unchanged): ``raan_deg = 1e300`` is the orbit of ``math.fmod(1e300, 360)``,
+    and gives the same trajectory.
     """
 
     a_km: float
@@ -89,6 +109,10 @@ class KeplerianElements:
     def __post_init__(self) -> None:
         for name in self.FIELDS:
             object.__setattr__(self, name, finite_float(name, getattr(self, name)))
+        for name in ANGLE_FIELDS:
+            # Reduced before use: radians(1e300) + a stage's advance is 1e300 again, so an
+            # unreduced huge angle would never move along the orbit.
+            object.__setattr__(self, name, math.fmod(getattr(self, name), 360.0))
         if not self.a_km > 0.0:
             raise ValueError(f"a_km must be > 0 (elliptic orbit), got {self.a_km}")
         if not 0.0 <= self.e < 1.0:

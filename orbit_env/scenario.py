@@ -10,13 +10,13 @@ adimensionalisation of the paper's eq. (2) derived from it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import MISSING, dataclass, replace
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
-from .elements import KeplerianElements, finite_float
+from .elements import KeplerianElements, check_bool, finite_float, is_real
 
 
 def _check_orbit(name: str, elements: Any) -> KeplerianElements:
@@ -84,12 +84,13 @@ class Scenario:
             if not u_max > 0.0:
                 raise ValueError(f"u_max_N must be > 0 or None (unbounded), got {u_max}")
             object.__setattr__(self, "u_max_N", u_max)
-        if not isinstance(self.j2, (bool, np.bool_)):
-            raise ValueError(f"j2 must be a bool, got {self.j2!r}")
-        object.__setattr__(self, "j2", bool(self.j2))
+        object.__setattr__(self, "j2", check_bool("j2", self.j2))
         _check_orbit("initial", self.initial)
         _check_orbit("target", self.target)
-        nominal = np.asarray(self.nominal_thrust_N, dtype=float)
+        raw = self.nominal_thrust_N
+        if isinstance(raw, (str, bytes)) or not all(is_real(v) for v in np.ravel(np.asarray(raw, dtype=object))):
+            raise ValueError(f"nominal_thrust_N must hold 3 real numbers (u_t, u_n, u_h) [N], got {raw!r}")
+        nominal = np.asarray(raw, dtype=float)
         if nominal.shape != (3,):
             raise ValueError(
                 f"nominal_thrust_N must hold 3 values (u_t, u_n, u_h) [N], got shape {nominal.shape}"
@@ -171,12 +172,36 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Scenario":
-        """Builds a scenario from :meth:`to_dict` output."""
-        data = dict(data)
-        data["initial"] = KeplerianElements(**data["initial"])
-        data["target"] = KeplerianElements(**data["target"])
-        data["nominal_thrust_N"] = tuple(data.get("nominal_thrust_N", (0.0, 0.0, 0.0)))
+        """Builds a scenario from :meth:`to_dict` output.
+
+        Raises:
+            ValueError: ``data`` is not a mapping, a required key is missing or an unknown
+                key is present (both named), or a value is invalid.
+        """
+        fields = cls.__dataclass_fields__
+        required = [k for k, f in fields.items() if f.default is MISSING and f.default_factory is MISSING]
+        data = dict(_check_keys("scenario", data, required, list(fields)))
+        for name in ("initial", "target"):
+            orbit = _check_keys(name, data[name], KeplerianElements.FIELDS, KeplerianElements.FIELDS)
+            data[name] = KeplerianElements(**orbit)
+        if "nominal_thrust_N" in data:
+            nominal = data["nominal_thrust_N"]
+            if not isinstance(nominal, (list, tuple)):
+                raise ValueError(f"nominal_thrust_N must be a list of 3 numbers [N], got {nominal!r}")
+            data["nominal_thrust_N"] = tuple(nominal)
         return cls(**data)
+
+
+def _check_keys(name: str, data: Any, required: Sequence[str], allowed: Sequence[str]) -> Mapping[str, Any]:
+    """``data`` if it is a mapping with every ``required`` key and no other than ``allowed``."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{name} must be a mapping (dict), got {type(data).__name__}")
+    missing = [k for k in required if k not in data]
+    extra = sorted(str(k) for k in data if k not in allowed)
+    if missing or extra:
+        raise ValueError(f"{name}: missing key(s) {missing}, unknown key(s) {extra}; "
+                         f"expected {list(allowed)}")
+    return data
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..constants import R_EARTH_KM
 from ..dynamics import element_code
-from ..elements import KeplerianElements
+from ..elements import KeplerianElements, check_bool, finite_float, is_real
 from ..propagate import check_kepler_regular, initial_state, target_state
 from ..scenario import Scenario
 from . import kernels as K
@@ -54,24 +54,27 @@ class EpisodeOptions:
 
     def __post_init__(self) -> None:
         element_code(self.elements)
-        for name in ("terminal_weight", "failure_penalty"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+        object.__setattr__(self, "rendezvous", check_bool("rendezvous", self.rendezvous))
+        for name in ("terminal_weight", "failure_penalty", "min_perigee_altitude_km"):
+            value = finite_float(name, getattr(self, name))
+            if not value >= 0.0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, value)
+        if not isinstance(self.success_tolerance, Mapping):
+            raise ValueError("success_tolerance must be a mapping {element: tolerance} with keys in "
+                             f"{ELEMENT_NAMES}, or None, got {self.success_tolerance!r}")
         tol = dict(DEFAULT_SUCCESS_TOLERANCE)
         for key, value in dict(self.success_tolerance).items():
             if key not in tol:
                 raise ValueError(f"success_tolerance keys must be in {ELEMENT_NAMES}, got {key!r}")
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+            if not (is_real(value) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"success_tolerance[{key!r}] must be a finite number > 0, got {value!r}")
             tol[key] = float(value)
         object.__setattr__(self, "success_tolerance", tol)
-        if not (math.isfinite(self.min_perigee_altitude_km) and self.min_perigee_altitude_km >= 0.0):
-            raise ValueError(
-                f"min_perigee_altitude_km must be a finite number >= 0, got {self.min_perigee_altitude_km!r}"
-            )
-        if not 0.0 < self.max_eccentricity < 1.0:
+        e_max = finite_float("max_eccentricity", self.max_eccentricity)
+        if not 0.0 < e_max < 1.0:
             raise ValueError(f"max_eccentricity must be in (0, 1), got {self.max_eccentricity!r}")
+        object.__setattr__(self, "max_eccentricity", e_max)
 
     @property
     def element_code(self) -> int:
@@ -125,7 +128,7 @@ def configure(
         rendezvous=rendezvous,
         terminal_weight=terminal_weight,
         failure_penalty=failure_penalty,
-        success_tolerance=success_tolerance or {},
+        success_tolerance={} if success_tolerance is None else success_tolerance,
         min_perigee_altitude_km=min_perigee_altitude_km,
         max_eccentricity=max_eccentricity,
     )
