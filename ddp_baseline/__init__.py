@@ -7,7 +7,8 @@ Public API:
 
 * :func:`solve` ``(scenario, elements="mee", rendezvous=True, **options) -> DDPResult``:
   the paper's two-stage strategy (slow elements, then the fast angle by continuation).
-* :class:`DDPResult` (``save``/``load`` one ``.npz``), :class:`DDPOptions`,
+* :class:`DDPResult` (``save``/``load`` one ``.npz``; ``load`` validates the file and raises
+  :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
 * Lower level: :mod:`ddp_baseline.model` (stage-map derivatives, cost, constraints),
   :mod:`ddp_baseline.solver` (:func:`~ddp_baseline.solver.solve_problem` on any model),
@@ -15,6 +16,7 @@ Public API:
 """
 
 from .api import DDPResult, solve
+from .result_file import ResultFileError
 from .solver import DDPOptions, IterationRecord
 
-__all__ = ["DDPOptions", "DDPResult", "IterationRecord", "solve"]
+__all__ = ["DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]

@@ -38,17 +38,13 @@ from orbit_env.propagate import (
 from orbit_env.scenario import Scenario
 
 from .model import Problem
+from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_problem
 
-SLOW = (0, 1, 2, 3, 4)
-ALL = (0, 1, 2, 3, 4, 5)
 ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
-#: Version of the file :meth:`DDPResult.save` writes (3: adds the neighbouring-optimal
-#: gains and the per-stage value blocks they come from).
-RESULT_FORMAT = "ddp_baseline.DDPResult/3"
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -184,26 +180,15 @@ class DDPResult:
 
     @classmethod
     def load(cls, path: str | pathlib.Path) -> "DDPResult":
-        """Reads a file written by :meth:`save`."""
-        with np.load(pathlib.Path(path), allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: data[k] for k in data.files if k != "meta"}
-        return cls(
-            scenario=Scenario.from_dict(meta["scenario"]),
-            elements=meta["elements"],
-            rendezvous=meta["rendezvous"],
-            options=DDPOptions.from_dict(meta["options"]),
-            cost_N2s=meta["cost_N2s"],
-            constrained=tuple(meta["constrained"]),
-            constraint_violation=meta["constraint_violation"],
-            converged=meta["converged"],
-            status=meta["status"],
-            iterations=meta["iterations"],
-            revolutions=meta["revolutions"],
-            wall_s=meta["wall_s"],
-            history=[IterationRecord(**r) for r in meta["history"]],
-            **arrays,
-        )
+        """Reads a file written by :meth:`save`, validated (:mod:`ddp_baseline.result_file`).
+
+        Raises:
+            ResultFileError: (a ``ValueError``) the file is missing, unreadable, of another
+                format or version, or inconsistent (shapes against the stored scenario,
+                non-finite values, thrust over ``u_max_N``, metadata of the wrong type); the
+                message names the file and the problem.
+        """
+        return cls(**read_result_file(path))
 
 
 def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.ndarray,
@@ -275,12 +260,16 @@ def solve(
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
-        A :class:`DDPResult` (also when the solver fails: the last accepted, finite iterate,
-        with ``converged=False`` and the reason in ``status``).
+        A :class:`DDPResult` (also when the solver fails: the last accepted iterate, with
+        ``converged=False`` and the reason in ``status``). Its trajectory is always physical:
+        iterates whose mass is used up, whose pericentre is below the Earth's surface or
+        whose orbit is not elliptic are rejected as failed line-search trials, and an
+        unconverged status counts them (``"... (n non-physical trial steps rejected)"``).
 
     Raises:
-        ValueError: unknown option or element set, Keplerian elements on a singular orbit,
-            a first guess of the wrong shape / over ``u_max`` / giving a non-finite trajectory.
+        ValueError: unknown option or element set, a ``rendezvous`` that is not a bool,
+            Keplerian elements on a singular orbit, a first guess of the wrong shape / over
+            ``u_max`` / giving a non-finite or non-physical trajectory.
     """
     t0 = time.perf_counter()
     unknown = set(options) - set(DDPOptions.__dataclass_fields__)
@@ -304,6 +293,11 @@ def solve(
         u_init = np.tile(np.asarray(scenario.nominal_thrust_N) / force, (scenario.n_stages, 1))
     else:
         u_init = check_thrust(initial_thrust_N, scenario, "initial_thrust_N") / force
+    why = OrbitModel(problem).unphysical(problem.rollout(u_init))
+    if why is not None:
+        raise ValueError(
+            f"the first guess leaves the physical orbits ({why}); choose another initial_thrust_N, "
+            "scenario.nominal_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
 

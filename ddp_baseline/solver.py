@@ -20,6 +20,9 @@ Algorithm (one iteration):
    (feedback law eq. (8)), ``b <- b + eps db``. The step is accepted when the exact-penalty
    merit ``J + sigma |psi|_1`` decreases, ``sigma = max(sigma, merit_factor |b + db|_inf)``
    (non-decreasing). ``eps`` runs over :attr:`DDPOptions.line_search` (1, 1/2, 1/4, ...).
+   A trial whose trajectory is not finite or, for a model with an ``unphysical(states)``
+   method (:class:`OrbitModel`), not physical (mass used up, pericentre below the Earth's
+   surface, not elliptic) is a failed trial; an unconverged status then says how many.
 
 Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
 running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
@@ -42,6 +45,7 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code, frame_code
+from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
 from .sweeps import BACKWARD_OK, FORWARD_OK, backward_sweep, forward_pass
@@ -203,6 +207,13 @@ class OrbitModel:
 
     def rollout(self, controls: np.ndarray) -> np.ndarray:
         return self.problem.rollout(controls)
+
+    def unphysical(self, states: np.ndarray) -> str | None:
+        """Why ``states`` leave the physical orbits (mass used up, through the Earth, not
+        elliptic, non-finite: :func:`orbit_env.propagate.first_unphysical`), or None."""
+        sm = self.problem.stage_map
+        row, reason = first_unphysical(states, sm.elements, sm.reference.radius_earth)
+        return None if row == len(states) else f"{reason} at stage {row - 1}"
 
     def global_args(self, glob: bool, states: np.ndarray) -> tuple:
         """Extra arguments of the backward sweep for the "global" variant."""
@@ -403,6 +414,8 @@ def solve_problem(
     converged = False
     it = 0
     sweeps = _sweep_sequence(options)
+    unphysical = getattr(model, "unphysical", None)  # models without a physical domain: None
+    n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
         fz, fzz = model.derivatives(xs, us, options.second_order)
@@ -439,6 +452,9 @@ def solve_problem(
             for eps in options.line_search:
                 code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db, eps)
                 if code != FORWARD_OK or not _finite(xs_t, us_t):
+                    continue
+                if unphysical is not None and unphysical(xs_t) is not None:
+                    n_unphysical += 1  # a failed trial: never accepted, whatever its merit
                     continue
                 J_t = model.cost(us_t)
                 psi_t = model.constraint(xs_t[-1])
@@ -491,5 +507,7 @@ def solve_problem(
             status = "line_search_failed"
             break
     alpha, beta, gamma, vxb_stage, vbb_stage = gains
+    if not converged and n_unphysical:
+        status += f" ({n_unphysical} non-physical trial steps rejected)"
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
                       status, it, history, vxb_stage, vbb_stage)

@@ -7,13 +7,61 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .constants import R_EARTH_KM
 from .dynamics import element_code, frame_code
-from .elements import kepler_to_mee, mee_to_kepler
+from .elements import finite_float, kepler_to_mee, mee_to_kepler
 from .scenario import ReferenceQuantities, Scenario
 from .stage_map import StageMap
 
 #: Below this eccentricity or inclination [rad] the Keplerian form is refused (singular).
 KEPLER_SINGULARITY_TOL = 1e-6
+
+#: Why a propagated trajectory ended: ``"completed"`` (every stage flown) or the first
+#: non-physical state met, with the environment's names (``orbit_env.envs.kernels``) plus
+#: ``"mass_depleted"`` (the environment counts that one as ``"non_finite_state"``).
+END_REASONS = ("completed", "non_finite_state", "mass_depleted", "singular_elements", "escape",
+               "reentry")
+
+
+def first_unphysical(states: np.ndarray, elements: str, radius_min: float) -> tuple[int, str]:
+    """The first row of ``states`` that is not a physical state, and why.
+
+    Args:
+        states: Adimensional states ``(N+1, 7)`` in ``elements``.
+        elements: ``"mee"`` or ``"kepler"``.
+        radius_min: Smallest allowed pericentre radius (adimensional, e.g. ``R_E / L_ref``).
+
+    Returns:
+        ``(row, reason)``: ``(N+1, "completed")`` if every row is physical, else the first bad
+        row and the first reason that applies, checked in this order: a non-finite entry
+        (``"non_finite_state"``), mass ``<= 0`` (``"mass_depleted"``), Keplerian ``e <= 0`` or
+        ``i`` outside ``(0, pi)`` (``"singular_elements"``, Keplerian only), not elliptic:
+        ``e >= 1`` or ``p, a <= 0`` (``"escape"``), pericentre radius below ``radius_min``
+        (``"reentry"``).
+    """
+    x = np.asarray(states, dtype=float)
+    with np.errstate(all="ignore"):  # the bad rows are what we are looking for
+        finite = np.all(np.isfinite(x), axis=1)
+        if elements == "mee":
+            e = np.hypot(x[:, 1], x[:, 2])
+            singular = np.zeros(len(x), dtype=bool)
+            elliptic = (x[:, 0] > 0.0) & (e < 1.0)
+            perigee = x[:, 0] / (1.0 + e)
+        else:
+            e = x[:, 1]
+            singular = (e <= 0.0) | ~(np.sin(x[:, 2]) > 0.0)
+            elliptic = (x[:, 0] > 0.0) & (e < 1.0)
+            perigee = x[:, 0] * (1.0 - e)
+        checks = (("non_finite_state", ~finite), ("mass_depleted", ~(x[:, 6] > 0.0)),
+                  ("singular_elements", singular), ("escape", ~elliptic),
+                  ("reentry", ~(perigee >= radius_min)))
+    bad = np.zeros(len(x), dtype=bool)
+    for _, mask in checks:
+        bad |= mask
+    if not bad.any():
+        return len(x), "completed"
+    row = int(np.argmax(bad))
+    return row, next(name for name, mask in checks if mask[row])
 
 
 def initial_state(scenario: Scenario, elements: str = "mee") -> np.ndarray:
@@ -111,6 +159,11 @@ class Trajectory:
         states: The adimensional states ``(N+1, 7)`` in ``elements``.
         elements: ``"mee"`` or ``"kepler"``.
         frame: ``"tnh"`` or ``"rtn"``.
+        end_reason: ``"completed"``, or why the propagation stopped early (one of
+            :data:`END_REASONS`).
+        end_stage: Stages flown, ``N``: ``n_stages`` if completed, else the index of the stage
+            whose final state was not physical. The arrays are truncated to the physical part:
+            ``N + 1`` boundary rows and ``N`` thrust rows, every row physical.
     """
 
     t_s: np.ndarray
@@ -121,6 +174,13 @@ class Trajectory:
     states: np.ndarray
     elements: str
     frame: str
+    end_reason: str = "completed"
+    end_stage: int = 0
+
+    @property
+    def completed(self) -> bool:
+        """Whether every stage was flown on a physical orbit."""
+        return self.end_reason == "completed"
 
 
 def control_cost_N2s(thrust_N: np.ndarray, stage_duration_s: float) -> float:
@@ -129,7 +189,8 @@ def control_cost_N2s(thrust_N: np.ndarray, stage_duration_s: float) -> float:
 
 
 def propagate(
-    scenario: Scenario, thrust_N: np.ndarray | None = None, frame: str = "tnh", elements: str = "mee"
+    scenario: Scenario, thrust_N: np.ndarray | None = None, frame: str = "tnh", elements: str = "mee",
+    min_perigee_altitude_km: float = 0.0,
 ) -> Trajectory:
     """Propagates a scenario under piecewise-constant thrust.
 
@@ -140,14 +201,24 @@ def propagate(
         frame: ``"tnh"`` (tangential, normal, out-of-plane) or ``"rtn"``.
         elements: State representation integrated: ``"mee"`` (default, non-singular) or
             ``"kepler"`` (the paper's; refused for ``e = 0`` or equatorial orbits).
+        min_perigee_altitude_km: Lowest pericentre altitude [km] over the equatorial radius
+            still counted as physical, >= 0; default 0, the Earth's surface (the environment
+            uses 100 km).
 
     Returns:
-        The :class:`Trajectory`.
+        The :class:`Trajectory`. It stops at the first stage whose final state is not
+        physical (mass used up, pericentre below ``min_perigee_altitude_km``, orbit no longer
+        elliptic, non-finite state: :func:`first_unphysical`), with the reason in
+        ``end_reason`` and the stage in ``end_stage``; every row it returns is physical.
 
     Raises:
         ValueError: bad shape, non-finite or over-``u_max`` thrust, unknown frame or
-            element set, or a Keplerian integration of a singular orbit.
+            element set, a Keplerian integration of a singular orbit, or an initial
+            pericentre below ``min_perigee_altitude_km``.
     """
+    min_alt = finite_float("min_perigee_altitude_km", min_perigee_altitude_km)
+    if not min_alt >= 0.0:
+        raise ValueError(f"min_perigee_altitude_km must be a finite number >= 0, got {min_alt}")
     frame_code(frame)
     element_code(elements)
     if thrust_N is None:
@@ -160,8 +231,15 @@ def propagate(
     stage_map = StageMap.from_scenario(scenario, elements, frame)
     ref = stage_map.reference
     states = stage_map.rollout(initial_state(scenario, elements), thrust / ref.force_N)
+    row, reason = first_unphysical(states, elements, (R_EARTH_KM + min_alt) / ref.length_km)
+    if row == 0:
+        raise ValueError(f"the initial state is not physical ({reason}): its pericentre altitude "
+                         f"{scenario.initial.perigee_altitude_km:.3f} km must be >= "
+                         f"min_perigee_altitude_km = {min_alt} km")
+    n = row - 1  # stages flown on physical orbits
+    states, thrust = states[:n + 1], thrust[:n]
     return Trajectory(
-        t_s=np.arange(scenario.n_stages + 1) * scenario.stage_duration_s,
+        t_s=np.arange(n + 1) * scenario.stage_duration_s,
         kepler=states_to_kepler(states, elements, ref),
         mass_kg=states[:, 6] * ref.mass_kg,
         thrust_N=thrust,
@@ -169,4 +247,6 @@ def propagate(
         states=states,
         elements=elements,
         frame=frame,
+        end_reason=reason,
+        end_stage=n,
     )

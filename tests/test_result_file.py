@@ -1,0 +1,115 @@
+"""DDPResult.load refuses every broken or foreign file with one error type, naming the file."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from ddp_baseline import DDPResult, ResultFileError, solve
+from orbit_env import Scenario
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory) -> pathlib.Path:
+    result = solve(Scenario.paper(n_stages=40, tof_s=86_400.0), max_iterations=20)
+    return result.save(tmp_path_factory.mktemp("result") / "good.npz")
+
+
+def _contents(path: pathlib.Path) -> tuple[dict, dict]:
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    return json.loads(str(arrays.pop("meta"))), arrays
+
+
+def _write(path: pathlib.Path, meta: dict, arrays: dict) -> pathlib.Path:
+    np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+    return path
+
+
+def _refused(path: pathlib.Path, *fragments: str) -> str:
+    with pytest.raises(ResultFileError) as info:
+        DDPResult.load(path)
+    message = str(info.value)
+    assert str(path) in message
+    for fragment in fragments:
+        assert fragment in message, message
+    return message
+
+
+def test_a_good_file_loads_and_the_error_is_a_value_error(saved):
+    result = DDPResult.load(saved)
+    assert result.thrust_N.shape == (40, 3)
+    assert issubclass(ResultFileError, ValueError)
+
+
+def test_truncated_and_foreign_files(saved, tmp_path):
+    data = saved.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    _refused(cut, "not a readable .npz")
+    text = tmp_path / "text.npz"
+    text.write_text("hello, I am a text file\n")
+    _refused(text, "not a readable .npz")
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    _refused(empty)
+    _refused(tmp_path / "missing.npz", "no such file")
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    _refused(other, "no 'meta'")
+    single = tmp_path / "single.npy"
+    np.save(single, np.zeros(3))
+    _refused(single)
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (lambda m: m.update(format="something/99"), "format 'something/99'"),
+    (lambda m: m.pop("format"), "format None"),
+    (lambda m: m.update(cost_N2s="cheap"), "'cost_N2s'"),
+    (lambda m: m.update(converged="yes"), "'converged'"),
+    (lambda m: m.update(iterations=2.5), "'iterations'"),
+    (lambda m: m.update(elements="cartesian"), "'elements'"),
+    (lambda m: m.update(constrained=[0, 7]), "'constrained'"),
+    (lambda m: m.pop("status"), "'status' is missing"),
+    (lambda m: m["scenario"].update(n_stages=10), "shape"),
+    (lambda m: m["scenario"].pop("tof_s"), "missing key(s) ['tof_s']"),
+    (lambda m: m["options"].update(max_iterations="many"), "'options'"),
+    (lambda m: m["history"].append("a record"), "history["),
+])
+def test_bad_metadata(saved, tmp_path, change, fragment):
+    meta, arrays = _contents(saved)
+    change(meta)
+    _refused(_write(tmp_path / "bad.npz", meta, arrays), fragment)
+
+
+def _nan(a):
+    a["thrust_N"][:] = np.nan
+
+
+def _over(a):
+    a["thrust_N"][3] = [101.5, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (_nan, "not finite"),
+    (_over, "u_max_N"),
+    (lambda a: a.update(thrust_N=np.zeros((5, 3))), "shape (5, 3)"),
+    (lambda a: a.update(states=a["states"][:-1]), "'states'"),
+    (lambda a: a.pop("kepler"), "missing array(s) ['kepler']"),
+    (lambda a: a.update(extra=np.zeros(2)), "unknown array(s) ['extra']"),
+    (lambda a: a.update(t_s=np.array(["x"] * len(a["t_s"]))), "floats"),
+    (lambda a: a["mass_kg"].__setitem__(-1, -0.5), "mass_kg"),
+])
+def test_bad_arrays(saved, tmp_path, change, fragment):
+    meta, arrays = _contents(saved)
+    change(arrays)
+    _refused(_write(tmp_path / "bad.npz", meta, arrays), fragment)
+
+
+def test_cost_must_be_the_cost_of_the_thrust(saved, tmp_path):
+    meta, arrays = _contents(saved)
+    arrays["thrust_N"] = arrays["thrust_N"] * 0.5
+    _refused(_write(tmp_path / "bad.npz", meta, arrays), "not the cost of thrust_N")
