@@ -9,6 +9,7 @@ that they pickle by reference (the workers import this module from the parent's 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import pathlib
@@ -32,7 +33,7 @@ from training.references import (
 )
 
 ENTRY_FIELDS = {"key", "scenario", "elements", "rendezvous", "ddp_options", "status", "converged",
-                "cost_N2s", "iterations", "wall_s", "file", "error"}
+                "cost_N2s", "iterations", "wall_s", "file", "error", "size", "sha256"}
 CRASH_TOF_S = 80_000.0  # the scenario whose worker is killed
 BAD_TOF_S = 82_000.0  # the scenario whose solve raises
 
@@ -118,7 +119,9 @@ def temp_files(root: pathlib.Path) -> list[pathlib.Path]:
 
 
 def without_times(entries: dict) -> dict:
-    return {k: {f: v for f, v in e.items() if f != "wall_s"} for k, e in entries.items()}
+    # the files record their wall times too, so their checksums differ as well
+    return {k: {f: v for f, v in e.items() if f not in ("wall_s", "size", "sha256")}
+            for k, e in entries.items()}
 
 
 # ------------------------------------------------------------------------------------- keys
@@ -158,6 +161,8 @@ def test_process_generation_writes_results_and_documented_index(tmp_path):
         assert set(entry) == ENTRY_FIELDS
         assert entry["key"] == key and entry["error"] is None
         assert entry["file"] == f"results/{key}.npz"
+        data = (root / entry["file"]).read_bytes()
+        assert entry["size"] == len(data) and entry["sha256"] == hashlib.sha256(data).hexdigest()
         assert Scenario.from_dict(entry["scenario"]) == scenario
         assert entry["elements"] == "mee" and entry["rendezvous"] is True
         assert entry["ddp_options"]["max_iterations"] == 100

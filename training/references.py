@@ -1,6 +1,6 @@
 """Reference sets: DDP solutions of many scenarios, on disk, generated in parallel.
 
-On-disk format (``"orbit-raising.references/1"``)
+On-disk format (``"orbit-raising.references/2"``)
 --------------------------------------------------
 
 A reference set is a directory::
@@ -8,9 +8,11 @@ A reference set is a directory::
     <root>/index.json          # the index (below)
     <root>/results/<key>.npz   # one DDPResult.save() file per finished scenario
 
-``index.json`` is a JSON object ``{"format": "orbit-raising.references/1", "entries":
+``index.json`` is a JSON object ``{"format": "orbit-raising.references/2", "entries":
 {key: entry}}``. Opening a directory whose index has another ``format`` raises
-``ValueError``. ``key = scenario_key(scenario, elements, rendezvous, ddp_options)``: the
+``ValueError``, except format 1 (the same without ``size`` and ``sha256``): its results are
+loaded and validated once, their checksums recorded, and the index is rewritten as format 2
+(a result that fails is treated as missing and solved again). ``key = scenario_key(scenario, elements, rendezvous, ddp_options)``: the
 first 16 hex digits of the SHA-256 of the canonical JSON (sorted keys, no spaces) of
 ``{"scenario": Scenario.to_dict(), "elements", "rendezvous", "ddp_options"}``, where
 ``ddp_options`` is the *complete* :class:`ddp_baseline.DDPOptions` (defaults filled in, as
@@ -30,15 +32,24 @@ any changed solver option is a different one. Each entry holds:
 ``iterations``  total DDP iterations; ``null`` for errors
 ``wall_s``      solve wall time [s]; for errors the time until the exception,
                 ``null`` when the worker died
-``file``        path of the result relative to ``<root>``
-                (``"results/<key>.npz"``), or ``null`` for errors
+``file``        path of the result relative to ``<root>``: exactly
+                ``"results/<key>.npz"``, or ``null`` for errors
 ``error``       ``null``, the exception text (``"TypeName: message"``), or
                 ``"worker died"``
+``size``        size of the result file in bytes; ``null`` for errors
+``sha256``      SHA-256 hex digest of the result file; ``null`` for errors
 =============== =================================================================
 
-An entry is *finished* when ``error`` is null and its file exists; non-converged results
-are finished (saved and listed with ``converged: false``); errors are not, so a new run
-retries them. Entries are listed in a deterministic order: after a run, the scenarios
+Nothing read from disk is trusted. Every entry is validated when the index is read (its
+fields and their types, ``file`` naming its own key's result and nothing else, the stored
+scenario and settings hashing to the key); an invalid entry is reported (logged, and
+listed by :meth:`ReferenceSet.problems`) and ignored, so its scenario is solved again and
+the entry rewritten. An entry is *finished* when ``error`` is null and its file exists
+*and* has the recorded size and SHA-256; a missing, truncated or replaced file is reported
+the same way and solved again by the next run, never counted as done, and readers
+(:meth:`ReferenceSet.converged_results`, :meth:`ReferenceSet.lookup`) skip it instead of
+failing. Non-converged results are finished (saved and listed with ``converged: false``);
+errors are not, so a new run retries them. Entries are listed in a deterministic order: after a run, the scenarios
 it was given come last, in the order given (``converged_results`` follows it).
 
 Writes are atomic: a result goes to a temporary file in ``results/`` that is then
@@ -73,15 +84,18 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ddp_baseline import DDPOptions, DDPResult
+from ddp_baseline import DDPOptions, DDPResult, ResultFileError
 from ddp_baseline.api import RESULT_FORMAT
 from orbit_env.scenario import Scenario
 
 from .parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
+from .reference_index import CHECKSUM_FIELDS, check_entry, check_file, file_digest, result_file_name
 
 logger = logging.getLogger(__name__)
 
-FORMAT = "orbit-raising.references/1"
+FORMAT = "orbit-raising.references/2"
+#: The previous format (no checksums), still read: see the module docstring.
+FORMAT_V1 = "orbit-raising.references/1"
 ELEMENT_SETS = ("mee", "kepler")
 INDEX_NAME = "index.json"
 RESULTS_DIR = "results"
@@ -169,7 +183,7 @@ class _Request:
         base = {"key": self.key, "scenario": self.scenario.to_dict(), "elements": self.elements,
                 "rendezvous": self.rendezvous, "ddp_options": self.canonical_options,
                 "status": "error", "converged": False, "cost_N2s": None, "iterations": None,
-                "wall_s": None, "file": None, "error": None}
+                "wall_s": None, "file": None, "error": None, "size": None, "sha256": None}
         base.update(fields)
         return base
 
@@ -204,12 +218,15 @@ def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
         raise
 
 
-def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> None:
+def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> tuple[int, str]:
+    """Saves ``result`` at ``path`` atomically; returns the file's ``(size, sha256)``."""
     # DDPResult.save wants a ".npz" name; the ".tmp.npz" suffix marks it as temporary.
     tmp = _temp_name(path, ".tmp.npz")
     try:
         result.save(tmp)
+        digest = file_digest(tmp)
         os.replace(tmp, path)
+        return digest
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -232,18 +249,59 @@ def _locked(root: pathlib.Path) -> Iterator[None]:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _read_index(path: pathlib.Path) -> dict[str, dict]:
+def _key_of(entry: dict) -> str:
+    scenario = Scenario.from_dict(entry["scenario"])
+    return _Request.make(scenario, entry["elements"], entry["rendezvous"], entry["ddp_options"]).key
+
+
+def _read_index(path: pathlib.Path) -> tuple[dict[str, dict], dict[str, str], str]:
+    """``(valid entries, {key: problem} of the invalid ones, format)`` of the index at ``path``.
+
+    Raises:
+        ValueError: not JSON, another format, or no ``entries`` object.
+    """
     try:
         data = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path} is not valid JSON: {exc}") from exc
+        raise ValueError(f"{path} is not valid JSON: {exc}") from None
     found = data.get("format") if isinstance(data, dict) else None
-    if found != FORMAT:
-        raise ValueError(f"{path} has format {found!r}; this version reads {FORMAT!r}")
+    if found not in (FORMAT, FORMAT_V1):
+        raise ValueError(f"{path} has format {found!r}; this version reads {FORMAT!r} "
+                         f"(and {FORMAT_V1!r})")
     entries = data.get("entries")
     if not isinstance(entries, dict):
         raise ValueError(f"{path}: 'entries' must be an object, got {type(entries).__name__}")
-    return entries
+    valid: dict[str, dict] = {}
+    problems: dict[str, str] = {}
+    for key, entry in entries.items():
+        if found == FORMAT_V1 and isinstance(entry, dict):
+            entry = _upgrade_v1(path.parent, key, entry)
+        problem = check_entry(key, entry, RESULTS_DIR, _key_of)
+        if problem is None:
+            valid[key] = entry
+        else:
+            problems[str(key)] = f"invalid index entry: {problem}"
+    return valid, problems, found
+
+
+def _upgrade_v1(root: pathlib.Path, key: str, entry: dict) -> dict:
+    """A format-1 entry with the checksum of its result file if that file is a valid result
+    of the entry's scenario and settings (else without: the scenario is solved again)."""
+    entry = {**entry, **{name: None for name in CHECKSUM_FIELDS if name not in entry}}
+    if entry.get("error") is not None or entry.get("file") != result_file_name(RESULTS_DIR, key):
+        return entry
+    try:
+        result = DDPResult.load(root / entry["file"])
+        if _result_key(result) == key:
+            entry["size"], entry["sha256"] = file_digest(root / entry["file"])
+    except (ResultFileError, OSError):
+        pass
+    return entry
+
+
+def _result_key(result: DDPResult) -> str:
+    return _Request.make(result.scenario, result.elements, result.rendezvous,
+                         result.options.to_dict()).key
 
 
 # ------------------------------------------------------------------------------ ReferenceSet
@@ -259,6 +317,8 @@ class GenerationSummary:
         failed: Recorded as errors in this run (exception or worker died).
         wall_s: Wall time of the run [s].
         index_path: The index file.
+        repaired: Of the scenarios solved, how many had a result that was missing, corrupt
+            or did not match its index entry (or an invalid entry).
     """
 
     requested: int
@@ -268,11 +328,12 @@ class GenerationSummary:
     failed: int
     wall_s: float
     index_path: pathlib.Path
+    repaired: int = 0
 
     def line(self) -> str:
         return (f"references: {self.done} done ({self.converged} converged), {self.skipped} "
-                f"skipped, {self.failed} failed of {self.requested} in {self.wall_s:.1f} s "
-                f"-> {self.index_path}")
+                f"skipped, {self.failed} failed, {self.repaired} repaired of {self.requested} "
+                f"in {self.wall_s:.1f} s -> {self.index_path}")
 
 
 class ReferenceSet:
@@ -284,7 +345,8 @@ class ReferenceSet:
             ``False`` raises ``FileNotFoundError`` instead.
 
     Raises:
-        ValueError: the index has another format or is not valid JSON.
+        ValueError: the index has another format or is not valid JSON (invalid entries
+            and bad result files do not raise: see :meth:`problems`).
 
     Attributes:
         root: The directory.
@@ -299,8 +361,15 @@ class ReferenceSet:
         self.root = pathlib.Path(root)
         self.index_path = self.root / INDEX_NAME
         self.last_run: GenerationSummary | None = None
+        self._invalid: dict[str, str] = {}
+        self._verified: dict[str, tuple] = {}  # key -> (size, mtime_ns, inode) checked OK
         if self.index_path.exists():
-            self._entries = _read_index(self.index_path)
+            self.reload()
+            if self._invalid:
+                logger.warning("%s: %d invalid index entries ignored (solved again on the next run): %s",
+                               self.index_path, len(self._invalid), self._invalid)
+            if self._read_format != FORMAT and os.access(self.root, os.W_OK):
+                self._commit({})  # rewrite a format-1 index once, with its checksums
         elif create:
             (self.root / RESULTS_DIR).mkdir(parents=True, exist_ok=True)
             self._entries = {}
@@ -317,23 +386,58 @@ class ReferenceSet:
         return copy.deepcopy(self._entries)
 
     def __contains__(self, key: object) -> bool:
-        """Whether ``key`` is finished: a saved result (converged or not); errors are not."""
-        entry = self._entries.get(key) if isinstance(key, str) else None
-        return (entry is not None and entry.get("error") is None and entry.get("file") is not None
-                and (self.root / entry["file"]).is_file())
+        """Whether ``key`` is finished: a saved result (converged or not) whose file still has
+        the recorded size and SHA-256; errors are not."""
+        return isinstance(key, str) and key in self._entries and self._file_problem(key) is None
+
+    def _file_problem(self, key: str) -> str | None:
+        entry = self._entries[key]
+        if entry["error"] is None:
+            try:
+                st = os.stat(self.root / entry["file"])
+                stamp = (st.st_size, st.st_mtime_ns, st.st_ino, entry["sha256"])
+            except OSError:
+                stamp = None
+            if stamp is not None and self._verified.get(key) == stamp:
+                return None  # unchanged since it was hashed
+        problem = check_file(self.root, entry)
+        if problem is None:
+            self._verified[key] = stamp
+        return problem
+
+    def problems(self) -> dict[str, str]:
+        """``{key: what is wrong}`` for every invalid entry and every entry without a
+        matching result (missing, corrupt or replaced file, or a recorded error)."""
+        out = dict(self._invalid)
+        for key in self._entries:
+            problem = self._file_problem(key)
+            if problem is not None:
+                out[key] = problem
+        return out
 
     def __len__(self) -> int:
         return len(self._entries)
 
     def reload(self) -> None:
         """Re-reads the index (entries written by other processes)."""
-        self._entries = _read_index(self.index_path)
+        self._entries, self._invalid, self._read_format = _read_index(self.index_path)
 
     def load(self, key: str) -> DDPResult:
-        """The result of a finished entry. Raises ``KeyError`` if ``key`` is not finished."""
+        """The result of a finished entry.
+
+        Raises:
+            KeyError: ``key`` is not finished.
+            ddp_baseline.ResultFileError: the file matches its checksum but is not a valid
+                result of the entry's scenario and settings.
+        """
         if key not in self:
             raise KeyError(f"no finished reference {key!r} in {self.root}")
-        return DDPResult.load(self.root / self._entries[key]["file"])
+        path = self.root / self._entries[key]["file"]
+        result = DDPResult.load(path)
+        if _result_key(result) != key:
+            raise ResultFileError(f"{path}: holds the result of another scenario or settings "
+                                  f"(key {_result_key(result)}, not {key})")
+        return result
 
     def lookup(self, scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
                ddp_options: Mapping[str, Any] | None = None) -> DDPResult | None:
@@ -341,11 +445,19 @@ class ReferenceSet:
         key = scenario_key(scenario, elements, rendezvous, ddp_options)
         if key not in self and self.index_path.exists():
             self.reload()  # another process may have added it since we read the index
-        return self.load(key) if key in self else None
+        return self._load_or_none(key) if key in self else None
+
+    def _load_or_none(self, key: str) -> DDPResult | None:
+        try:
+            return self.load(key)
+        except ResultFileError as exc:
+            logger.warning("reference %s skipped: %s", key, exc)
+            return None
 
     def converged_results(self) -> list[DDPResult]:
-        """Every finished, converged result, in index order."""
-        return [self.load(k) for k, e in self._entries.items() if e.get("converged") and k in self]
+        """Every finished, converged result, in index order (bad files are skipped, logged)."""
+        results = (self._load_or_none(k) for k, e in self._entries.items() if e["converged"] and k in self)
+        return [r for r in results if r is not None]
 
     # --------------------------------------------------------------------------- writing
     def _commit(self, changes: Mapping[str, dict], order: Sequence[str] | None = None) -> None:
@@ -354,25 +466,27 @@ class ReferenceSet:
         ``order``: keys to move to the end, in this order (the others keep theirs).
         """
         with _locked(self.root):
-            entries = _read_index(self.index_path) if self.index_path.exists() else {}
+            entries = _read_index(self.index_path)[0] if self.index_path.exists() else {}
             entries.update(changes)
             if order is not None:
                 moved = {k: entries.pop(k) for k in order if k in entries}
                 entries.update(moved)
             write_json_atomic(self.index_path, {"format": FORMAT, "entries": entries})
             self._entries = entries
+            self._read_format = FORMAT
+            self._invalid = {k: v for k, v in self._invalid.items() if k not in entries}
 
     def _store(self, request: _Request, result: DDPResult) -> dict[str, Any]:
         """Saves ``result`` as ``request``'s reference and records it; returns the entry."""
         if not isinstance(result, DDPResult):
             raise TypeError(f"solve_fn must return a DDPResult, got {type(result).__name__}")
-        rel = f"{RESULTS_DIR}/{request.key}.npz"
+        rel = result_file_name(RESULTS_DIR, request.key)
         (self.root / RESULTS_DIR).mkdir(parents=True, exist_ok=True)
-        _save_result_atomic(result, self.root / rel)
+        size, sha256 = _save_result_atomic(result, self.root / rel)
         entry = request.entry(
             status=str(result.status), converged=bool(result.converged),
             cost_N2s=_finite_or_none(result.cost_N2s), iterations=int(result.iterations),
-            wall_s=_finite_or_none(result.wall_s), file=rel)
+            wall_s=_finite_or_none(result.wall_s), file=rel, size=size, sha256=sha256)
         self._commit({request.key: entry})
         return entry
 
@@ -457,6 +571,12 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
     requests = _plan(scenarios, elements, rendezvous, ddp_options)  # validates first
     refs = root if isinstance(root, ReferenceSet) else ReferenceSet(root)
     todo = {r.key: r for r in requests if r.key not in refs}
+    problems = refs.problems()
+    repaired = 0
+    for key in todo:
+        if key in problems and not problems[key].startswith("recorded error"):
+            repaired += 1
+            logger.warning("reference %s: %s; solving it again", key, problems[key])
     solve_fn = solve_fn or _default_solve()
     tasks = [Task(r.key, (solve_fn, r.scenario, r.elements, r.rendezvous, r.options))
              for r in todo.values()]
@@ -480,7 +600,7 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
         if tasks:
             refs._commit({}, order=[r.key for r in requests])
     refs.last_run = GenerationSummary(len(requests), len(requests) - len(tasks), done, converged,
-                                      failed, time.perf_counter() - t0, refs.index_path)
+                                      failed, time.perf_counter() - t0, refs.index_path, repaired)
     logger.info(refs.last_run.line())
     return refs
 
@@ -598,8 +718,8 @@ def format_summary(refs: ReferenceSet, scenarios: Sequence[Scenario], elements: 
     run = refs.last_run
     rows = [
         ("scenarios", f"{len(keys)}"),
-        ("done", f"{len(finished)}" + (f"  ({run.done} this run, {run.skipped} skipped)"
-                                       if run else "")),
+        ("done", f"{len(finished)}" + (f"  ({run.done} this run, {run.skipped} skipped, "
+                                        f"{run.repaired} repaired)" if run else "")),
         ("converged", f"{n_conv}"),
         ("not converged", f"{len(finished) - n_conv}"),
         ("failed", f"{n_failed}"),
