@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from .envs.episode import ELEMENT_NAMES
+from .interrupt import Terminated, exit_status, sigterm_raises
 from .propagate import propagate, terminal_error
 from .scenario import Scenario
 
@@ -66,13 +67,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Runs one subcommand; returns its exit status (2: bad input; 130 after ``Ctrl-C``,
+    143 after ``SIGTERM``, with one line saying what was kept and how to resume)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        with sigterm_raises():
+            return int(args.handler(args) or 0)
     except ValueError as exc:  # bad user input: say what and exit non-zero, no traceback
         print(f"orbit-raising {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, Terminated) as exc:
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
+        hint = getattr(args, "interrupted", None)
+        kept = hint(args) if hint is not None else "nothing was kept; run the command again"
+        print(f"orbit-raising {args.command}: {how}; {kept}", file=sys.stderr)
+        return exit_status(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover

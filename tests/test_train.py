@@ -152,8 +152,11 @@ def test_a_terminated_run_keeps_its_model_and_record(tmp_path):
     config = tiny(tmp_path, total_timesteps=10**6, checkpoint_every_steps=600)
     (tmp_path / "c.toml").write_text(config.to_toml())
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "orbit_env.cli", "train", "--config", str(tmp_path / "c.toml"),
-                             "--out", str(run), "--no-progress"])
+    err_path = tmp_path / "stderr.txt"
+    with open(err_path, "w") as err_file:  # a file, not a pipe: a full pipe would block the run
+        proc = subprocess.Popen([sys.executable, "-m", "orbit_env.cli", "train", "--config",
+                                 str(tmp_path / "c.toml"), "--out", str(run), "--no-progress"],
+                                stderr=err_file)
     try:
         deadline = time.time() + 120
         while latest_checkpoint(run) is None and time.time() < deadline and proc.poll() is None:
@@ -163,7 +166,11 @@ def test_a_terminated_run_keeps_its_model_and_record(tmp_path):
         proc.wait(timeout=60)
     finally:
         proc.kill()
-    assert proc.returncode != 0
+    assert proc.returncode == 143  # 128 + SIGTERM
+    last = err_path.read_text().strip().splitlines()[-1]
+    assert last == (f"orbit-raising train: terminated (SIGTERM); kept: the checkpoints in {run / 'checkpoints'} "
+                    f"and the model reached, {run / 'interrupted.zip'}; resume: orbit-raising train --out {run} "
+                    "--resume")
     record = json.loads((run / "run.json").read_text())
     assert record["status"] == "interrupted" and record["timesteps"] >= 600
     assert (run / "interrupted.zip").exists() and (run / "interrupted_vecnormalize.pkl").exists()

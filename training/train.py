@@ -21,8 +21,6 @@ import functools
 import pathlib
 import pickle
 import re
-import signal
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -31,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs import OrbitRaisingEnv
+from orbit_env.interrupt import sigterm_raises
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
@@ -168,11 +167,6 @@ def latest_checkpoint(run_dir: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path
     return best
 
 
-def _raise_on_sigterm(signum, frame):
-    # A scheduler's SIGTERM becomes an exception, so the run saves what it reached.
-    raise SystemExit(f"terminated by signal {signum}")
-
-
 def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = False,
           progress: bool = True, reference_workers: int | None = None) -> pathlib.Path:
     """Runs (or resumes) one training run into ``run_dir``; returns the final model's path.
@@ -238,20 +232,17 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
     remaining = config.total_timesteps - done
     status = "finished"
     final = run_dir / "model.zip"
-    in_main = threading.current_thread() is threading.main_thread()  # signals: main thread only
-    previous_handler = signal.signal(signal.SIGTERM, _raise_on_sigterm) if in_main else None
     try:
-        if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress,
-                        reset_num_timesteps=not resume, tb_log_name="run")
+        with sigterm_raises():  # a scheduler's SIGTERM unwinds too, so the run saves what it reached
+            if remaining > 0:
+                model.learn(total_timesteps=remaining, callback=callback, progress_bar=progress,
+                            reset_num_timesteps=not resume, tb_log_name="run")
     except BaseException:
         # Keep what the run reached: the model, its statistics and the record of why it stopped.
         status = "interrupted"
         final = run_dir / "interrupted.zip"
         raise
     finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, previous_handler)
         model.save(str(final))
         env.save(str(final.with_name("vecnormalize.pkl" if status == "finished" else "interrupted_vecnormalize.pkl")))
         write_json_atomic(run_dir / "run.json", {**info, "status": status, "timesteps": int(model.num_timesteps),
@@ -323,7 +314,7 @@ def _run(args: argparse.Namespace) -> int:
                                  ("n_envs", args.n_envs), ("vec_env", args.vec_env)) if v is not None}
     if changes:
         config = config.replace(**changes)
-    out = pathlib.Path(args.out or f"runs/{pathlib.Path(str(args.config)).stem}-seed{config.seed}")
+    out = run_dir_of(args, config)
     if args.resume:
         config = TrainConfig.load(out / "config.toml").replace(**changes)
     t0 = time.time()
@@ -333,7 +324,16 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_cli(subparsers: argparse._SubParsersAction) -> None:
+def run_dir_of(args: argparse.Namespace, config: TrainConfig | None = None) -> pathlib.Path:
+    """The run directory of ``orbit-raising train``: ``--out``, else
+    ``runs/<config name>-seed<seed>`` (``config``: the configuration, overrides applied)."""
+    if args.out:
+        return pathlib.Path(args.out)
+    seed = args.seed if args.seed is not None else (config or TrainConfig.load(args.config)).seed
+    return pathlib.Path(f"runs/{pathlib.Path(str(args.config)).stem}-seed{seed}")
+
+
+def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser("train", help="train an SB3 agent (PPO/SAC/TD3) on the orbit-raising env")
     p.add_argument("--config", default="ppo_residual",
                    help="TOML file or packaged config name (training/configs/; default ppo_residual)")
@@ -346,3 +346,4 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
                    help="override vec_env (dummy is ~3x faster on 2 cores: benchmarks/RESULTS.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=_run)
+    return p
