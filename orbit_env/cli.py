@@ -30,6 +30,8 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"{'element':>10} {'initial':>12} {'final':>12} {'target':>12} {'error':>12}")
     for name, a, b, c, d in zip(ELEMENT_NAMES, scenario.initial.as_array(), final, target, err):
         print(f"{name:>10} {a:12.6f} {b:12.6f} {c:12.6f} {d:12.6f}")
+    if not trajectory.completed:
+        print(f"stopped after {trajectory.end_stage} stages: {trajectory.end_reason}")
     print(f"final mass: {trajectory.mass_kg[-1]:.6f} kg (from {scenario.m0_kg:g} kg)")
     print(f"cost: {trajectory.cost_N2s:.6f} N^2 s (sum |u|^2 dt, paper eq. 1)")
     if args.json:
@@ -40,6 +42,8 @@ def _simulate(args: argparse.Namespace) -> int:
             "terminal_error": dict(zip(ELEMENT_NAMES, err.tolist())),
             "final_mass_kg": float(trajectory.mass_kg[-1]),
             "cost_N2s": trajectory.cost_N2s,
+            "end_reason": trajectory.end_reason,
+            "end_stage": trajectory.end_stage,
         }
         with open(args.json, "w") as fh:
             json.dump(summary, fh, indent=2)
