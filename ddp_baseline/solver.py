@@ -45,6 +45,7 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code, frame_code
+from orbit_env.elements import is_real
 from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
@@ -126,7 +127,7 @@ class DDPOptions:
         number("mu_increase", 1.0)
         number("mu_decrease", 0.0, 1.0)
         steps = tuple(self.line_search)
-        if not steps or not all(isinstance(e, (int, float)) and 0.0 < e <= 1.0 for e in steps):
+        if not steps or not all(is_real(e) and 0.0 < e <= 1.0 for e in steps):
             raise ValueError(f"line_search must be a non-empty sequence of step lengths in (0, 1], got {steps!r}")
         object.__setattr__(self, "line_search", tuple(float(e) for e in steps))
 
@@ -137,8 +138,20 @@ class DDPOptions:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "DDPOptions":
+        """Options from :meth:`to_dict` output (missing fields take their defaults).
+
+        Raises:
+            ValueError: ``data`` is not a mapping, has an unknown key (named) or an invalid value.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"DDP options must be a mapping, got {type(data).__name__}")
+        unknown = sorted(str(k) for k in data if k not in cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown DDP option(s) {unknown}; valid: {sorted(cls.__dataclass_fields__)}")
         data = dict(data)
         if "line_search" in data:
+            if not isinstance(data["line_search"], (list, tuple)):
+                raise ValueError(f"line_search must be a list of step lengths, got {data['line_search']!r}")
             data["line_search"] = tuple(data["line_search"])
         return cls(**data)
 

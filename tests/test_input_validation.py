@@ -123,3 +123,13 @@ def test_angles_inside_one_turn_are_kept_exactly():
 
 def _paper_initial() -> dict:
     return dict(zip(KeplerianElements.FIELDS, Scenario.paper().initial.as_array().tolist()))
+
+
+def test_ddp_options_from_dict_names_unknown_keys_and_refuses_bool_steps():
+    from ddp_baseline import DDPOptions
+
+    assert DDPOptions.from_dict(DDPOptions().to_dict()) == DDPOptions()
+    with pytest.raises(ValueError, match=r"unknown DDP option\(s\) \['tolerance'\]"):
+        DDPOptions.from_dict({"tolerance": 1e-9})
+    with pytest.raises(ValueError, match="line_search"):
+        DDPOptions(line_search=(True,))

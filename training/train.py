@@ -65,7 +65,8 @@ def reference_files(config: TrainConfig, workers: int | None = None, progress: b
                                workers=workers or config.references["workers"], progress=progress)
     wanted = [scenario_key(s, elements, rendezvous, None) for s in scenarios]
     entries = refs.entries()
-    files = [str(root / entries[k]["file"]) for k in wanted if entries.get(k, {}).get("converged")]
+    # ``k in refs``: finished, i.e. the file still matches its recorded checksum
+    files = [str(root / entries[k]["file"]) for k in wanted if k in refs and entries[k]["converged"]]
     if not files:
         raise ValueError(f"no converged DDP reference in {root}: cannot train mode {config.mode!r}")
     return files
