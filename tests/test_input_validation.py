@@ -133,3 +133,10 @@ def test_ddp_options_from_dict_names_unknown_keys_and_refuses_bool_steps():
         DDPOptions.from_dict({"tolerance": 1e-9})
     with pytest.raises(ValueError, match="line_search"):
         DDPOptions(line_search=(True,))
+
+
+@pytest.mark.parametrize("bad", [["guidance"], 1, "pixels", None])
+def test_the_observation_argument_is_checked_by_name(bad):
+    for make in (OrbitRaisingEnv, lambda **kw: OrbitRaisingVectorEnv(2, **kw)):
+        with pytest.raises(ValueError, match="observation must be one of"):
+            make(observation=bad)

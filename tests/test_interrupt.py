@@ -3,6 +3,7 @@ and the shell's exit status, 130 or 143; no traceback."""
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -45,6 +46,15 @@ def test_each_long_command_says_what_was_kept_and_how_to_resume(exc, status, how
     assert f"orbit-raising train --out {tmp_path / 'run'} --resume" in capsys.readouterr().err
 
 
+def _listed_results(root) -> int:
+    """Results the index lists (a saved file is listed a moment later: wait for the index)."""
+    try:
+        entries = json.loads((root / "index.json").read_text())["entries"]
+    except (OSError, ValueError, KeyError):
+        return 0
+    return sum(e.get("file") is not None for e in entries.values())
+
+
 def test_sigterm_during_references_keeps_the_finished_results(tmp_path):
     out = tmp_path / "refs"
     proc = subprocess.Popen(
@@ -53,7 +63,7 @@ def test_sigterm_during_references_keeps_the_finished_results(tmp_path):
         stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 180
-        while time.time() < deadline and proc.poll() is None and not list((out / "results").glob("*.npz")):
+        while time.time() < deadline and proc.poll() is None and not _listed_results(out):
             time.sleep(0.2)
         assert proc.poll() is None, "the run ended before it could be interrupted"
         proc.send_signal(signal.SIGTERM)

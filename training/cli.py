@@ -1,4 +1,4 @@
-"""The ``references``, ``train`` and ``evaluate`` subcommands of ``orbit-raising``."""
+"""The ``references``, ``train``, ``evaluate`` and ``models`` subcommands of ``orbit-raising``."""
 
 from __future__ import annotations
 
@@ -8,15 +8,16 @@ import argparse
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds the training subcommands (called by :func:`orbit_env.cli.build_parser`).
 
-    Each gets an ``interrupted`` default: ``args -> str``, the line
-    :func:`orbit_env.cli.main` prints after ``Ctrl-C`` or ``SIGTERM`` (what was kept, how to
-    resume).
+    The long ones (references, train, evaluate) get an ``interrupted`` default, ``args ->
+    str``: the line :func:`orbit_env.cli.main` prints after ``Ctrl-C`` or ``SIGTERM`` (what
+    was kept, how to resume).
     """
-    from . import evaluate, references, train
+    from . import evaluate, packaged, references, train
 
     references.register_cli(subparsers).set_defaults(interrupted=_references_kept)
     train.register_cli(subparsers).set_defaults(interrupted=_train_kept)
     evaluate.register_cli(subparsers).set_defaults(interrupted=_evaluate_kept)
+    packaged.register_cli(subparsers)
 
 
 def _references_kept(args: argparse.Namespace) -> str:
