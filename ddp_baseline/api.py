@@ -24,7 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from orbit_env.elements import KeplerianElements
+from orbit_env.dynamics import element_code
+from orbit_env.elements import KeplerianElements, check_bool
 from orbit_env.propagate import (
     check_kepler_regular,
     check_thrust,
@@ -37,17 +38,13 @@ from orbit_env.propagate import (
 from orbit_env.scenario import Scenario
 
 from .model import Problem
+from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_problem
 
-SLOW = (0, 1, 2, 3, 4)
-ALL = (0, 1, 2, 3, 4, 5)
 ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
-#: Version of the file :meth:`DDPResult.save` writes (3: adds the neighbouring-optimal
-#: gains and the per-stage value blocks they come from).
-RESULT_FORMAT = "ddp_baseline.DDPResult/3"
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -183,26 +180,15 @@ class DDPResult:
 
     @classmethod
     def load(cls, path: str | pathlib.Path) -> "DDPResult":
-        """Reads a file written by :meth:`save`."""
-        with np.load(pathlib.Path(path), allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: data[k] for k in data.files if k != "meta"}
-        return cls(
-            scenario=Scenario.from_dict(meta["scenario"]),
-            elements=meta["elements"],
-            rendezvous=meta["rendezvous"],
-            options=DDPOptions.from_dict(meta["options"]),
-            cost_N2s=meta["cost_N2s"],
-            constrained=tuple(meta["constrained"]),
-            constraint_violation=meta["constraint_violation"],
-            converged=meta["converged"],
-            status=meta["status"],
-            iterations=meta["iterations"],
-            revolutions=meta["revolutions"],
-            wall_s=meta["wall_s"],
-            history=[IterationRecord(**r) for r in meta["history"]],
-            **arrays,
-        )
+        """Reads a file written by :meth:`save`, validated (:mod:`ddp_baseline.result_file`).
+
+        Raises:
+            ResultFileError: (a ``ValueError``) the file is missing, unreadable, of another
+                format or version, or inconsistent (shapes against the stored scenario,
+                non-finite values, thrust over ``u_max_N``, metadata of the wrong type); the
+                message names the file and the problem.
+        """
+        return cls(**read_result_file(path))
 
 
 def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.ndarray,
@@ -267,18 +253,23 @@ def solve(
         elements: ``"mee"`` or ``"kepler"`` (refused for singular orbits).
         rendezvous: Also constrain the fast angle (continuation); ``False`` stops after the
             slow-element stage.
-        callback: Called with an :class:`IterationRecord` after every iteration.
+        callback: Called with an :class:`IterationRecord` after every iteration; an
+            exception it raises propagates out of :func:`solve` unchanged.
         initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; default the constant
             ``scenario.nominal_thrust_N``.
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
-        A :class:`DDPResult` (also when the solver fails: the last accepted, finite iterate,
-        with ``converged=False`` and the reason in ``status``).
+        A :class:`DDPResult` (also when the solver fails: the last accepted iterate, with
+        ``converged=False`` and the reason in ``status``). Its trajectory is always physical:
+        iterates whose mass is used up, whose pericentre is below the Earth's surface or
+        whose orbit is not elliptic are rejected as failed line-search trials, and an
+        unconverged status counts them (``"... (n non-physical trial steps rejected)"``).
 
     Raises:
-        ValueError: unknown option or element set, Keplerian elements on a singular orbit,
-            a first guess of the wrong shape / over ``u_max`` / giving a non-finite trajectory.
+        ValueError: unknown option or element set, a ``rendezvous`` that is not a bool,
+            Keplerian elements on a singular orbit, a first guess of the wrong shape / over
+            ``u_max`` / giving a non-finite or non-physical trajectory.
     """
     t0 = time.perf_counter()
     unknown = set(options) - set(DDPOptions.__dataclass_fields__)
@@ -286,6 +277,12 @@ def solve(
         raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
                          f"{sorted(DDPOptions.__dataclass_fields__)}")
     opts = DDPOptions(**options)
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
+    element_code(elements)
+    rendezvous = check_bool("rendezvous", rendezvous)
+    if callback is not None and not callable(callback):
+        raise ValueError(f"callback must be callable or None, got {callback!r}")
     if elements == "kepler":
         check_kepler_regular(scenario)
     x0 = initial_state(scenario, elements)
@@ -296,12 +293,21 @@ def solve(
         u_init = np.tile(np.asarray(scenario.nominal_thrust_N) / force, (scenario.n_stages, 1))
     else:
         u_init = check_thrust(initial_thrust_N, scenario, "initial_thrust_N") / force
+    why = OrbitModel(problem).unphysical(problem.rollout(u_init))
+    if why is not None:
+        raise ValueError(
+            f"the first guess leaves the physical orbits ({why}); choose another initial_thrust_N, "
+            "scenario.nominal_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
 
+    user_callback = None if callback is None else _GuardedCallback(callback)
+
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
-            return solve_problem(OrbitModel(prob), u, b, opts, callback, phase, scale, t0, tol)
+            return solve_problem(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
+        except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
+            raise err.original
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
             xs = prob.rollout(u)
             nc = len(prob.idx)
@@ -349,6 +355,27 @@ def solve(
         status = f"slow: {res.status} (rendezvous not attempted)"
     return _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
                         iterations, revolutions, history, t0)
+
+
+class _CallbackError(Exception):
+    """Carries an exception raised by the user's callback past the solver's own handlers."""
+
+    def __init__(self, original: BaseException) -> None:
+        super().__init__(str(original))
+        self.original = original
+
+
+class _GuardedCallback:
+    """Wraps a user callback so that what it raises is told apart from solver errors."""
+
+    def __init__(self, callback: Callable[[IterationRecord], None]) -> None:
+        self.callback = callback
+
+    def __call__(self, record: IterationRecord) -> None:
+        try:
+            self.callback(record)
+        except Exception as exc:
+            raise _CallbackError(exc) from exc
 
 
 def _finite(res: CoreResult) -> bool:

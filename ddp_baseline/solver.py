@@ -20,6 +20,9 @@ Algorithm (one iteration):
    (feedback law eq. (8)), ``b <- b + eps db``. The step is accepted when the exact-penalty
    merit ``J + sigma |psi|_1`` decreases, ``sigma = max(sigma, merit_factor |b + db|_inf)``
    (non-decreasing). ``eps`` runs over :attr:`DDPOptions.line_search` (1, 1/2, 1/4, ...).
+   A trial whose trajectory is not finite or, for a model with an ``unphysical(states)``
+   method (:class:`OrbitModel`), not physical (mass used up, pericentre below the Earth's
+   surface, not elliptic) is a failed trial; an unconverged status then says how many.
 
 Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
 running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
@@ -42,6 +45,8 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code, frame_code
+from orbit_env.elements import is_real
+from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
 from .sweeps import BACKWARD_OK, FORWARD_OK, backward_sweep, forward_pass
@@ -122,7 +127,7 @@ class DDPOptions:
         number("mu_increase", 1.0)
         number("mu_decrease", 0.0, 1.0)
         steps = tuple(self.line_search)
-        if not steps or not all(isinstance(e, (int, float)) and 0.0 < e <= 1.0 for e in steps):
+        if not steps or not all(is_real(e) and 0.0 < e <= 1.0 for e in steps):
             raise ValueError(f"line_search must be a non-empty sequence of step lengths in (0, 1], got {steps!r}")
         object.__setattr__(self, "line_search", tuple(float(e) for e in steps))
 
@@ -133,8 +138,20 @@ class DDPOptions:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "DDPOptions":
+        """Options from :meth:`to_dict` output (missing fields take their defaults).
+
+        Raises:
+            ValueError: ``data`` is not a mapping, has an unknown key (named) or an invalid value.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"DDP options must be a mapping, got {type(data).__name__}")
+        unknown = sorted(str(k) for k in data if k not in cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown DDP option(s) {unknown}; valid: {sorted(cls.__dataclass_fields__)}")
         data = dict(data)
         if "line_search" in data:
+            if not isinstance(data["line_search"], (list, tuple)):
+                raise ValueError(f"line_search must be a list of step lengths, got {data['line_search']!r}")
             data["line_search"] = tuple(data["line_search"])
         return cls(**data)
 
@@ -203,6 +220,13 @@ class OrbitModel:
 
     def rollout(self, controls: np.ndarray) -> np.ndarray:
         return self.problem.rollout(controls)
+
+    def unphysical(self, states: np.ndarray) -> str | None:
+        """Why ``states`` leave the physical orbits (mass used up, through the Earth, not
+        elliptic, non-finite: :func:`orbit_env.propagate.first_unphysical`), or None."""
+        sm = self.problem.stage_map
+        row, reason = first_unphysical(states, sm.elements, sm.reference.radius_earth)
+        return None if row == len(states) else f"{reason} at stage {row - 1}"
 
     def global_args(self, glob: bool, states: np.ndarray) -> tuple:
         """Extra arguments of the backward sweep for the "global" variant."""
@@ -403,6 +427,8 @@ def solve_problem(
     converged = False
     it = 0
     sweeps = _sweep_sequence(options)
+    unphysical = getattr(model, "unphysical", None)  # models without a physical domain: None
+    n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
         fz, fzz = model.derivatives(xs, us, options.second_order)
@@ -439,6 +465,9 @@ def solve_problem(
             for eps in options.line_search:
                 code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db, eps)
                 if code != FORWARD_OK or not _finite(xs_t, us_t):
+                    continue
+                if unphysical is not None and unphysical(xs_t) is not None:
+                    n_unphysical += 1  # a failed trial: never accepted, whatever its merit
                     continue
                 J_t = model.cost(us_t)
                 psi_t = model.constraint(xs_t[-1])
@@ -491,5 +520,7 @@ def solve_problem(
             status = "line_search_failed"
             break
     alpha, beta, gamma, vxb_stage, vbb_stage = gains
+    if not converged and n_unphysical:
+        status += f" ({n_unphysical} non-physical trial steps rejected)"
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
                       status, it, history, vxb_stage, vbb_stage)

@@ -11,6 +11,7 @@ from typing import Sequence
 import numpy as np
 
 from .envs.episode import ELEMENT_NAMES
+from .interrupt import Terminated, exit_status, sigterm_raises
 from .propagate import propagate, terminal_error
 from .scenario import Scenario
 
@@ -29,6 +30,8 @@ def _simulate(args: argparse.Namespace) -> int:
     print(f"{'element':>10} {'initial':>12} {'final':>12} {'target':>12} {'error':>12}")
     for name, a, b, c, d in zip(ELEMENT_NAMES, scenario.initial.as_array(), final, target, err):
         print(f"{name:>10} {a:12.6f} {b:12.6f} {c:12.6f} {d:12.6f}")
+    if not trajectory.completed:
+        print(f"stopped after {trajectory.end_stage} stages: {trajectory.end_reason}")
     print(f"final mass: {trajectory.mass_kg[-1]:.6f} kg (from {scenario.m0_kg:g} kg)")
     print(f"cost: {trajectory.cost_N2s:.6f} N^2 s (sum |u|^2 dt, paper eq. 1)")
     if args.json:
@@ -39,6 +42,8 @@ def _simulate(args: argparse.Namespace) -> int:
             "terminal_error": dict(zip(ELEMENT_NAMES, err.tolist())),
             "final_mass_kg": float(trajectory.mass_kg[-1]),
             "cost_N2s": trajectory.cost_N2s,
+            "end_reason": trajectory.end_reason,
+            "end_stage": trajectory.end_stage,
         }
         with open(args.json, "w") as fh:
             json.dump(summary, fh, indent=2)
@@ -66,13 +71,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Runs one subcommand; returns its exit status (2: bad input; 130 after ``Ctrl-C``,
+    143 after ``SIGTERM``, with one line saying what was kept and how to resume)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        with sigterm_raises():
+            return int(args.handler(args) or 0)
     except ValueError as exc:  # bad user input: say what and exit non-zero, no traceback
         print(f"orbit-raising {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, Terminated) as exc:
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
+        hint = getattr(args, "interrupted", None)
+        kept = hint(args) if hint is not None else "nothing was kept; run the command again"
+        print(f"orbit-raising {args.command}: {how}; {kept}", file=sys.stderr)
+        return exit_status(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover
