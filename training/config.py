@@ -10,8 +10,11 @@ Keys (top level):
 * ``algo``: ``"ppo"``, ``"sac"`` or ``"td3"`` (Stable-Baselines3).
 * ``mode``: ``"scratch"`` (the agent's action is the thrust), ``"residual"`` (the action
   corrects the DDP closed-loop control of the episode's scenario:
-  :class:`training.wrappers.ResidualDDPWrapper`) or ``"bc"`` (behaviour cloning of DDP
-  controls into the policy network, then RL fine-tuning).
+  :class:`training.wrappers.ResidualDDPWrapper`), ``"bc"`` (behaviour cloning of DDP
+  controls into the policy network, then RL fine-tuning) or ``"dagger"`` (cloning and
+  DAgger rounds with the DDP as expert into a :class:`training.guidance_policy.
+  CostateGuidancePolicy` on the guidance observation, then PPO fine-tuning:
+  :mod:`training.dagger`).
 * ``total_timesteps`` (int >= 0; 0 skips RL, e.g. behaviour cloning only), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
   ``vec_env`` (``"subproc"``: one process per env, ``"dummy"``: in process, one by one, or
   ``"batched"``: every env in one compiled call, :class:`training.vec_env.BatchedVecEnv`;
@@ -31,6 +34,14 @@ Keys (top level):
   ``action_noise`` (std of the noise injected into the expert's rollouts, in action units,
   so the data covers states off the expert's path), ``log_std`` (PPO's exploration after
   cloning).
+* ``[dagger]``: ``rounds`` (DAgger rounds after the cloning round 0), ``rollouts_per_round``,
+  ``noisy_rollouts_per_reference`` and ``demo_noise`` (round 0's DART rollouts),
+  ``epochs_first``, ``epochs_per_round``, ``batch_size``, ``learning_rate``, ``trust_scale``
+  (of the linear labels' trust box), ``max_resolves_per_rollout``, ``min_resolve_stages``
+  (no re-solve closer to the end), ``workers`` (re-solve processes),
+  ``validation_episodes`` and ``validation_seed`` (``train``-split draws scored after each
+  round), ``log_std`` (PPO's exploration after DAgger). The network sizes are
+  ``algo_kwargs.policy_kwargs.net_arch`` (``pi``: the multiplier network, ``vf``: the critic).
 * ``[algo_kwargs]``: keyword arguments of the SB3 algorithm (``learning_rate``,
   ``n_steps``, ``gamma``, ... and a ``[algo_kwargs.policy_kwargs]`` table).
 * ``checkpoint_every_steps`` (int > 0).
@@ -49,13 +60,17 @@ from orbit_env.elements import check_int
 
 CONFIG_VERSION = 1
 ALGOS = ("ppo", "sac", "td3")
-MODES = ("scratch", "residual", "bc")
+MODES = ("scratch", "residual", "bc", "dagger")
 VEC_ENVS = ("subproc", "dummy", "batched")
 SCENARIO_SOURCES = ("random", "paper")
 CONFIG_DIR = pathlib.Path(__file__).parent / "configs"
 
 _DEFAULT_REFERENCES = {"n_scenarios": 64, "seed": 0, "path": None, "workers": None}
 _DEFAULT_NORMALIZE = {"obs": True, "reward": True, "clip_obs": 10.0}
+_DEFAULT_DAGGER = {"rounds": 4, "rollouts_per_round": 256, "noisy_rollouts_per_reference": 1,
+                   "demo_noise": 0.05, "epochs_first": 6, "epochs_per_round": 3, "batch_size": 512,
+                   "learning_rate": 1e-3, "trust_scale": 1.0, "max_resolves_per_rollout": 3,
+                   "min_resolve_stages": 60, "workers": 2, "validation_episodes": 64, "validation_seed": 1, "log_std": -3.0}
 _DEFAULT_BC = {"epochs": 30, "batch_size": 256, "learning_rate": 1e-3,
                "rollouts_per_reference": 2, "action_noise": 0.05, "log_std": -2.0}
 
@@ -90,6 +105,7 @@ class TrainConfig:
     references: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_REFERENCES))
     normalize: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_NORMALIZE))
     bc: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_BC))
+    dagger: dict[str, Any] = field(default_factory=lambda: dict(_DEFAULT_DAGGER))
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -110,6 +126,29 @@ class TrainConfig:
         object.__setattr__(self, "references", _merge("references", _DEFAULT_REFERENCES, self.references))
         object.__setattr__(self, "normalize", _merge("normalize", _DEFAULT_NORMALIZE, self.normalize))
         object.__setattr__(self, "bc", _merge("bc", _DEFAULT_BC, self.bc))
+        object.__setattr__(self, "dagger", _merge("dagger", _DEFAULT_DAGGER, self.dagger))
+        for key in ("rounds", "noisy_rollouts_per_reference", "max_resolves_per_rollout", "validation_seed"):
+            check_int(f"dagger.{key}", self.dagger[key], 0)
+        for key in ("rollouts_per_round", "epochs_first", "epochs_per_round", "batch_size", "min_resolve_stages",
+                    "workers"):
+            check_int(f"dagger.{key}", self.dagger[key], 1)
+        check_int("dagger.validation_episodes", self.dagger["validation_episodes"], 0)
+        v = self.dagger["log_std"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"dagger.log_std must be a finite number, got {v!r}")
+        for key in ("demo_noise", "learning_rate", "trust_scale"):
+            v = self.dagger[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"dagger.{key} must be a finite number > 0, got {v!r}")
+        if self.mode == "dagger":
+            if self.algo != "ppo":
+                raise ValueError(f"mode 'dagger' is implemented for algo 'ppo', got algo {self.algo!r}")
+            if self.env.get("observation") != "guidance":
+                raise ValueError("mode 'dagger' needs env.observation = \"guidance\" (its policy acts on the "
+                                 "guidance observation's sensitivities)")
+            if self.normalize["obs"]:
+                raise ValueError("mode 'dagger' needs normalize.obs = false: VecNormalize would distort the "
+                                 "sensitivities the policy multiplies (the policy standardises its own inputs)")
         check_int("references.n_scenarios", self.references["n_scenarios"], 1)
         check_int("references.seed", self.references["seed"], 0)
         for key in ("epochs", "batch_size", "rollouts_per_reference"):
@@ -132,8 +171,8 @@ class TrainConfig:
 
     @property
     def uses_references(self) -> bool:
-        """Residual and behaviour-cloning runs need DDP references of training scenarios."""
-        return self.mode in ("residual", "bc")
+        """Residual, behaviour-cloning and DAgger runs need DDP references of training scenarios."""
+        return self.mode in ("residual", "bc", "dagger")
 
     def references_path(self) -> pathlib.Path:
         r = self.references

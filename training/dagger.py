@@ -238,7 +238,7 @@ def fit(policy, obs: np.ndarray, actions: np.ndarray, *, epochs: int, batch_size
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += loss.item() * len(idx)
         sched.step()
         loss_value = total / n
         if log is not None:
@@ -343,3 +343,57 @@ def run_dagger(policy, results: Sequence, options: EpisodeOptions, settings: dic
             f"median err/tol {np.round(val['median_error_over_tol'], 2).tolist() if val else None}, "
             f"{entry['wall_s']:.0f} s")
     return history
+
+
+def pretrain_dagger(model, config, run_dir: pathlib.Path, references: Sequence) -> dict[str, Any]:
+    """DAgger (:func:`run_dagger`) into a PPO model's policy, from a run's configuration.
+
+    The validation scenarios are ``train``-split draws of ``dagger.validation_seed`` (not the
+    training references' seed, and not the held-out ``test`` split). Afterwards PPO's
+    exploration is set to ``exp(dagger.log_std)``. Returns the last round's log entry.
+    """
+    import torch as th
+
+    from orbit_env.envs import OrbitRaisingEnv
+
+    from .scenarios import random_scenarios
+
+    settings = config.dagger
+    options = OrbitRaisingEnv(**config.env).options
+    n_val = int(settings["validation_episodes"])
+    validation = random_scenarios(n_val, int(settings["validation_seed"]), "train") if n_val else []
+    history = run_dagger(model.policy, references, options, settings, pathlib.Path(run_dir), validation,
+                         seed=config.seed)
+    with th.no_grad():
+        model.policy.log_std.fill_(float(settings["log_std"]))
+    last = history["rounds"][-1]
+    return {"rounds": len(history["rounds"]), "samples": last["samples"], "loss": last["loss"],
+            "validation": last["validation"]}
+
+
+def export_round(run_dir: pathlib.Path, round_index: int, out_dir: pathlib.Path) -> pathlib.Path:
+    """A model directory (``model.zip``, ``config.toml``) holding the policy of one saved round.
+
+    Round 0 is the cloned policy before any DAgger round (behaviour cloning); ``-1`` the
+    untrained policy, i.e. the observation's analytic linear-guidance law alone.
+    """
+    import shutil
+
+    import torch as th
+    from stable_baselines3 import PPO
+
+    from orbit_env.envs import OrbitRaisingEnv
+
+    from .config import TrainConfig
+    from .guidance_policy import CostateGuidancePolicy
+
+    run_dir, out_dir = pathlib.Path(run_dir), pathlib.Path(out_dir)
+    config = TrainConfig.load(run_dir / "config.toml")
+    model = PPO(CostateGuidancePolicy, OrbitRaisingEnv(**config.env), device="cpu",
+                policy_kwargs=dict(config.algo_kwargs.get("policy_kwargs", {})))
+    if round_index >= 0:
+        model.policy.load_state_dict(th.load(run_dir / DAGGER_DIR / f"policy_round{round_index}.pt"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model.save(str(out_dir / "model.zip"))
+    shutil.copy(run_dir / "config.toml", out_dir / "config.toml")
+    return out_dir

@@ -72,6 +72,15 @@ def reference_files(config: TrainConfig, workers: int | None = None, progress: b
     return files
 
 
+def policy_class(config: TrainConfig) -> Any:
+    """SB3 policy of a run: the costate-structured actor for DAgger, else ``"MlpPolicy"``."""
+    if config.mode == "dagger":
+        from .guidance_policy import CostateGuidancePolicy
+
+        return CostateGuidancePolicy
+    return "MlpPolicy"
+
+
 def reference_problem(config: TrainConfig) -> tuple[str, bool]:
     """``(elements, rendezvous)`` of the DDP references: those of the training env."""
     return config.env.get("elements", "mee"), bool(config.env.get("rendezvous", True))
@@ -105,7 +114,10 @@ def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int
     from .wrappers import Perturbation, PerturbationWrapper, ResidualDDPWrapper
 
     config = TrainConfig.from_dict(config_dict)
-    sampler = ScenarioSampler() if (config.scenarios == "random" and not config.uses_references) else None
+    # Residual and BC agents fly their references' scenarios; the others (DAgger's
+    # standalone policy included) fine-tune on fresh draws of the sampler.
+    pooled = config.mode in ("residual", "bc")
+    sampler = ScenarioSampler() if (config.scenarios == "random" and not pooled) else None
     env: gym.Env = OrbitRaisingEnv(scenario=Scenario.paper(), sampler=sampler, **config.env)
     perturbation = config.perturbation_spec()
     if perturbation != Perturbation():  # the identity perturbation needs no wrapper
@@ -152,7 +164,7 @@ def make_vec_env(config: TrainConfig, files: Sequence[str]):
 
 
 def make_batched_vec_env(config: TrainConfig):
-    """The envs of a ``scratch`` run without perturbation in one :class:`BatchedVecEnv`
+    """The envs of a ``scratch`` or ``dagger`` run without perturbation in one :class:`BatchedVecEnv`
     (``VecMonitor`` in place of each env's ``Monitor``)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -229,10 +241,10 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
                             "mode": config.mode, "reference_files": [pathlib.Path(f).name for f in files],
                             "references_path": str(config.references_path()) if files else None}
     t0 = time.time()
-    if resume:
-        ckpt = latest_checkpoint(run_dir)
-        if ckpt is None:
-            raise ValueError(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+    ckpt = latest_checkpoint(run_dir) if resume else None
+    if resume and ckpt is None and config.mode != "dagger":  # DAgger resumes from its rounds
+        raise ValueError(f"--resume: no checkpoint in {run_dir / 'checkpoints'}")
+    if ckpt is not None:
         model_path, vn_path, done = ckpt
         env = VecNormalize.load(str(vn_path), venv) if vn_path else normalize(venv, config, gamma)
         model = cls.load(str(model_path), env=env, device="cpu", tensorboard_log=str(run_dir / "tb"))
@@ -242,7 +254,7 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
     else:
         env = normalize(venv, config, gamma)
         kwargs = copy.deepcopy(config.algo_kwargs)  # SB3 writes into policy_kwargs
-        model = cls("MlpPolicy", env, seed=config.seed, device="cpu", verbose=0,
+        model = cls(policy_class(config), env, seed=config.seed, device="cpu", verbose=0,
                     tensorboard_log=str(run_dir / "tb"), **kwargs)
         if init_from is not None:
             initialise_from(model, env, source)
@@ -251,6 +263,10 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
             from .bc import pretrain_from_references
 
             info["bc"] = pretrain_from_references(model, env, load_references(files), config, progress)
+        elif config.mode == "dagger":
+            from .dagger import pretrain_dagger
+
+            info["dagger"] = pretrain_dagger(model, config, run_dir, load_references(files))
     write_json_atomic(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
     callback = CheckpointCallback(
         save_freq=max(config.checkpoint_every_steps // config.n_envs, 1),

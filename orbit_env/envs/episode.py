@@ -177,6 +177,7 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     params[K.P_R_MIN] = (R_EARTH_KM + options.min_perigee_altitude_km) / ref.length_km
     params[K.P_E_MAX] = options.max_eccentricity
     params[K.P_OBS_MODE] = K.OBSERVATIONS[options.observation]
+    params[K.P_RENDEZVOUS] = 1.0 if options.rendezvous else 0.0
     return x0, params, scenario.target.as_array()
 
 

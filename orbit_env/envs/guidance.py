@@ -24,7 +24,7 @@ Layout of the extra entries (after the 16 standard ones, see ``OrbitRaisingEnv``
 | 39, 40 | ``sin``, ``cos`` of the predicted phase error ``dphi`` (target minus predicted mean longitude at the final time) |
 | 41     | ``dphi / pi`` in ``(-1, 1]`` |
 | 42     | ``dphi / (pi (tau + 1 / n_stages))``, clipped to ``+-30`` |
-| 43-47  | predicted final errors of ``a, f, g, h, k`` (scaled as observations 7-11) if no thrust changed the elements but the J2 secular drift of the node and the pericentre acted over the time to go |
+| 43-47  | predicted final errors of ``a, f, g, h, k`` (scaled as observations 7-11) if no thrust changed the elements but the J2 secular drift of the node and the pericentre acted over the time to go; for ``a`` the error of the mean semi-major axis (J2 short-period term removed) |
 | 48-53  | linear-guidance multipliers ``lambda^`` of ``a, f, g, h, k, L`` (see below); ``L``'s is 0 |
 
 The linear-guidance multipliers are the minimum-energy solution of the transfer linearised
@@ -34,7 +34,8 @@ orthogonal over a revolution for near-circular orbits): ``lambda^_j = dx_j / (ta
 <|B~_j|^2>)`` with ``dx_j`` the predicted final error (43-47) and ``<.>`` the average over
 the true longitude. The phase adds to ``a``'s multiplier the minimum-energy correction of
 a tangential-thrust double integrator, ``du_t = 6 dphi / (b n' T^2)`` (``b = da/dt`` per
-unit action, ``n' = dn/da``, ``T`` the time to go, at least one orbital period). ``B~^T
+unit action, ``n' = dn/da``, ``T`` the time to go, at least one orbital period here and
+two stages for the slow elements). ``B~^T
 lambda^`` is thus an analytic feedback law; a policy can learn the correction that makes it
 optimal. Each multiplier is clipped so that its own thrust stays within ``u_max``.
 """
@@ -91,6 +92,17 @@ def secular_rates(a, e2, ci, j2c):
 
 
 @njit(cache=True, error_model="numpy")
+def short_period_a(a, hk2, arg_latitude, j2c):
+    """First-order J2 short-period part of the osculating semi-major axis (near-circular).
+
+    ``a_osc - a_mean = 1.5 J2 (R_E^2 / a) sin^2(i) cos(2 u)`` (Kozai 1959, ``e -> 0``), with
+    ``sin^2 i = 4 (h^2 + k^2) / (1 + h^2 + k^2)^2`` and ``j2c = J2 (R_E / L_ref)^2``.
+    """
+    sin2_i = 4.0 * hk2 / (1.0 + hk2) ** 2
+    return 1.5 * j2c / a * sin2_i * math.cos(2.0 * arg_latitude)
+
+
+@njit(cache=True, error_model="numpy")
 def cos_inclination(h, k):
     hk2 = h * h + k * k
     return (1.0 - hk2) / (1.0 + hk2)
@@ -136,10 +148,12 @@ def sensitivities(p, f, g, h, k, L, m, umax, j2c, out):
 
 
 @njit(cache=True, error_model="numpy")
-def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, obs):
+def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, rendezvous, obs):
     """Writes entries ``16..42`` of the guidance observation into ``obs`` (see the module docstring).
 
     ``obs[:16]`` must hold the standard entries already; ``target`` is the target MEE.
+    Without ``rendezvous`` the phase is free: the phase error (39-42) is 0 (its cosine 1)
+    and the linear-guidance law has no phase term.
     """
     if elements == ELEMENTS_MEE:
         p, f, g, h, k, L = x[0], x[1], x[2], x[3], x[4], x[5]
@@ -163,7 +177,7 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     for j in range(5):
         obs[RATE_ERRORS + j] = min(max(obs[7 + j] / tau_eff, -CLIP), CLIP)
     time_to_go = (n_stages - step) * dt
-    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c)
+    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c) if rendezvous else 0.0
     obs[PHASE] = math.sin(dphi)
     obs[PHASE + 1] = math.cos(dphi)
     obs[PHASE + 2] = dphi / math.pi
@@ -179,7 +193,13 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     e = math.sqrt(e2)
     tan_half_i = math.sqrt(h * h + k * k)
     pred = obs[PREDICTED_ERRORS:PREDICTED_ERRORS + 5]
-    pred[0] = obs[7]
+    # a: the error of the mean semi-major axis (first-order J2 short-period term removed
+    # from both ends; its ~10 km twice-per-revolution swing would otherwise set the gain).
+    tgt_hk2 = target[3] * target[3] + target[4] * target[4]
+    tgt_a = a_target
+    a_mean = a - short_period_a(a, h * h + k * k, L - math.atan2(k, h), j2c)
+    tgt_a_mean = tgt_a - short_period_a(tgt_a, tgt_hk2, target[5] - math.atan2(target[4], target[3]), j2c)
+    pred[0] = ERR_SCALE * (tgt_a_mean - a_mean) / a_target
     pred[1] = ERR_SCALE * (target[1] - e * math.cos(peri_f))
     pred[2] = ERR_SCALE * (target[2] - e * math.sin(peri_f))
     pred[3] = ERR_SCALE * (target[3] - tan_half_i * math.cos(raan_f))
@@ -192,13 +212,13 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
             scale = ERR_SCALE / a_target if j == 0 else ERR_SCALE
             for d in range(3):
                 avg[j] += (sens[j, d] * scale * tof) ** 2 / N_AVERAGE
-    # The law's time to go is at least one revolution: below that the osculating (J2
-    # short-period) part of the errors, which the law does not model, would set its gain.
-    period = 2.0 * math.pi * a ** 1.5
-    T = max(time_to_go, period)
+    # Time to go of the law: at least two stages for the slow elements, at least one
+    # revolution for the phase (whose double-integrator gain grows as 1 / T^2).
+    T = max(time_to_go, 2.0 * dt)
     lam = obs[MULTIPLIERS:MULTIPLIERS + 6]
     for j in range(5):
         lam[j] = pred[j] / (T / tof * avg[j])
+    T = max(time_to_go, 2.0 * math.pi * a ** 1.5)
     # Phase: tangential double-integrator correction, converted to a's multiplier.
     a_mid = 0.5 * (a + a_target)
     b = 2.0 * a_mid ** 1.5 * umax / m

@@ -34,7 +34,8 @@ P_STAGE_S = 15  # stage duration [s]
 P_R_MIN = 16  # minimum perigee radius [L_ref]
 P_E_MAX = 17  # eccentricity at which the orbit counts as escaping
 P_OBS_MODE = 18  # observation layout: OBS_STANDARD or OBS_GUIDANCE
-N_PARAMS = 19
+P_RENDEZVOUS = 19  # 1 if the true anomaly is a terminal target, else 0
+N_PARAMS = 20
 
 OBS_SIZE = 16
 #: Observation layouts (the ``observation`` keyword argument of the environments).
@@ -105,7 +106,7 @@ def observe(x, params, step, elements, obs):
     obs[15] = (params[P_N_STAGES] - step) / params[P_N_STAGES]
     if params[P_OBS_MODE] == OBS_GUIDANCE:
         observe_guidance_extra(x, elements, params[P_A_TARGET], t, params[P_UMAX], params[P_J2C], params[P_DT],
-                               params[P_N_STAGES], step, obs)
+                               params[P_N_STAGES], step, params[P_RENDEZVOUS] != 0.0, obs)
 
 
 @njit(cache=True, error_model="numpy")
