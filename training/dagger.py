@@ -393,6 +393,8 @@ def export_round(run_dir: pathlib.Path, round_index: int, out_dir: pathlib.Path)
                 policy_kwargs=dict(config.algo_kwargs.get("policy_kwargs", {})))
     if round_index >= 0:
         model.policy.load_state_dict(th.load(run_dir / DAGGER_DIR / f"policy_round{round_index}.pt"))
+    with th.no_grad():  # the exploration a fine-tune from this model starts with
+        model.policy.log_std.fill_(float(config.dagger["log_std"]))
     out_dir.mkdir(parents=True, exist_ok=True)
     model.save(str(out_dir / "model.zip"))
     shutil.copy(run_dir / "config.toml", out_dir / "config.toml")

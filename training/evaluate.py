@@ -620,6 +620,10 @@ def _cli(args: argparse.Namespace) -> int:
     check_int("episodes", args.episodes, 1)
     check_int("seed", args.seed, 0)
     policy = resolve_policy(args.model)
+    if not isinstance(policy, Baseline):
+        import torch
+
+        torch.set_num_threads(1)  # one observation a step: threads only fight the env for the cores
     scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed)
     n_total = len(scenarios) * per
     plot_episodes = _parse_episode_list(args.plot_episodes, n_total) if args.plots else []
