@@ -1,7 +1,7 @@
 """The guidance observation: the standard 16 entries plus what a feedback law needs.
 
-A feedback law that flies a fixed-time transfer on its own needs three things the
-standard observation leaves for the policy to infer, at a precision an MLP does not reach:
+A feedback law that flies a fixed-time transfer on its own needs things the standard
+observation leaves for the policy to infer, at a precision an MLP does not reach:
 
 * **control sensitivities**: how each slow element and the true longitude respond to thrust
   in each TNH direction *now* (the Gauss matrix, scaled to "change over the whole time of
@@ -13,7 +13,11 @@ standard observation leaves for the policy to infer, at a precision an MLP does 
   time if the semi-major axis goes linearly to its target (Keplerian mean motion plus the
   J2 secular rates), against the target's mean longitude. The true-longitude target is met
   by shaping the semi-major-axis profile, decades of radians before the end; the current
-  phase difference alone says nothing about it.
+  phase difference alone says nothing about it;
+* **predicted final errors and an analytic law** (below).
+
+Without rendezvous (``rendezvous=False``) the phase is free: entries 39-42 hold a zero
+phase error and the law has no phase term.
 
 Layout of the extra entries (after the 16 standard ones, see ``OrbitRaisingEnv``):
 
@@ -35,9 +39,9 @@ orthogonal over a revolution for near-circular orbits): ``lambda^_j = dx_j / (ta
 the true longitude. The phase adds to ``a``'s multiplier the minimum-energy correction of
 a tangential-thrust double integrator, ``du_t = 6 dphi / (b n' T^2)`` (``b = da/dt`` per
 unit action, ``n' = dn/da``, ``T`` the time to go, at least one orbital period here and
-two stages for the slow elements). ``B~^T
-lambda^`` is thus an analytic feedback law; a policy can learn the correction that makes it
-optimal. Each multiplier is clipped so that its own thrust stays within ``u_max``.
+two stages for the slow elements). ``B~^T lambda^`` is thus an analytic feedback law; a
+policy can learn the correction that makes it optimal. Each multiplier is clipped so that
+its own thrust stays within ``u_max``.
 """
 
 from __future__ import annotations
