@@ -1,4 +1,4 @@
-"""Physical constants of the Earth model (the values fixed by the project, issue 2).
+"""Physical constants of the Earth model (the values the project fixes).
 
 Units are in the names. These are the only place the numbers live; everything else
 imports them.

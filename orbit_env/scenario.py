@@ -114,7 +114,7 @@ class Scenario:
         argument of pericentre = 40 deg, true anomaly = 120 deg; nominal thrust [0.6, 0, 0] N
         (tangential); J2 on.
 
-        Not given by the paper, fixed here (issue 2):
+        Not given by the paper, fixed here:
 
         * initial e = 0.01 (the Keplerian form is singular at e = 0), RAAN = 40 deg,
           argument of pericentre = 40 deg, true anomaly = 0 deg;

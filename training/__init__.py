@@ -1,2 +1,3 @@
 """training: Stable-Baselines3 agents on the orbit-raising environment, scored against the DDP
-cost, and the scripts that generate DDP reference sets (issue 4)."""
+cost, the scripts that generate DDP reference sets, and a standalone guidance policy trained
+from the optimiser by DAgger."""

@@ -147,7 +147,6 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
     R, N = roll.alive.shape
     stage = np.broadcast_to(np.arange(N), (R, N))
     labels = np.zeros((R, N, 3))
-    labelled = np.zeros((R, N), dtype=bool)
     a, ok = bank.labels(np.repeat(which, N), stage.reshape(-1), roll.states[:, :N].reshape(-1, 7), trust)
     labels[:] = a.reshape(R, N, 3)
     # A reference label is used up to the first stage that leaves its trust box.
@@ -158,8 +157,8 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
     stats = {"states": int(roll.alive.sum()), "reference_labels": int(labelled.sum()), "resolves": 0,
              "resolves_converged": 0, "resolve_labels": 0}
     frontier = first_bad.copy()
+    # Warm start of each rollout's next re-solve: its latest expert's controls, by episode stage.
     current_thrust = [bank.thrust_N[which[r]] for r in range(R)]
-    current_start = np.zeros(R, dtype=np.int64)
     for _ in range(max_resolves):
         todo = [r for r in range(R) if frontier[r] < N and N - frontier[r] >= min_resolve_stages
                 and roll.alive[r, frontier[r]]]
@@ -168,9 +167,8 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
         tasks = []
         for r in todo:
             k = int(frontier[r])
-            local = k - int(current_start[r])
             tasks.append(Task(str(r), (scenarios[which[r]], k, roll.states[r, k],
-                                       current_thrust[r][local:local + N - k], rendezvous)))
+                                       current_thrust[r][k:N], rendezvous)))
         stats["resolves"] += len(tasks)
         results = {}
         for out in run_tasks(resolve_remaining, tasks, backend="process" if workers > 1 else "serial",
@@ -197,7 +195,6 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
             extra_act.append(act)
             frontier[r] = k + stop if stop > 0 else N
             current_thrust[r] = np.vstack([np.zeros((k, 3)), res.thrust_N])
-            current_start[r] = 0
     obs = roll.observations[labelled]
     act = labels[labelled]
     if extra_obs:
@@ -315,8 +312,7 @@ def run_dagger(policy, results: Sequence, options: EpisodeOptions, settings: dic
         else:
             which = rng.choice(R, size=min(R, int(settings["rollouts_per_round"])), replace=False)
             roll = rollout(act, [scenarios[j] for j in which], options)
-            sub = ExpertBank(bank.start_stage[which], bank.thrust_N[which], bank.states[which],
-                             bank.gains[which], bank.u_max_N[which], bank.n_stages[which])
+            sub = bank.subset(which)
             obs, actions, stats = label_rollouts(
                 roll, np.arange(len(which)), sub, [scenarios[j] for j in which], options,
                 rendezvous=options.rendezvous, max_resolves=int(settings["max_resolves_per_rollout"]),

@@ -96,6 +96,11 @@ class ExpertBank:
     def __len__(self) -> int:
         return len(self.start_stage)
 
+    def subset(self, which: np.ndarray) -> "ExpertBank":
+        """The solutions ``which`` (in that order) as a bank of their own."""
+        return ExpertBank(self.start_stage[which], self.thrust_N[which], self.states[which],
+                          self.gains[which], self.u_max_N[which], self.n_stages[which])
+
     def deviation(self, which: np.ndarray, stage: np.ndarray, states: np.ndarray) -> np.ndarray:
         """``x - x_ddp`` ``(n, 7)`` for episode stages ``stage`` of solutions ``which``."""
         local = np.clip(stage - self.start_stage[which], 0, self.thrust_N.shape[1] - 1)

@@ -50,6 +50,14 @@ class Rollout:
     cost_N2s: np.ndarray
 
 
+def physical_units(scenarios: Sequence[Scenario]) -> np.ndarray:
+    """``(R, 7)`` factors from each scenario's adimensional MEE state to physical units (km, kg)."""
+    units = np.ones((len(scenarios), STATE_SIZE))
+    units[:, 0] = [s.reference.length_km for s in scenarios]
+    units[:, 6] = [s.reference.mass_kg for s in scenarios]
+    return units
+
+
 def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: EpisodeOptions,
             action_noise: Callable[[np.ndarray, int], np.ndarray] | None = None) -> Rollout:
     """Flies one episode of every scenario (all with the same ``n_stages`` and substeps).
@@ -90,9 +98,7 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
     end_code = np.full(R, K.RUNNING, dtype=np.int64)
     final_elements = elem.copy()
     cost = np.zeros(R)
-    to_phys = np.ones((R, STATE_SIZE))
-    to_phys[:, 0] = [s.reference.length_km for s in scenarios]
-    to_phys[:, 6] = [s.reference.mass_kg for s in scenarios]
+    to_phys = physical_units(scenarios)
     out_states[:, 0] = x
     for k in range(N):
         obs32 = obs.astype(np.float32)
@@ -103,7 +109,8 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
         actions = np.where(running[:, None], actions, 0.0)
         out_actions[:, k] = actions
         alive[:, k] = running
-        K.step_batch(x, actions, params, steps, n_sub, options.element_code, buf, R >= 64)
+        # Serial kernel, as the environments by default: threads fight the trainer for the cores.
+        K.step_batch(x, actions, params, steps, n_sub, options.element_code, buf, False)
         upd = running.copy()
         x[upd] = buf.x[upd]
         obs[upd] = buf.obs[upd]
@@ -130,16 +137,11 @@ def observe_states(states: np.ndarray, stages: np.ndarray, scenarios: Sequence[S
         states: ``(n, 7)`` physical MEE states; stages: ``(n,)``; scenarios: the episodes;
         which: ``(n,)`` index into ``scenarios`` of each state; options: the layout.
     """
-    n = len(states)
-    params_by_scenario = np.stack([episode_setup(s, options)[1] for s in scenarios])
-    params = params_by_scenario[which]
-    x = np.array(states, dtype=np.float64, copy=True)
-    length = np.array([s.reference.length_km for s in scenarios])[which]
-    mass = np.array([s.reference.mass_kg for s in scenarios])[which]
-    x[:, 0] /= length
-    x[:, 6] /= mass
     if options.elements != "mee":
         raise ValueError("observe_states works on MEE episodes")
+    n = len(states)
+    params = np.stack([episode_setup(s, options)[1] for s in scenarios])[which]
+    x = np.asarray(states, dtype=np.float64) / physical_units(scenarios)[which]
     obs = np.empty((n, options.observation_size))
     elem = np.empty((n, 6))
     K.observe_batch(x, params, np.asarray(stages, dtype=np.int64), options.element_code, obs, elem)

@@ -107,6 +107,14 @@ def reference_scenarios(files: Sequence[str]) -> list[Scenario]:
     return out
 
 
+def training_sampler(config: TrainConfig) -> ScenarioSampler | None:
+    """The sampler of a run's training envs: random scenarios except for residual and BC runs,
+    which fly their references' scenarios (DAgger's standalone policy fine-tunes on fresh draws)."""
+    if config.scenarios == "random" and config.mode not in ("residual", "bc"):
+        return ScenarioSampler()
+    return None
+
+
 def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int) -> gym.Env:
     """One training env: base env, perturbation, residual wrapper, Monitor (picklable factory)."""
     from stable_baselines3.common.monitor import Monitor
@@ -114,10 +122,7 @@ def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int
     from .wrappers import Perturbation, PerturbationWrapper, ResidualDDPWrapper
 
     config = TrainConfig.from_dict(config_dict)
-    # Residual and BC agents fly their references' scenarios; the others (DAgger's
-    # standalone policy included) fine-tune on fresh draws of the sampler.
-    pooled = config.mode in ("residual", "bc")
-    sampler = ScenarioSampler() if (config.scenarios == "random" and not pooled) else None
+    sampler = training_sampler(config)
     env: gym.Env = OrbitRaisingEnv(scenario=Scenario.paper(), sampler=sampler, **config.env)
     perturbation = config.perturbation_spec()
     if perturbation != Perturbation():  # the identity perturbation needs no wrapper
@@ -170,8 +175,8 @@ def make_batched_vec_env(config: TrainConfig):
 
     from .vec_env import BatchedVecEnv
 
-    sampler = ScenarioSampler() if config.scenarios == "random" else None
-    return VecMonitor(BatchedVecEnv(config.n_envs, scenario=Scenario.paper(), sampler=sampler, **config.env))
+    return VecMonitor(BatchedVecEnv(config.n_envs, scenario=Scenario.paper(), sampler=training_sampler(config),
+                                    **config.env))
 
 
 def normalize(venv, config: TrainConfig, gamma: float):

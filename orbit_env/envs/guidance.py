@@ -54,7 +54,6 @@ from numba import njit
 from ..dynamics import ELEMENTS_MEE, FRAME_TNH, rhs_mee
 from ..elements import angle_difference, kepler_to_mee_scalar
 
-STANDARD_SIZE = 16
 SENSITIVITY = 16  # first index of the 6 x 3 sensitivity block
 RATE_ERRORS = 34  # first of the 5 errors per time to go
 PHASE = 39  # sin, cos, dphi / pi, dphi / (pi tau)
@@ -200,9 +199,8 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     # a: the error of the mean semi-major axis (first-order J2 short-period term removed
     # from both ends; its ~10 km twice-per-revolution swing would otherwise set the gain).
     tgt_hk2 = target[3] * target[3] + target[4] * target[4]
-    tgt_a = a_target
     a_mean = a - short_period_a(a, h * h + k * k, L - math.atan2(k, h), j2c)
-    tgt_a_mean = tgt_a - short_period_a(tgt_a, tgt_hk2, target[5] - math.atan2(target[4], target[3]), j2c)
+    tgt_a_mean = a_target - short_period_a(a_target, tgt_hk2, target[5] - math.atan2(target[4], target[3]), j2c)
     pred[0] = ERR_SCALE * (tgt_a_mean - a_mean) / a_target
     pred[1] = ERR_SCALE * (target[1] - e * math.cos(peri_f))
     pred[2] = ERR_SCALE * (target[2] - e * math.sin(peri_f))
