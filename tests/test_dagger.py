@@ -144,3 +144,29 @@ def test_dagger_aggregates_and_resumes(paper_reference, guidance_options, tmp_pa
     assert set(state1) == set(model2.policy.state_dict())
     act = torch_policy(model2.policy)(np.zeros((1, GUIDANCE_SIZE), dtype=np.float32), np.zeros(1), np.zeros((1, 7)))
     assert act.shape == (1, 3) and np.all(np.abs(act) <= 1.0)
+
+
+def test_correction_fades_out_at_the_end_and_survives_save(tmp_path):
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3 import PPO
+
+    import orbit_env
+    from orbit_env.envs.guidance import MULTIPLIERS
+    from training.guidance_policy import CostateGuidancePolicy
+
+    env = gym.make(orbit_env.GUIDANCE_ENV_ID)
+    kwargs = {"net_arch": {"pi": [16], "vf": [16]}, "correction_fade": 0.2}
+    model = PPO(CostateGuidancePolicy, env, policy_kwargs=kwargs, device="cpu")
+    with th.no_grad():
+        model.policy.mlp_extractor.multiplier_net[-1].bias.fill_(0.3)
+    obs = np.tile(env.reset(seed=0)[0], (4, 1))
+    obs[:, 15] = [1.0, 0.2, 0.1, 0.0]  # fraction of the time of flight left
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip", device="cpu")
+    for policy in (model.policy, loaded.policy):
+        lam = policy.mlp_extractor.multipliers(th.as_tensor(obs)).detach().numpy()
+        np.testing.assert_allclose(lam - obs[:, MULTIPLIERS:MULTIPLIERS + 6],
+                                   np.array([1.0, 1.0, 0.5, 0.0])[:, None] * 0.3 * np.ones((4, 6)), atol=1e-6)
+    with pytest.raises(ValueError, match="correction_fade"):
+        PPO(CostateGuidancePolicy, env, policy_kwargs={"correction_fade": 1.5}, device="cpu")

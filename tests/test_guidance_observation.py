@@ -78,35 +78,121 @@ def _mean_longitude(f, g, L):
     return peri + E - e * math.sin(E)
 
 
+J2 = 1.08262668e-3
+
+
+def _mean_a_e_vector(mee, j2c):
+    """Independent twin of the kernel's mean elements: Keplerian elements, node frame."""
+    p, f, g, h, k, L = mee[:6]
+    e = math.hypot(f, g)
+    a = p / (1 - e * e)
+    raan = math.atan2(k, h)
+    argp = math.atan2(g, f) - raan
+    u = L - raan
+    nu = u - argp
+    sin2_i = math.sin(2 * math.atan(math.hypot(h, k))) ** 2
+    a_r3 = ((1 + e * math.cos(nu)) / (1 - e * e)) ** 3
+    da = j2c / a * ((a_r3 - (1 - e * e) ** -1.5) * (1 - 1.5 * sin2_i) + 1.5 * sin2_i * a_r3 * math.cos(2 * u))
+    K = 1.5 * j2c / a ** 2
+    dq1 = K * ((1 - 1.25 * sin2_i) * math.cos(u) + 7 / 12 * sin2_i * math.cos(3 * u))
+    dq2 = K * ((1 - 1.75 * sin2_i) * math.sin(u) + 7 / 12 * sin2_i * math.sin(3 * u))
+    q = complex(e * math.cos(argp) - dq1, e * math.sin(argp) - dq2) * complex(math.cos(raan), math.sin(raan))
+    return a - da, q.real, q.imag
+
+
 def test_at_the_final_time_predictions_are_the_current_errors():
     # With no time left, nothing is predicted to drift: the predicted final errors are the
-    # errors (a's between mean semi-major axes), and the phase error is the mean-longitude
-    # difference.
+    # errors between mean elements (a and the eccentricity vector; h, k are osculating), and
+    # the phase error is the mean-longitude difference.
     scenario = orbit_env.Scenario.paper(n_stages=3, tof_s=3 * 144.0)
     env = OrbitRaisingEnv(scenario=scenario, observation="guidance")
     env.reset()
     for _ in range(3):
         obs, *_ = env.step(np.array([0.5, 0.1, -0.2]))
-    np.testing.assert_allclose(obs[G.PREDICTED_ERRORS + 1:G.PREDICTED_ERRORS + 5], obs[8:12], atol=1e-6)
+    np.testing.assert_allclose(obs[G.PREDICTED_ERRORS + 3:G.PREDICTED_ERRORS + 5], obs[10:12], atol=1e-6)
     x = env.state
     tgt = orbit_env.target_state(scenario, "mee")
-    # a: the mean semi-major axes' difference (Kozai's short-period term, e -> 0).
     j2c = scenario.reference.j2_coefficient
-
-    def mean_a(mee):
-        a = mee[0] / (1 - mee[1] ** 2 - mee[2] ** 2)
-        tan2 = mee[3] ** 2 + mee[4] ** 2
-        sin2_i = 4 * tan2 / (1 + tan2) ** 2
-        u = mee[5] - math.atan2(mee[4], mee[3])
-        return a - 1.5 * j2c / a * sin2_i * math.cos(2 * u)
-
-    a_t = tgt[0] / (1 - tgt[1] ** 2 - tgt[2] ** 2)
-    assert obs[G.PREDICTED_ERRORS] == pytest.approx(10 * (mean_a(tgt) - mean_a(x)) / a_t, abs=1e-6)
-    assert abs(obs[G.PREDICTED_ERRORS] - obs[7]) > 1e-4  # the short-period term is not negligible
+    a_x, f_x, g_x = _mean_a_e_vector(x, j2c)
+    a_t, f_t, g_t = _mean_a_e_vector(tgt, j2c)
+    a_target = tgt[0] / (1 - tgt[1] ** 2 - tgt[2] ** 2)
+    pred = obs[G.PREDICTED_ERRORS:G.PREDICTED_ERRORS + 3]
+    np.testing.assert_allclose(pred, [10 * (a_t - a_x) / a_target, 10 * (f_t - f_x), 10 * (g_t - g_x)], atol=1e-6)
+    # the short-period terms are not negligible against the osculating errors
+    assert abs(pred[0] - obs[7]) > 1e-4 and np.max(np.abs(pred[1:3] - obs[8:10])) > 1e-4
     d = _mean_longitude(tgt[1], tgt[2], tgt[5]) - _mean_longitude(x[1], x[2], x[5])
     d = (d + math.pi) % (2 * math.pi) - math.pi
     assert obs[G.PHASE + 2] == pytest.approx(d / math.pi, abs=1e-6)
     assert obs[G.PHASE] == pytest.approx(math.sin(d), abs=1e-6)
+
+
+def _detrended_std(y):
+    t = np.arange(len(y))
+    return float(np.std(y - np.polyval(np.polyfit(t, y, 1), t)))
+
+
+@pytest.mark.parametrize("alt_km, e, i_deg, ratio_a, ratio_e", [
+    (600.0, 0.01, 90.0, 0.005, 0.05),
+    (900.0, 0.04, 85.0, 0.005, 0.12),
+    (500.0, 0.002, 51.6, 0.005, 0.02),
+])
+def test_mean_elements_remove_the_short_period_swing_of_a_coast(alt_km, e, i_deg, ratio_a, ratio_e):
+    # Over six hours of coasting under J2 the osculating a swings by ~10 km twice per
+    # revolution and the eccentricity vector by ~1e-3; the kernel's mean elements vary by
+    # a small fraction of that (what is left: second-order and e * J2 terms).
+    s = orbit_env.Scenario.paper()
+    init = orbit_env.KeplerianElements(a_km=orbit_env.R_EARTH_KM + alt_km, e=e, i_deg=i_deg,
+                                       raan_deg=30.0, argp_deg=40.0, nu_deg=0.0)
+    s = s.replace(initial=init, target=init, n_stages=600, tof_s=6 * 3600.0)
+    states = orbit_env.propagate(s, np.zeros((600, 3))).states
+    j2c = s.reference.j2_coefficient
+    mean = np.array([G.mean_a_fg(*x[:6], j2c) for x in states])
+    a_osc = states[:, 0] / (1 - states[:, 1] ** 2 - states[:, 2] ** 2)
+    assert _detrended_std(mean[:, 0]) < ratio_a * _detrended_std(a_osc)
+    for j in (1, 2):
+        assert _detrended_std(mean[:, j]) < ratio_e * _detrended_std(states[:, j])
+
+
+def test_gramian_is_the_integral_over_the_time_to_go():
+    # guidance_gramian (whole revolutions x orbit average + the partial arc) against a dense
+    # time integration of B~ B~^T along the Keplerian coast (Kepler's equation solved here),
+    # to the accuracy of the 12-point quadratures (about 0.3 % of the diagonal scale;
+    # sampling uniformly in true instead of mean longitude is off by 2.5 % at this e).
+    p, f, g, h, k, L, m = 1.12, 0.02, -0.015, 0.9, 0.3, 0.7, 1.0
+    umax, j2c, a_target, tof = 2e-4, 1e-3, 1.18, 107.0
+    a = p / (1 - f * f - g * g)
+    n = a ** -1.5
+    lon0 = _mean_longitude(f, g, L)
+    sens = np.empty((6, 3))
+    for revs in (0.37, 2.6):
+        T = revs * 2 * math.pi / n
+        M = np.empty((5, 5))
+        W = np.empty((5, 5))
+        G.guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, T, M, W)
+        t = (np.arange(4000) + 0.5) * T / 4000
+        expected = np.zeros((5, 5))
+        e, peri = math.hypot(f, g), math.atan2(g, f)
+        for tq in t:
+            Mq = lon0 + n * tq - peri
+            E = Mq
+            for _ in range(30):
+                E = Mq + e * math.sin(E)
+            nu = 2 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
+            G._scaled_sensitivities(p, f, g, h, k, peri + nu, m, umax, j2c, a_target, tof, sens)
+            expected += sens[:5] @ sens[:5].T * (T / 4000) / tof
+        scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))
+        np.testing.assert_allclose(W / scale, expected / scale, atol=5e-3)
+
+
+def test_solve_spd_matches_numpy():
+    rng = np.random.default_rng(4)
+    for n in (1, 5):
+        B = rng.normal(size=(n, n))
+        A = B @ B.T + 0.1 * np.eye(n)
+        b = rng.normal(size=n)
+        out = np.empty(n)
+        G.solve_spd(A.copy(), b, out)
+        np.testing.assert_allclose(out, np.linalg.solve(A, b), rtol=1e-10)
 
 
 def test_predicted_node_drift_matches_a_coast():
@@ -128,19 +214,16 @@ def test_predicted_node_drift_matches_a_coast():
     np.testing.assert_allclose(predicted, reached, atol=0.02 * np.linalg.norm(drift))
 
 
-def test_analytic_law_flies_near_the_target():
-    # The observation's linear-guidance law alone (B~^T lambda^) brings the paper case close:
-    # not within the tolerances (that is what the learned correction is for), but within
-    # tens of km and a few degrees, and every inclination and node error within 0.05 deg.
-    env = OrbitRaisingEnv(observation="guidance")
+@pytest.mark.parametrize("rendezvous", [True, False])
+def test_analytic_law_flies_the_paper_case_within_the_tolerances(rendezvous):
+    # The observation's linear-guidance law alone (B~^T lambda^) flies the paper case to
+    # success, both with the phase (rendezvous) and with the slow elements only.
+    env = OrbitRaisingEnv(observation="guidance", rendezvous=rendezvous)
     obs, _ = env.reset()
     done = False
     while not done:
         sens = obs[G.SENSITIVITY:G.SENSITIVITY + 18].reshape(6, 3)
         lam = obs[G.MULTIPLIERS:G.MULTIPLIERS + 6]
         obs, _, done, _, info = env.step(np.clip(sens.T @ lam, -1, 1))
-    err = info["terminal_error"]
     assert info["end_reason"] == "final_time"
-    assert abs(err[0]) < 40.0 and abs(err[1]) < 2e-3
-    assert abs(err[2]) < 0.05 and abs(err[3]) < 0.05
-    assert abs(err[4]) < 5.0 and abs(err[5]) < 5.0
+    assert info["is_success"], info["terminal_error"]

@@ -40,7 +40,9 @@ Keys (top level):
   (of the linear labels' trust box), ``max_resolves_per_rollout``, ``min_resolve_stages``
   (no re-solve closer to the end), ``workers`` (re-solve processes),
   ``validation_episodes`` and ``validation_seed`` (``train``-split draws scored after each
-  round), ``log_std`` (PPO's exploration after DAgger). The network sizes are
+  round), ``log_std`` (PPO's exploration after DAgger), ``correction_shrink`` (in ``[0, 1]``:
+  the fitted multiplier correction is multiplied by it after each round's fit, shrinking the
+  policy toward the analytic law where the data do not reach). The network sizes are
   ``algo_kwargs.policy_kwargs.net_arch`` (``pi``: the multiplier network, ``vf``: the critic).
 * ``[algo_kwargs]``: keyword arguments of the SB3 algorithm (``learning_rate``,
   ``n_steps``, ``gamma``, ... and a ``[algo_kwargs.policy_kwargs]`` table).
@@ -70,7 +72,8 @@ _DEFAULT_NORMALIZE = {"obs": True, "reward": True, "clip_obs": 10.0}
 _DEFAULT_DAGGER = {"rounds": 4, "rollouts_per_round": 256, "noisy_rollouts_per_reference": 1,
                    "demo_noise": 0.05, "epochs_first": 6, "epochs_per_round": 3, "batch_size": 512,
                    "learning_rate": 1e-3, "trust_scale": 1.0, "max_resolves_per_rollout": 3,
-                   "min_resolve_stages": 60, "workers": 2, "validation_episodes": 64, "validation_seed": 1, "log_std": -3.0}
+                   "min_resolve_stages": 60, "workers": 2, "validation_episodes": 64, "validation_seed": 1, "log_std": -3.0,
+                   "correction_shrink": 1.0}
 _DEFAULT_BC = {"epochs": 30, "batch_size": 256, "learning_rate": 1e-3,
                "rollouts_per_reference": 2, "action_noise": 0.05, "log_std": -2.0}
 
@@ -140,6 +143,9 @@ class TrainConfig:
             v = self.dagger[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"dagger.{key} must be a finite number > 0, got {v!r}")
+        v = self.dagger["correction_shrink"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+            raise ValueError(f"dagger.correction_shrink must be a number in [0, 1], got {v!r}")
         if self.mode == "dagger":
             if self.algo != "ppo":
                 raise ValueError(f"mode 'dagger' is implemented for algo 'ppo', got algo {self.algo!r}")

@@ -39,6 +39,7 @@ from orbit_env.envs.guidance import GUIDANCE_SIZE, MULTIPLIERS, SENSITIVITY
 EXCLUDED = (5, 6) + tuple(range(SENSITIVITY, SENSITIVITY + 18))
 MULTIPLIER_INPUTS = tuple(j for j in range(GUIDANCE_SIZE) if j not in EXCLUDED)
 N_MULTIPLIERS = 6
+TIME_TO_GO = 15  # observation entry: fraction of the time of flight left
 
 
 def _mlp(sizes: list[int], activation: type[nn.Module], last_activation: bool) -> nn.Sequential:
@@ -58,11 +59,17 @@ class CostateExtractor(nn.Module):
         pi_arch: Hidden sizes of the multiplier network.
         vf_arch: Hidden sizes of the critic (its last is ``latent_dim_vf``).
         activation_fn: Hidden activation.
+        correction_fade: Fraction of the time of flight at the end over which the learned
+            correction fades linearly to zero (0: no fade), so that the analytic law alone
+            flies the end of the transfer, where its feedback meets the tolerances.
     """
 
     def __init__(self, feature_dim: int, pi_arch: list[int], vf_arch: list[int],
-                 activation_fn: type[nn.Module]) -> None:
+                 activation_fn: type[nn.Module], correction_fade: float = 0.0) -> None:
         super().__init__()
+        if not 0.0 <= float(correction_fade) <= 1.0:
+            raise ValueError(f"correction_fade must be in [0, 1], got {correction_fade!r}")
+        self.correction_fade = float(correction_fade)
         if feature_dim != GUIDANCE_SIZE:
             raise ValueError(
                 f"CostateGuidancePolicy needs the guidance observation ({GUIDANCE_SIZE} entries, "
@@ -81,7 +88,10 @@ class CostateExtractor(nn.Module):
     def multipliers(self, features: th.Tensor) -> th.Tensor:
         """``lambda`` ``(batch, 6)`` for guidance observations ``(batch, GUIDANCE_SIZE)``."""
         x = (features[:, self.inputs] - self.input_shift) / self.input_scale
-        return features[:, MULTIPLIERS:MULTIPLIERS + N_MULTIPLIERS] + self.multiplier_net(x)
+        correction = self.multiplier_net(x)
+        if self.correction_fade > 0.0:
+            correction = correction * th.clamp(features[:, TIME_TO_GO:TIME_TO_GO + 1] / self.correction_fade, 0.0, 1.0)
+        return features[:, MULTIPLIERS:MULTIPLIERS + N_MULTIPLIERS] + correction
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
         sens = features[:, SENSITIVITY:SENSITIVITY + 18].reshape(-1, N_MULTIPLIERS, 3)
@@ -99,12 +109,20 @@ class CostateGuidancePolicy(ActorCriticPolicy):
 
     ``net_arch`` is ``dict(pi=[...], vf=[...])`` (or a list used for both); the action head
     is the identity (fixed), so the Gaussian's mean is ``B~^T lambda`` itself.
+    ``correction_fade``: see :class:`CostateExtractor`.
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, lr_schedule: Any,
-                 net_arch: list[int] | dict[str, list[int]] | None = None, **kwargs: Any) -> None:
+                 net_arch: list[int] | dict[str, list[int]] | None = None, correction_fade: float = 0.0,
+                 **kwargs: Any) -> None:
         kwargs.setdefault("ortho_init", False)
+        self.correction_fade = correction_fade
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["correction_fade"] = self.correction_fade
+        return data
 
     def _build_mlp_extractor(self) -> None:
         arch = self.net_arch if self.net_arch is not None else [256, 256]
@@ -112,7 +130,7 @@ class CostateGuidancePolicy(ActorCriticPolicy):
             pi, vf = list(arch.get("pi", [256, 256])), list(arch.get("vf", [256, 256]))
         else:
             pi, vf = list(arch), list(arch)
-        self.mlp_extractor = CostateExtractor(self.features_dim, pi, vf, self.activation_fn)
+        self.mlp_extractor = CostateExtractor(self.features_dim, pi, vf, self.activation_fn, self.correction_fade)
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
@@ -129,6 +147,15 @@ class CostateGuidancePolicy(ActorCriticPolicy):
         ext = self.mlp_extractor
         ext.input_shift.copy_(th.as_tensor(shift, dtype=th.float32))
         ext.input_scale.copy_(th.as_tensor(scale, dtype=th.float32))
+
+    def shrink_correction(self, factor: float) -> None:
+        """Multiplies the learned multiplier correction by ``factor`` in ``[0, 1]`` (0: the analytic law)."""
+        if not 0.0 <= float(factor) <= 1.0:
+            raise ValueError(f"factor must be in [0, 1], got {factor!r}")
+        last = self.mlp_extractor.multiplier_net[-1]
+        with th.no_grad():
+            last.weight.mul_(float(factor))
+            last.bias.mul_(float(factor))
 
     def mean_actions(self, observations: th.Tensor) -> th.Tensor:
         """The deterministic action ``(batch, 3)`` (before the environment's norm bound)."""

@@ -10,8 +10,8 @@ observation leaves for the policy to infer, at a precision an MLP does not reach
 * **errors per time to go**: the error left divided by the time left, which is what the
   required control scales with and stays visible at the end, when the errors are small;
 * **predicted phase error**: where the spacecraft's mean longitude will be at the final
-  time if the semi-major axis goes linearly to its target (Keplerian mean motion plus the
-  J2 secular rates), against the target's mean longitude. The true-longitude target is met
+  time if the mean semi-major axis goes linearly to its target (Keplerian mean motion plus
+  the J2 secular rates), against the target's mean longitude. The true-longitude target is met
   by shaping the semi-major-axis profile, decades of radians before the end; the current
   phase difference alone says nothing about it;
 * **predicted final errors and an analytic law** (below).
@@ -28,20 +28,28 @@ Layout of the extra entries (after the 16 standard ones, see ``OrbitRaisingEnv``
 | 39, 40 | ``sin``, ``cos`` of the predicted phase error ``dphi`` (target minus predicted mean longitude at the final time) |
 | 41     | ``dphi / pi`` in ``(-1, 1]`` |
 | 42     | ``dphi / (pi (tau + 1 / n_stages))``, clipped to ``+-30`` |
-| 43-47  | predicted final errors of ``a, f, g, h, k`` (scaled as observations 7-11) if no thrust changed the elements but the J2 secular drift of the node and the pericentre acted over the time to go; for ``a`` the error of the mean semi-major axis (J2 short-period term removed) |
+| 43-47  | predicted final errors of the mean ``a, f, g, h, k`` (scaled as observations 7-11; first-order J2 short-period terms of ``a, f, g`` removed, at the final true longitude: the target's with rendezvous, else the predicted one) if no thrust changed the elements but the J2 secular drift of the node and the pericentre acted over the time to go |
 | 48-53  | linear-guidance multipliers ``lambda^`` of ``a, f, g, h, k, L`` (see below); ``L``'s is 0 |
 
-The linear-guidance multipliers are the minimum-energy solution of the transfer linearised
-about a linear semi-major-axis profile, with the Gramian of the slow elements replaced by
-its orbit-averaged diagonal (the sensitivity rows of ``a, f, g, h, k`` are nearly
-orthogonal over a revolution for near-circular orbits): ``lambda^_j = dx_j / (tau
-<|B~_j|^2>)`` with ``dx_j`` the predicted final error (43-47) and ``<.>`` the average over
-the true longitude. The phase adds to ``a``'s multiplier the minimum-energy correction of
-a tangential-thrust double integrator, ``du_t = 6 dphi / (b n' T^2)`` (``b = da/dt`` per
-unit action, ``n' = dn/da``, ``T`` the time to go, at least one orbital period here and
-two stages for the slow elements). ``B~^T lambda^`` is thus an analytic feedback law; a
-policy can learn the correction that makes it optimal. Each multiplier is clipped so that
-its own thrust stays within ``u_max``.
+The linear-guidance multipliers ``lambda^`` are the minimum-energy solution of the
+transfer linearised about the current orbit, in mean elements (the first-order J2
+short-period terms of ``a`` and of the eccentricity vector removed from both ends: their
+10 km and 1e-3 twice- and once-per-revolution swings would otherwise set the law's gains at
+the end). For the slow elements ``lambda^ = (W + R)^-1 dx``: ``dx`` the predicted final
+errors (43-47), ``W = int B~ B~^T dt / tof`` the Gramian over the time to go on the current
+orbit (whole revolutions with the orbit average plus the partial arc flown first;
+:func:`guidance_gramian`), and ``R`` the orbit-averaged diagonal over ``SOFT_STAGES`` stages,
+which bounds the gains in the last stages, where a short arc cannot move every element.
+The phase adds to ``a``'s multiplier the minimum-energy correction of a tangential-thrust
+double integrator, ``du_t = 6 dphi / (b n' T^2)`` (``b = da/dt`` per unit action, ``n' =
+dn/da``), planned to end ``PHASE_MARGIN_REVS`` revolutions before the final time (and over
+at least ``PHASE_FLOOR_REVS``), which leaves the last revolution to ``a``. ``B~^T lambda^``
+is thus an analytic feedback law; a policy can learn the correction that makes it optimal.
+Each multiplier is clipped so that its own thrust stays within ``LAW_BOUND u_max``.
+
+Measured (``training/RESULTS.md``): on held-out scenarios of ``ScenarioSampler()`` the law
+alone flies most transfers within the default tolerances, at a cost within about 1 % of
+the DDP optimum.
 """
 
 from __future__ import annotations
@@ -60,8 +68,12 @@ PHASE = 39  # sin, cos, dphi / pi, dphi / (pi tau)
 PREDICTED_ERRORS = 43  # 5 predicted final errors under the free J2 drift
 MULTIPLIERS = 48  # 6 linear-guidance multipliers
 GUIDANCE_SIZE = 54
-N_AVERAGE = 12  # true-longitude samples of the orbit averages
-LAW_BOUND = 1.0  # largest thrust of one multiplier's term [u_max]
+N_AVERAGE = 12  # mean-longitude samples of the orbit averages
+N_PARTIAL = 12  # mean-longitude samples of the partial revolution
+SOFT_STAGES = 0.25  # stages of orbit-averaged authority regularising the Gramian
+PHASE_FLOOR_REVS = 2.0  # least time to go of the phase correction [revolutions]
+PHASE_MARGIN_REVS = 1.0  # the phase correction plans to end this long before the final time
+LAW_BOUND = 3.0  # largest thrust of one multiplier's term [u_max]
 CLIP = 30.0
 ERR_SCALE = 10.0
 
@@ -74,6 +86,18 @@ def mean_longitude(f, g, L):
     nu = L - lon_peri
     ecc_anomaly = 2.0 * math.atan2(math.sqrt(1.0 - e) * math.sin(0.5 * nu), math.sqrt(1.0 + e) * math.cos(0.5 * nu))
     return lon_peri + ecc_anomaly - e * math.sin(ecc_anomaly)
+
+
+@njit(cache=True, error_model="numpy")
+def true_longitude(f, g, lon):
+    """True longitude [rad] at mean longitude ``lon`` of an ellipse with MEE ``f, g`` (Kepler's equation)."""
+    e = math.sqrt(f * f + g * g)
+    lon_peri = math.atan2(g, f)
+    M = lon - lon_peri
+    E = M + e * math.sin(M)
+    for _ in range(6):  # Newton; e < 0.95 in every episode
+        E -= (E - e * math.sin(E) - M) / (1.0 - e * math.cos(E))
+    return lon_peri + 2.0 * math.atan2(math.sqrt(1.0 + e) * math.sin(0.5 * E), math.sqrt(1.0 - e) * math.cos(0.5 * E))
 
 
 @njit(cache=True, error_model="numpy")
@@ -95,14 +119,53 @@ def secular_rates(a, e2, ci, j2c):
 
 
 @njit(cache=True, error_model="numpy")
-def short_period_a(a, hk2, arg_latitude, j2c):
-    """First-order J2 short-period part of the osculating semi-major axis (near-circular).
+def short_period_a(a, e, cos_nu, sin2_i, arg_latitude, j2c):
+    """First-order J2 short-period part of the osculating semi-major axis.
 
-    ``a_osc - a_mean = 1.5 J2 (R_E^2 / a) sin^2(i) cos(2 u)`` (Kozai 1959, ``e -> 0``), with
-    ``sin^2 i = 4 (h^2 + k^2) / (1 + h^2 + k^2)^2`` and ``j2c = J2 (R_E / L_ref)^2``.
+    ``a_osc - a_mean = (J2 R_E^2 / a) [((a/r)^3 - (1 - e^2)^(-3/2)) (1 - 3/2 sin^2 i)
+    + 3/2 sin^2 i (a/r)^3 cos 2u]`` (Kozai 1959), with ``r = a (1 - e^2) / (1 + e cos nu)``,
+    ``u`` the argument of latitude and ``j2c = J2 (R_E / L_ref)^2``.
     """
+    one_minus_e2 = 1.0 - e * e
+    a_over_r3 = ((1.0 + e * cos_nu) / one_minus_e2) ** 3
+    return j2c / a * ((a_over_r3 - one_minus_e2 ** -1.5) * (1.0 - 1.5 * sin2_i)
+                      + 1.5 * sin2_i * a_over_r3 * math.cos(2.0 * arg_latitude))
+
+
+@njit(cache=True, error_model="numpy")
+def short_period_fg(a, h, k, arg_latitude, j2c):
+    """First-order J2 short-period part ``(df, dg)`` of the osculating MEE ``f, g`` (``e -> 0``).
+
+    In the node frame, ``q1 = e cos(argp)``, ``q2 = e sin(argp)`` oscillate by
+    ``q1 - q1_mean = K [(1 - 5/4 sin^2 i) cos u + 7/12 sin^2 i cos 3u]`` and
+    ``q2 - q2_mean = K [(1 - 7/4 sin^2 i) sin u + 7/12 sin^2 i sin 3u]``, ``K = 3/2 J2
+    (R_E / a)^2`` (the Gauss equations of a circular orbit under J2, integrated over the
+    argument of latitude ``u``); ``f + i g = (q1 + i q2) exp(i raan)``. Terms of order
+    ``e J2`` are neglected (checked against a coast in the tests).
+    """
+    hk2 = h * h + k * k
     sin2_i = 4.0 * hk2 / (1.0 + hk2) ** 2
-    return 1.5 * j2c / a * sin2_i * math.cos(2.0 * arg_latitude)
+    K = 1.5 * j2c / (a * a)
+    u = arg_latitude
+    q1 = K * ((1.0 - 1.25 * sin2_i) * math.cos(u) + 7.0 / 12.0 * sin2_i * math.cos(3.0 * u))
+    q2 = K * ((1.0 - 1.75 * sin2_i) * math.sin(u) + 7.0 / 12.0 * sin2_i * math.sin(3.0 * u))
+    raan = math.atan2(k, h)
+    c, s = math.cos(raan), math.sin(raan)
+    return q1 * c - q2 * s, q1 * s + q2 * c
+
+
+@njit(cache=True, error_model="numpy")
+def mean_a_fg(p, f, g, h, k, L, j2c):
+    """Mean ``(a, f, g)``: the osculating ones less their first-order J2 short-period parts."""
+    e2 = f * f + g * g
+    a = p / (1.0 - e2)
+    hk2 = h * h + k * k
+    sin2_i = 4.0 * hk2 / (1.0 + hk2) ** 2
+    e = math.sqrt(e2)
+    cos_nu = math.cos(L - math.atan2(g, f)) if e > 0.0 else 1.0
+    u = L - math.atan2(k, h)
+    df, dg = short_period_fg(a, h, k, u, j2c)
+    return a - short_period_a(a, e, cos_nu, sin2_i, u, j2c), f - df, g - dg
 
 
 @njit(cache=True, error_model="numpy")
@@ -112,16 +175,16 @@ def cos_inclination(h, k):
 
 
 @njit(cache=True, error_model="numpy")
-def predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c):
-    """Target minus predicted mean longitude at the final time [rad], in ``(-pi, pi]``."""
-    e2 = f * f + g * g
-    a = p / (1.0 - e2)
-    drift = mean_motion_integral(a, a_target, time_to_go)
-    # J2 secular rates evaluated on the mid-transfer orbit (the feedback corrects the rest).
-    d_raan, d_argp, d_mean = secular_rates(0.5 * (a + a_target), e2, cos_inclination(h, k), j2c)
-    predicted = mean_longitude(f, g, L) + drift * (1.0 + d_raan + d_argp + d_mean)
-    tf, tg, tL = target[1], target[2], target[5]
-    return angle_difference(mean_longitude(tf, tg, tL), predicted)
+def predicted_mean_longitude(a_mean, a_target_mean, e2, ci, f, g, L, time_to_go, j2c):
+    """Mean longitude [rad] at the final time if the mean ``a`` goes linearly to its target.
+
+    Keplerian mean motion of the mean semi-major axis plus the J2 secular rates of the
+    node, the pericentre and the mean anomaly, evaluated on the mid-transfer orbit (the
+    feedback corrects the rest).
+    """
+    drift = mean_motion_integral(a_mean, a_target_mean, time_to_go)
+    d_raan, d_argp, d_mean = secular_rates(0.5 * (a_mean + a_target_mean), e2, ci, j2c)
+    return mean_longitude(f, g, L) + drift * (1.0 + d_raan + d_argp + d_mean)
 
 
 @njit(cache=True, error_model="numpy")
@@ -180,54 +243,146 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     for j in range(5):
         obs[RATE_ERRORS + j] = min(max(obs[7 + j] / tau_eff, -CLIP), CLIP)
     time_to_go = (n_stages - step) * dt
-    dphi = predicted_phase_error(p, f, g, h, k, L, target, a_target, time_to_go, j2c) if rendezvous else 0.0
+    e2 = f * f + g * g
+    a = p / (1.0 - e2)
+    ci = cos_inclination(h, k)
+    # Mean elements (first-order J2 short-period terms removed from both ends: the ~10 km
+    # twice-per-revolution swing of a and the ~1e-3 swing of the eccentricity vector would
+    # otherwise set the law's gains at the end). The target's short-period terms are those
+    # at the final true longitude: the target's with rendezvous, else the predicted one.
+    a_m, f_m, g_m = mean_a_fg(p, f, g, h, k, L, j2c)
+    tp, tf, tg, th, tk, tL = target[0], target[1], target[2], target[3], target[4], target[5]
+    lon_final = predicted_mean_longitude(a_m, a_target, e2, ci, f, g, L, time_to_go, j2c)
+    if rendezvous:
+        L_final = tL
+    else:  # true from mean longitude, to first order in e
+        L_final = lon_final + 2.0 * (tf * math.sin(lon_final) - tg * math.cos(lon_final))
+    ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, L_final, j2c)
+    dphi = 0.0
+    if rendezvous:
+        lon_final = predicted_mean_longitude(a_m, ta_m, e2, ci, f, g, L, time_to_go, j2c)
+        dphi = angle_difference(mean_longitude(tf, tg, tL), lon_final)
     obs[PHASE] = math.sin(dphi)
     obs[PHASE + 1] = math.cos(dphi)
     obs[PHASE + 2] = dphi / math.pi
     obs[PHASE + 3] = min(max(dphi / (math.pi * tau_eff), -CLIP), CLIP)
     # Predicted final errors under the free J2 drift of the node and the pericentre.
-    e2 = f * f + g * g
-    a = p / (1.0 - e2)
-    ci = cos_inclination(h, k)
-    d_raan, d_argp, _ = secular_rates(0.5 * (a + a_target), e2, ci, j2c)
-    turns = mean_motion_integral(a, a_target, time_to_go)
+    d_raan, d_argp, _ = secular_rates(0.5 * (a_m + ta_m), e2, ci, j2c)
+    turns = mean_motion_integral(a_m, ta_m, time_to_go)
     raan_f = math.atan2(k, h) + d_raan * turns
-    peri_f = math.atan2(g, f) + (d_raan + d_argp) * turns
-    e = math.sqrt(e2)
+    peri_f = math.atan2(g_m, f_m) + (d_raan + d_argp) * turns
+    e_m = math.sqrt(f_m * f_m + g_m * g_m)
     tan_half_i = math.sqrt(h * h + k * k)
     pred = obs[PREDICTED_ERRORS:PREDICTED_ERRORS + 5]
-    # a: the error of the mean semi-major axis (first-order J2 short-period term removed
-    # from both ends; its ~10 km twice-per-revolution swing would otherwise set the gain).
-    tgt_hk2 = target[3] * target[3] + target[4] * target[4]
-    a_mean = a - short_period_a(a, h * h + k * k, L - math.atan2(k, h), j2c)
-    tgt_a_mean = a_target - short_period_a(a_target, tgt_hk2, target[5] - math.atan2(target[4], target[3]), j2c)
-    pred[0] = ERR_SCALE * (tgt_a_mean - a_mean) / a_target
-    pred[1] = ERR_SCALE * (target[1] - e * math.cos(peri_f))
-    pred[2] = ERR_SCALE * (target[2] - e * math.sin(peri_f))
-    pred[3] = ERR_SCALE * (target[3] - tan_half_i * math.cos(raan_f))
-    pred[4] = ERR_SCALE * (target[4] - tan_half_i * math.sin(raan_f))
-    # Linear-guidance multipliers (module docstring): orbit-averaged squared sensitivities.
-    avg = np.zeros(5)
-    for q in range(N_AVERAGE):
-        sensitivities(p, f, g, h, k, L + 2.0 * math.pi * q / N_AVERAGE, m, umax, j2c, sens)
-        for j in range(5):
-            scale = ERR_SCALE / a_target if j == 0 else ERR_SCALE
-            for d in range(3):
-                avg[j] += (sens[j, d] * scale * tof) ** 2 / N_AVERAGE
-    # Time to go of the law: at least two stages for the slow elements, at least one
-    # revolution for the phase (whose double-integrator gain grows as 1 / T^2).
-    T = max(time_to_go, 2.0 * dt)
+    pred[0] = ERR_SCALE * (ta_m - a_m) / a_target
+    pred[1] = ERR_SCALE * (tf_m - e_m * math.cos(peri_f))
+    pred[2] = ERR_SCALE * (tg_m - e_m * math.sin(peri_f))
+    pred[3] = ERR_SCALE * (th - tan_half_i * math.cos(raan_f))
+    pred[4] = ERR_SCALE * (tk - tan_half_i * math.sin(raan_f))
     lam = obs[MULTIPLIERS:MULTIPLIERS + 6]
+    linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, lam)
+
+
+@njit(cache=True, error_model="numpy")
+def _scaled_sensitivities(p, f, g, h, k, L, m, umax, j2c, a_target, tof, sens):
+    """``B~`` of ``a, f, g, h, k, L`` (observation scaling) at true longitude ``L``, into ``sens (6, 3)``."""
+    sensitivities(p, f, g, h, k, L, m, umax, j2c, sens)
+    for d in range(3):
+        sens[0, d] *= ERR_SCALE / a_target * tof
+        for j in range(1, 5):
+            sens[j, d] *= ERR_SCALE * tof
+        sens[5, d] *= tof
+
+
+@njit(cache=True, error_model="numpy")
+def solve_spd(A, b, out):
+    """``out = A^-1 b`` for a small symmetric positive-definite ``A`` (Cholesky, in place)."""
+    n = b.shape[0]
+    for j in range(n):
+        for i in range(j):
+            A[j, j] -= A[j, i] * A[j, i]
+        A[j, j] = math.sqrt(A[j, j])
+        for r in range(j + 1, n):
+            for i in range(j):
+                A[r, j] -= A[r, i] * A[j, i]
+            A[r, j] /= A[j, j]
+    for r in range(n):
+        v = b[r]
+        for i in range(r):
+            v -= A[r, i] * out[i]
+        out[r] = v / A[r, r]
+    for r in range(n - 1, -1, -1):
+        v = out[r]
+        for i in range(r + 1, n):
+            v -= A[i, r] * out[i]
+        out[r] = v / A[r, r]
+
+
+@njit(cache=True, error_model="numpy")
+def _add_outer(W, weight, u, v):
+    n = u.shape[0]
+    for i in range(n):
+        for j in range(n):
+            W[i, j] += weight * u[i] * v[j]
+
+
+@njit(cache=True, error_model="numpy")
+def guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, W):
+    """The slow elements' orbit average ``M (5, 5)`` and Gramian ``W (5, 5)`` (written in place).
+
+    ``M = <B~ B~^T>``, the time average over a revolution of the current orbit; ``W = int
+    B~ B~^T dt / tof`` over the time to go on the current orbit (``B~`` the observation's
+    scaled sensitivities): the partial revolution flown first, then whole revolutions, each
+    ``M`` times a period. Both are sampled uniformly in mean longitude (``N_AVERAGE``,
+    ``N_PARTIAL`` points).
+    """
+    sens = np.empty((6, 3))
+    M[:, :] = 0.0
+    lon0 = mean_longitude(f, g, L)
+    for q in range(N_AVERAGE):
+        Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * q / N_AVERAGE)
+        _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
+        for d in range(3):
+            _add_outer(M, 1.0 / N_AVERAGE, sens[:5, d], sens[:5, d])
+    period = 2.0 * math.pi * (p / (1.0 - f * f - g * g)) ** 1.5
+    revs = time_to_go / period
+    full = math.floor(revs)
+    W[:, :] = M * (full * period / tof)
+    if revs > full:
+        w = (revs - full) * period / tof / N_PARTIAL
+        for q in range(N_PARTIAL):
+            Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * (revs - full) * (q + 0.5) / N_PARTIAL)
+            _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
+            for d in range(3):
+                _add_outer(W, w, sens[:5, d], sens[:5, d])
+
+
+@njit(cache=True, error_model="numpy")
+def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, lam):
+    """Multipliers ``lam (6,)`` of the linear-guidance law (module docstring).
+
+    ``pred (5,)``: the predicted final errors of the slow elements; ``dphi``: the predicted
+    phase error [rad] (0 without rendezvous). Times are adimensional.
+    """
+    e2 = f * f + g * g
+    a = p / (1.0 - e2)
+    period = 2.0 * math.pi * a ** 1.5
+    M = np.empty((5, 5))
+    A = np.empty((5, 5))
+    guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, A)
     for j in range(5):
-        lam[j] = pred[j] / (T / tof * avg[j])
-    T = max(time_to_go, 2.0 * math.pi * a ** 1.5)
-    # Phase: tangential double-integrator correction, converted to a's multiplier.
+        A[j, j] += M[j, j] * SOFT_STAGES * dt / tof
+    sol = np.empty(5)
+    solve_spd(A, pred.copy(), sol)
+    for j in range(5):
+        lam[j] = sol[j]
+    T = max(time_to_go - PHASE_MARGIN_REVS * period, PHASE_FLOOR_REVS * period)
     a_mid = 0.5 * (a + a_target)
     b = 2.0 * a_mid ** 1.5 * umax / m
     n_prime = -1.5 * a_mid ** -2.5
     du_t = 6.0 * dphi / (b * n_prime * T * T)
-    lam[0] += du_t / math.sqrt(avg[0])
+    lam[0] += du_t / math.sqrt(M[0, 0])
     lam[5] = 0.0
     for j in range(5):
-        bound = LAW_BOUND / math.sqrt(avg[j])
+        bound = LAW_BOUND / math.sqrt(M[j, j])
         lam[j] = min(max(lam[j], -bound), bound)
