@@ -130,8 +130,9 @@ Policy = Agent | Baseline
 
 
 def resolve_policy(spec: str | Policy) -> Policy:
-    """A baseline name (:data:`BASELINES`), a path to a trained run / model zip, or the name
-    of a packaged model (:func:`training.packaged.model_names`; an existing path wins).
+    """A baseline name (:data:`BASELINES`), a path to a trained run / model zip or to an RLlib
+    algorithm checkpoint (:func:`training.rllib.load_checkpoint_agent`), or the name of a
+    packaged model (:func:`training.packaged.model_names`; an existing path wins).
 
     Raises:
         ValueError: neither a baseline name, an existing path nor a packaged model.
@@ -141,12 +142,17 @@ def resolve_policy(spec: str | Policy) -> Policy:
     if spec in BASELINES:
         return Baseline(spec)
     from .packaged import model_names, resolve_model
+    from .rllib import is_checkpoint
 
+    if is_checkpoint(spec):
+        from .rllib import load_checkpoint_agent  # lazy: pulls in ray / torch
+
+        return load_checkpoint_agent(spec)
     try:
         path = resolve_model(spec)
     except ValueError:
-        raise ValueError(f"model must be a path to a trained run or model zip, a packaged model "
-                         f"{model_names()}, or one of {BASELINES}, got {spec!r}") from None
+        raise ValueError(f"model must be a path to a trained run, model zip or RLlib checkpoint, a packaged "
+                         f"model {model_names()}, or one of {BASELINES}, got {spec!r}") from None
     from .train import load_agent  # lazy: pulls in torch / stable-baselines3
 
     return load_agent(path)
@@ -659,7 +665,8 @@ def _cli(args: argparse.Namespace) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True,
-                        help="trained run directory / model zip, a packaged model (orbit-raising models), "
+                        help="trained run directory / model zip, an RLlib checkpoint directory (algo.save), "
+                             "a packaged model (orbit-raising models), "
                              f"or a baseline: {', '.join(BASELINES)}")
     parser.add_argument("--scenarios", default="paper",
                         help="paper (the paper case, repeated --episodes times) or random "

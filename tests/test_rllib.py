@@ -1,0 +1,154 @@
+"""RLlib configurations (``training/rllib.py``) on a local Ray instance, and the scorer on an RLlib checkpoint."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray.rllib")
+
+from orbit_env.scenario import Scenario  # noqa: E402
+from training import evaluate as ev  # noqa: E402
+from training import rllib  # noqa: E402
+from training.wrappers import Perturbation  # noqa: E402
+
+SMALL = Scenario.paper().replace(n_stages=60)  # 60-step episodes; its DDP converges in ~0.05 s
+ENVS = 4  # per runner: one iteration of 4 * 60 steps holds 4 whole episodes
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def trained(ray_local, tmp_path_factory):
+    """Two PPO iterations with one remote env runner (native batched env), then a checkpoint."""
+    config = rllib.ppo_config(num_env_runners=1, num_envs_per_env_runner=ENVS, scenario=SMALL, sampler=None)
+    config.training(train_batch_size_per_learner=ENVS * SMALL.n_stages, minibatch_size=120, num_epochs=2)
+    algo = config.build_algo()
+    try:
+        results = [algo.train() for _ in range(2)]
+        path = algo.save(str(tmp_path_factory.mktemp("rllib") / "ppo-small")).checkpoint.path
+        yield algo, results, path
+    finally:
+        algo.stop()
+
+
+def test_ppo_samples_whole_episodes_in_a_remote_runner_and_the_losses_are_finite(trained):
+    algo, results, _ = trained
+    assert algo.config.num_env_runners == 1 and algo.config.gym_env_vectorize_mode == "vector_entry_point"
+    last = results[-1]
+    runners = last["env_runners"]
+    assert runners["num_env_steps_sampled_lifetime"] == 2 * ENVS * SMALL.n_stages
+    assert runners["episode_len_mean"] == runners["episode_len_min"] == runners["episode_len_max"] == SMALL.n_stages
+    assert runners["num_episodes_lifetime"] == 2 * ENVS
+    assert math.isfinite(runners["episode_return_mean"])
+    losses = last["learners"]["default_policy"]
+    for key in ("total_loss", "policy_loss", "vf_loss"):
+        assert math.isfinite(losses[key]), (key, losses[key])
+    assert losses["vf_loss"] > 0.0  # the critic was fitted to something
+
+
+def test_the_ppo_settings_follow_the_training_configuration():
+    from training.config import TrainConfig
+
+    cfg = TrainConfig.load("ppo_scratch")
+    kw = cfg.algo_kwargs
+    config = rllib.ppo_config(num_env_runners=2, num_envs_per_env_runner=8)
+    assert config.lr == kw["learning_rate"] and config.gamma == kw["gamma"] and config.lambda_ == kw["gae_lambda"]
+    assert config.clip_param == kw["clip_range"] and config.num_epochs == kw["n_epochs"]
+    assert config.minibatch_size == kw["batch_size"] and config.train_batch_size_per_learner == kw["n_steps"] * 16
+    assert config.model_config["fcnet_hiddens"] == kw["policy_kwargs"]["net_arch"]
+    assert not config.use_kl_loss and config.seed == cfg.seed
+    env_config = config.env_config
+    assert env_config["normalize_reward"] is cfg.normalize["reward"] and env_config["gamma"] == kw["gamma"]
+    assert env_config["env_kwargs"]["sampler"] is not None and env_config["perturbation"] is None
+    assert config.env == rllib.ENV_NAME
+
+
+def test_the_sac_twin_follows_its_configuration():
+    from training.config import TrainConfig
+
+    kw = TrainConfig.load("sac_scratch").algo_kwargs
+    config = rllib.sac_config(observation="guidance")
+    assert config.actor_lr == config.critic_lr == kw["learning_rate"] and config.gamma == kw["gamma"]
+    assert config.train_batch_size_per_learner == kw["batch_size"]
+    assert config.replay_buffer_config["capacity"] == kw["buffer_size"]
+    assert config.num_steps_sampled_before_learning_starts == kw["learning_starts"]
+    assert config.training_intensity == kw["batch_size"] * kw["gradient_steps"] / kw["train_freq"]
+    assert config.env_config["env_kwargs"]["observation"] == "guidance"
+
+
+def test_the_env_creator_builds_what_the_runner_asks_for():
+    settings = rllib.run_settings("ppo_scratch", "ppo", "native", None, {"scenario": SMALL, "sampler": None})
+    venv = rllib.make_env({**settings.env_config(), "num_envs": 3})
+    assert venv.num_envs == 3 and venv.unwrapped.scenarios[0] == SMALL
+    obs, _ = venv.reset(seed=0)
+    _, reward, *_ = venv.step(np.zeros((3, 3)))
+    assert obs.shape == (3, 16) and reward.shape == (3,) and np.all(np.abs(reward) <= rllib.REWARD_CLIP)
+    sync = rllib.run_settings("ppo_scratch", "ppo", "sync", "thrust-errors", {})
+    env = rllib.make_env(sync.env_config())
+    assert type(env.unwrapped).__name__ == "OrbitRaisingEnv"
+    assert Perturbation.from_dict(sync.perturbation) == Perturbation.preset("thrust-errors")
+    assert env.reset(seed=1)[0].shape == (16,)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"vectorize": "async"}, "vectorize must be one of"),
+    ({"perturbation": "all"}, "vectorize='native' cannot run a perturbation"),
+    ({"perturbation": 3}, "perturbation must be None, a preset name"),
+    ({"config": "sac_scratch"}, "algo must be 'ppo'"),
+    ({"config": "ppo_residual"}, "mode must be 'scratch'"),
+    ({"num_envs": 4}, "'num_envs' is set by RLlib"),
+    ({"num_env_runners": -1}, "num_env_runners must be"),
+    ({"num_envs_per_env_runner": 0}, "num_envs_per_env_runner must be"),
+])
+def test_bad_arguments_name_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        rllib.ppo_config(**kwargs)
+
+
+def test_an_rllib_checkpoint_is_scored_like_an_sb3_model(trained, tmp_path):
+    import torch
+
+    algo, _, path = trained
+    assert rllib.is_checkpoint(path) and not rllib.is_checkpoint(tmp_path)
+    agent = ev.resolve_policy(str(path))
+    assert isinstance(agent, ev.Agent) and isinstance(agent, rllib.RLlibAgent)
+    assert agent.env_kwargs == {} and agent.obs_filter is not None
+    assert np.any(agent.obs_filter.mean != 0.0) and np.any(agent.obs_filter.scale != 1.0)
+
+    # the deterministic action: the mean of the trained module's Gaussian, clipped to the box
+    obs = np.linspace(-1.0, 1.0, 16, dtype=np.float32)
+    action, _ = agent.predict(obs)
+    module = algo.get_module()
+    with torch.no_grad():
+        inputs = module.forward_inference({"obs": torch.from_numpy(agent.obs_filter(obs)[None])})["action_dist_inputs"]
+    np.testing.assert_allclose(action, np.clip(inputs.numpy()[0, :3], -1.0, 1.0), rtol=1e-6, atol=1e-7)
+    assert np.array_equal(agent.predict(obs)[0], action)
+
+    cache = str(tmp_path / "refs")
+    out = ev.compare([agent, "ddp-closed-loop"], SMALL, cache_root=cache, episodes_per_scenario=2)
+    assert out["policy"] == "ppo-small" and set(out["comparison"]) == {"ppo-small", "ddp-closed-loop"}
+    for row in out["episodes"]:
+        assert row["steps"] == SMALL.n_stages and math.isfinite(row["cost_N2s"]) and math.isfinite(row["gap"])
+    doc = json.loads(ev.write_json(out, tmp_path / "rllib.json").read_text())
+    sb3_like = ev.evaluate("nominal", SMALL, cache_root=cache)
+    assert set(doc) == set(ev.to_json_dict(sb3_like)) | {"comparison", "comparison_episodes"}
+    assert set(doc["summary"]) == set(sb3_like["summary"])
+
+
+def test_a_foreign_directory_is_refused(tmp_path):
+    (tmp_path / rllib.CHECKPOINT_MARKER).write_text("{}")
+    with pytest.raises(ValueError, match="class_and_ctor_args.pkl"):
+        rllib.load_checkpoint_agent(tmp_path)
