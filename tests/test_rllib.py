@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -22,12 +23,16 @@ ENVS = 4  # per runner: one iteration of 4 * 60 steps holds 4 whole episodes
 @pytest.fixture(scope="module")
 def ray_local():
     import ray
+    from ray import cloudpickle  # Ray's vendored copy is the one that pickles its tasks
 
+    # Ray workers do not get this test module on their path: ship its functions by value.
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
     try:
         yield ray
     finally:
         ray.shutdown()
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +62,20 @@ def test_ppo_samples_whole_episodes_in_a_remote_runner_and_the_losses_are_finite
     for key in ("total_loss", "policy_loss", "vf_loss"):
         assert math.isfinite(losses[key]), (key, losses[key])
     assert losses["vf_loss"] > 0.0  # the critic was fitted to something
+
+
+def _runner_facts(runner):
+    import numba
+    import torch
+
+    return type(runner.env.unwrapped).__name__, runner.env.num_envs, numba.get_num_threads(), torch.get_num_threads()
+
+
+def test_the_remote_runner_steps_one_batched_env_on_one_thread(trained):
+    algo, _, _ = trained
+    facts = algo.env_runner_group.foreach_env_runner(_runner_facts, local_env_runner=False)
+    assert facts == [("OrbitRaisingVectorEnv", ENVS, 1, 1)]
+    assert not rllib.in_ray_actor()  # the driver's threads are left alone
 
 
 def test_the_ppo_settings_follow_the_training_configuration():

@@ -77,18 +77,19 @@ def make_env(env_config: Mapping[str, Any]) -> gym.Env | gym.vector.VectorEnv:
     Args:
         env_config: The ``config.env_config`` of :func:`ppo_config` (``env_kwargs``,
             ``perturbation`` (dict or ``None``), ``normalize_reward``, ``gamma``), plus
-            ``num_envs`` when RLlib asks for the vector entry point; an RLlib
-            ``EnvContext`` (its ``worker_index`` > 0 marks a remote env runner).
+            ``num_envs`` when RLlib asks for the vector entry point.
+
+    In a remote env runner (a Ray actor) it first pins numba and torch to one thread
+    (:func:`pin_threads`); in the driver (``num_env_runners=0``) it leaves them alone.
 
     Returns:
         ``OrbitRaisingVectorEnv(num_envs, **env_kwargs)`` or ``OrbitRaisingEnv(**env_kwargs)``
         (in a :class:`~training.wrappers.PerturbationWrapper` if ``perturbation``), reward-
         normalised if ``normalize_reward``.
     """
-    import orbit_env  # noqa: F401  (registers the ids; the runner process may not have it yet)
     from orbit_env.envs import OrbitRaisingEnv, OrbitRaisingVectorEnv
 
-    if getattr(env_config, "worker_index", 0) > 0:
+    if in_ray_actor():  # a remote env runner, not the driver
         pin_threads()
     cfg = dict(env_config)
     kwargs = dict(cfg.get("env_kwargs", {}))
@@ -120,6 +121,13 @@ def register() -> None:
     from ray.tune.registry import register_env
 
     register_env(ENV_NAME, make_env)
+
+
+def in_ray_actor() -> bool:
+    """Whether this process is a Ray actor (an RLlib env runner is one)."""
+    import ray
+
+    return ray.is_initialized() and ray.get_runtime_context().get_actor_id() is not None
 
 
 def pin_threads() -> None:
