@@ -97,13 +97,15 @@ def rllib_rates(counts: list[int], iterations: int) -> dict[tuple[str, int], tup
                 algo = config.build_algo()
                 try:
                     algo.train()  # warm-up: numba kernels loaded, module and connectors built
+                    # Iterations first: the runner's step count of the next train() would include
+                    # the steps of the direct samples below.
+                    t0 = time.perf_counter()
+                    steps = sum(int(algo.train()["env_runners"]["num_env_steps_sampled"]) for _ in range(iterations))
+                    iteration = steps / (time.perf_counter() - t0)
                     group = algo.env_runner_group
                     timed = [group.foreach_env_runner(lambda r: _timed_sample(r, batch), local_env_runner=False)[0]
                              for _ in range(iterations)]
-                    sample = sum(t[0] for t in timed) / sum(t[1] for t in timed)
-                    t0 = time.perf_counter()
-                    steps = sum(int(algo.train()["env_runners"]["num_env_steps_sampled"]) for _ in range(iterations))
-                    out[(mode, n)] = (sample, steps / (time.perf_counter() - t0))
+                    out[(mode, n)] = (sum(t[0] for t in timed) / sum(t[1] for t in timed), iteration)
                 finally:
                     algo.stop()
                 print(f"RLlib PPO {mode} x{n}: sample {out[(mode, n)][0]:,.0f}, iteration {out[(mode, n)][1]:,.0f} "
