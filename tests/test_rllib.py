@@ -115,9 +115,11 @@ def test_the_env_creator_builds_what_the_runner_asks_for():
     obs, _ = venv.reset(seed=0)
     _, reward, *_ = venv.step(np.zeros((3, 3)))
     assert obs.shape == (3, 16) and reward.shape == (3,) and np.all(np.abs(reward) <= rllib.REWARD_CLIP)
-    sync = rllib.run_settings("ppo_scratch", "ppo", "sync", "thrust-errors", {})
+    sync = rllib.run_settings("ppo_scratch", "ppo", "sync", "thrust-errors", {"max_episode_steps": 5})
     env = rllib.make_env(sync.env_config())
     assert type(env.unwrapped).__name__ == "OrbitRaisingEnv"
+    env.reset(seed=0)
+    assert [env.step(np.zeros(3))[3] for _ in range(5)] == [False] * 4 + [True]  # truncated at 5
     assert Perturbation.from_dict(sync.perturbation) == Perturbation.preset("thrust-errors")
     assert env.reset(seed=1)[0].shape == (16,)
 
@@ -128,7 +130,8 @@ def test_the_env_creator_builds_what_the_runner_asks_for():
     ({"perturbation": 3}, "perturbation must be None, a preset name"),
     ({"config": "sac_scratch"}, "algo must be 'ppo'"),
     ({"config": "ppo_residual"}, "mode must be 'scratch'"),
-    ({"num_envs": 4}, "'num_envs' is set by RLlib"),
+    ({"num_envs": 4}, "'num_envs' cannot be set here: it is num_envs_per_env_runner"),
+    ({"autoreset_mode": "same-step"}, "'autoreset_mode' cannot be set here"),
     ({"num_env_runners": -1}, "num_env_runners must be"),
     ({"num_envs_per_env_runner": 0}, "num_envs_per_env_runner must be"),
 ])

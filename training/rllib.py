@@ -64,6 +64,11 @@ VECTORIZE_MODES = ("native", "sync")
 _GYM_VECTORIZE = {"native": "vector_entry_point", "sync": "sync"}
 #: SB3's ``VecNormalize`` reward clip.
 REWARD_CLIP = 10.0
+#: Environment keywords RLlib decides itself, and why.
+_RLLIB_SETS = {"num_envs": "it is num_envs_per_env_runner", "render_mode": "env runners do not render",
+               "autoreset_mode": "RLlib's env runners expect the default, next-step autoreset"}
+#: Keywords of the batched env only (not of the single env the scorer runs).
+_VECTOR_ONLY = ("parallel", "max_episode_steps")
 #: The name :func:`make_env` is registered under with RLlib (``config.env`` of the configurations).
 ENV_NAME = "orbit_env-rllib"
 #: The marker RLlib writes into every algorithm checkpoint.
@@ -105,7 +110,11 @@ def make_env(env_config: Mapping[str, Any]) -> gym.Env | gym.vector.VectorEnv:
             venv = gym.wrappers.vector.ClipReward(gym.wrappers.vector.NormalizeReward(venv, gamma=gamma),
                                                   -REWARD_CLIP, REWARD_CLIP)
         return venv
+    max_steps = kwargs.pop("max_episode_steps", None)
+    kwargs.pop("parallel", None)  # a keyword of the batched env only
     env: gym.Env = OrbitRaisingEnv(**kwargs)
+    if max_steps is not None:
+        env = gym.wrappers.TimeLimit(env, int(max_steps))
     if perturbation is not None:
         from .wrappers import Perturbation, PerturbationWrapper
 
@@ -182,7 +191,8 @@ def run_settings(config: str | TrainConfig, algo: str, vectorize: str, perturbat
     Raises:
         ValueError: ``config``'s ``algo`` is not ``algo``, its ``mode`` is not ``"scratch"``,
             ``vectorize`` is not in :data:`VECTORIZE_MODES`, ``vectorize="native"`` with a
-            perturbation, or ``env_kwargs`` holds ``num_envs`` / ``render_mode``.
+            perturbation, or ``env_kwargs`` holds ``num_envs``, ``render_mode`` or
+            ``autoreset_mode``.
     """
     from .train import training_sampler
     from .wrappers import Perturbation
@@ -195,9 +205,9 @@ def run_settings(config: str | TrainConfig, algo: str, vectorize: str, perturbat
                          f"policies and DDP references), got {cfg.mode!r}")
     if vectorize not in VECTORIZE_MODES:
         raise ValueError(f"vectorize must be one of {VECTORIZE_MODES}, got {vectorize!r}")
-    for key in ("num_envs", "render_mode"):
+    for key, why in _RLLIB_SETS.items():
         if key in env_kwargs:
-            raise ValueError(f"env_kwargs: {key!r} is set by RLlib (num_envs_per_env_runner), not here")
+            raise ValueError(f"env_kwargs: {key!r} cannot be set here: {why}")
     if perturbation is None:
         spec = cfg.perturbation_spec()
     elif isinstance(perturbation, Perturbation):
@@ -402,7 +412,8 @@ def load_checkpoint_agent(path: str | pathlib.Path) -> RLlibAgent:
         raise ValueError(f"--model {str(path)!r}: no RLModule of default_policy in {module_dir}")
     module = RLModule.from_checkpoint(module_dir)
     module.eval()
-    env_kwargs = {k: v for k, v in env_config["env_kwargs"].items() if k not in ("scenario", "sampler")}
+    env_kwargs = {k: v for k, v in env_config["env_kwargs"].items()
+                  if k not in ("scenario", "sampler", *_VECTOR_ONLY)}
     return RLlibAgent(name=path.name, env_kwargs=env_kwargs, module=module,
                       obs_filter=_checkpoint_obs_filter(path), action_space=_action_space())
 
