@@ -174,3 +174,18 @@ def test_a_foreign_directory_is_refused(tmp_path):
     (tmp_path / rllib.CHECKPOINT_MARKER).write_text("{}")
     with pytest.raises(ValueError, match="class_and_ctor_args.pkl"):
         rllib.load_checkpoint_agent(tmp_path)
+
+
+def test_orbit_raising_evaluate_scores_the_checkpoint_against_the_ddp(trained, tmp_path, capsys):
+    from orbit_env.cli import main
+
+    _, _, path = trained
+    js = tmp_path / "e.json"
+    rc = main(["evaluate", "--model", str(path), "--scenarios", "paper", "--episodes", "1", "--json", str(js),
+               "--compare", "--cache", str(tmp_path / "refs"), "--quiet"])
+    assert rc == 0 and "| ppo-small |" in capsys.readouterr().out
+    doc = json.loads(js.read_text())
+    assert doc["format"] == ev.FORMAT and list(doc["comparison"]) == ["ppo-small", "ddp-open-loop", "ddp-closed-loop"]
+    row, ddp = doc["episodes"][0], doc["comparison_episodes"]["ddp-open-loop"][0]
+    assert row["ddp_converged"] and row["ddp_cost_N2s"] == ddp["ddp_cost_N2s"] and row["seed"] == ddp["seed"]
+    assert row["gap"] == pytest.approx(row["cost_N2s"] / row["ddp_cost_N2s"] - 1.0)
