@@ -189,3 +189,26 @@ def test_orbit_raising_evaluate_scores_the_checkpoint_against_the_ddp(trained, t
     row, ddp = doc["episodes"][0], doc["comparison_episodes"]["ddp-open-loop"][0]
     assert row["ddp_converged"] and row["ddp_cost_N2s"] == ddp["ddp_cost_N2s"] and row["seed"] == ddp["seed"]
     assert row["gap"] == pytest.approx(row["cost_N2s"] / row["ddp_cost_N2s"] - 1.0)
+
+
+def test_a_sac_checkpoint_acts_with_its_squashed_mean(ray_local, tmp_path):
+    import torch
+
+    config = rllib.sac_config(num_env_runners=0, num_envs_per_env_runner=2, scenario=SMALL, sampler=None)
+    # one iteration of sampling only: no update before 10,000 steps
+    config.training(num_steps_sampled_before_learning_starts=10_000).reporting(min_sample_timesteps_per_iteration=120)
+    algo = config.build_algo()
+    try:
+        result = algo.train()
+        assert result["env_runners"]["episode_len_mean"] == SMALL.n_stages
+        path = algo.save(str(tmp_path / "sac-small")).checkpoint.path
+    finally:
+        algo.stop()
+    agent = ev.resolve_policy(str(path))
+    obs = np.linspace(-1.0, 1.0, 16, dtype=np.float32)
+    with torch.no_grad():
+        inputs = agent.module.forward_inference({"obs": torch.from_numpy(agent.obs_filter(obs)[None])})
+    loc = inputs["action_dist_inputs"].numpy()[0, :3]
+    np.testing.assert_allclose(agent.predict(obs)[0], np.tanh(loc), rtol=1e-5, atol=1e-6)
+    out = ev.evaluate(agent, SMALL, cache_root=str(tmp_path / "refs"))
+    assert out["policy"] == "sac-small" and out["episodes"][0]["steps"] == SMALL.n_stages

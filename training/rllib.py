@@ -38,8 +38,8 @@ normalised units.
 
 An RLlib checkpoint (``algo.save(path)``) is scored like an SB3 run by
 ``orbit-raising evaluate --model PATH`` (:func:`load_checkpoint_agent`): the RLModule acts
-deterministically (the mean of its Gaussian action distribution, clipped to the action box,
-as SB3's ``deterministic=True``).
+deterministically (the mean of PPO's Gaussian, the squashed mean of SAC's tanh-Gaussian,
+clipped to the action box, as SB3's ``deterministic=True``).
 """
 
 from __future__ import annotations
@@ -377,9 +377,11 @@ class RLlibAgent:
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        """``(action (3,), None)``: the mean action of the policy for one observation.
+        """``(action (3,), None)``: the policy's deterministic action for one observation.
 
-        ``deterministic=False`` samples the action distribution instead.
+        PPO's Gaussian: its mean; SAC's tanh-squashed Gaussian: the squashed mean (as SB3's
+        ``deterministic=True``; RLlib's own ``to_deterministic`` of it would skip the tanh).
+        Clipped to the action box. ``deterministic=False`` samples the distribution instead.
         """
         import torch
 
@@ -389,7 +391,12 @@ class RLlibAgent:
         with torch.no_grad():
             inputs = self.module.forward_inference({"obs": torch.from_numpy(obs)})["action_dist_inputs"]
             dist = self.module.get_inference_action_dist_cls().from_logits(inputs)
-            action = (dist.to_deterministic() if deterministic else dist).sample()
+            if not deterministic:
+                action = dist.sample()
+            elif hasattr(dist, "_squash"):  # SAC's tanh-squashed Gaussian: its mode is squash(mean)
+                action = dist._squash(dist.loc)
+            else:
+                action = dist.to_deterministic().sample()
         a = action.numpy().reshape(self.action_space.shape)
         return np.clip(a, self.action_space.low, self.action_space.high), None
 
