@@ -6,6 +6,8 @@ observation / reward normalisation come from a packaged training configuration
 (``training/configs/ppo_scratch.toml`` and ``sac_scratch.toml`` by default), so an RLlib run
 trains on the same problem as ``orbit-raising train``::
 
+    import os
+
     import ray
     from training.rllib import ppo_config
 
@@ -13,7 +15,8 @@ trains on the same problem as ``orbit-raising train``::
     algo = ppo_config(num_env_runners=4, num_envs_per_env_runner=8).build_algo()
     for _ in range(100):
         result = algo.train()
-    algo.save("runs/rllib-ppo")         # scored by: orbit-raising evaluate --model runs/rllib-ppo
+    algo.save(os.path.abspath("runs/rllib-ppo"))  # absolute (or a URI): RLlib's save needs one
+    # scored by: orbit-raising evaluate --model runs/rllib-ppo
 
 Environments. The environment is registered with RLlib (``register_env``) as
 :data:`ENV_NAME`, built by :func:`make_env`, a creator that imports ``orbit_env`` itself, so
