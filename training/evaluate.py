@@ -1,6 +1,7 @@
 """The scorer: a policy's transfers against the DDP optimum (``orbit-raising evaluate``).
 
-A policy is a trained agent (:class:`Agent` protocol, from ``training.train.load_agent``) or a
+A policy is a trained agent (:class:`Agent` protocol, from ``training.train.load_agent`` or, for
+an RLlib checkpoint, ``training.rllib.load_checkpoint_agent``) or a
 built-in baseline (:data:`BASELINES`): the DDP solution of each scenario replayed open- or
 closed-loop, or the scenario's constant nominal thrust. :func:`evaluate` runs one
 deterministic episode per (scenario, repeat) and scores it against the scenario's DDP
