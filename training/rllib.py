@@ -12,7 +12,7 @@ trains on the same problem as ``orbit-raising train``::
     from training.rllib import ppo_config
 
     ray.init()                          # or ray.init(address="auto") on a cluster
-    # 4 runners + the driver: 5 CPUs
+    # 4 runners: 4 Ray CPUs (and a core for the driver's learner)
     algo = ppo_config(num_env_runners=4, num_envs_per_env_runner=8).build_algo()
     for _ in range(100):
         result = algo.train()
@@ -254,8 +254,8 @@ def ppo_config(num_env_runners: int = 1, num_envs_per_env_runner: int = 8, *, co
     """A ready RLlib ``PPOConfig`` of the orbit-raising environment (new API stack, torch).
 
     Args:
-        num_env_runners: Remote env runners (one CPU each, and one for the driver: the Ray
-            instance needs ``num_env_runners + 1`` CPUs; 0: sample in the driver).
+        num_env_runners: Remote env runners (one Ray CPU each; the driver learns in its own
+            process, outside Ray's count; 0: sample in the driver).
         num_envs_per_env_runner: Spacecraft per runner (one batched env with
             ``vectorize="native"``).
         config: A ``ppo`` / ``scratch`` training configuration (TOML path, packaged name or
