@@ -146,7 +146,7 @@ def test_dagger_aggregates_and_resumes(paper_reference, guidance_options, tmp_pa
     assert act.shape == (1, 3) and np.all(np.abs(act) <= 1.0)
 
 
-def test_correction_fades_out_at_the_end_and_survives_save(tmp_path):
+def test_correction_fades_out_at_the_end_shrinks_and_survives_save(tmp_path):
     import gymnasium as gym
     import torch as th
     from stable_baselines3 import PPO
@@ -170,3 +170,19 @@ def test_correction_fades_out_at_the_end_and_survives_save(tmp_path):
                                    np.array([1.0, 1.0, 0.5, 0.0])[:, None] * 0.3 * np.ones((4, 6)), atol=1e-6)
     with pytest.raises(ValueError, match="correction_fade"):
         PPO(CostateGuidancePolicy, env, policy_kwargs={"correction_fade": 1.5}, device="cpu")
+    # Shrinking scales the correction; 0 leaves the analytic law.
+    for factor, left in ((0.5, 0.15), (0.0, 0.0)):
+        model.policy.shrink_correction(factor)
+        lam = model.policy.mlp_extractor.multipliers(th.as_tensor(obs[:1])).detach().numpy()
+        np.testing.assert_allclose(lam - obs[:1, MULTIPLIERS:MULTIPLIERS + 6], left, atol=1e-6)
+    with pytest.raises(ValueError, match="factor"):
+        model.policy.shrink_correction(2.0)
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, True, "half"])
+def test_config_refuses_a_bad_correction_shrink(value):
+    from training.config import TrainConfig
+
+    with pytest.raises(ValueError, match="dagger.correction_shrink must be a number in"):
+        TrainConfig(mode="dagger", env={"observation": "guidance"}, normalize={"obs": False, "reward": True},
+                    dagger={"correction_shrink": value})
