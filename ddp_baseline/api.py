@@ -39,7 +39,7 @@ from orbit_env.scenario import Scenario
 
 from .model import Problem
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
-from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_problem
+from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
 
 ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
@@ -305,7 +305,7 @@ def solve(
 
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
-            return solve_problem(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
+            return solve_robust(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
         except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
             raise err.original
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
@@ -386,6 +386,11 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
                  iterations, revolutions, history, t0) -> DDPResult:
     ref = problem.stage_map.reference
     thrust = res.controls * ref.force_N
+    replayed = thrust / ref.force_N
+    if not np.array_equal(replayed, res.controls):
+        # u * F / F is not always u: roll out what propagate() will, so the result replays
+        # bit for bit (the states then differ from the solver's by round-off)
+        res.controls, res.states = replayed, problem.rollout(replayed)
     kep = states_to_kepler(res.states, elements, ref)
     psi = problem.constraint(res.states[-1])
     return DDPResult(

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -80,6 +80,19 @@ class DDPOptions:
             the global ``mu``; 0 disables it.
         continuation_step_rad: Largest change of the fast-angle target per continuation step.
         continuation_tol: Constraint tolerance of intermediate continuation steps.
+        gauss_newton_switch_mu: When the full second-order sweep needs a regularisation
+            ``mu >= gauss_newton_switch_mu`` (relative to ``2 w``: the dynamics curvature then
+            outweighs the control cost), the rest of the sub-problem uses Gauss-Newton sweeps
+            only (``inf``: never). Far from the optimum the second-order terms make the
+            fixed-multiplier Lagrangian indefinite and the regularised steps crawl; the
+            Gauss-Newton model stays convex and reaches the same optimum.
+        short_step: An accepted step shorter than this (``eps < short_step``) raises the
+            regularisation of its sweep like a rejected one (the quadratic model was trusted
+            too far); ``0`` disables it.
+        fallback: A sub-problem that ends unconverged (any reason but an unusable first
+            guess) is solved again from its last accepted iterate and multipliers by the
+            next strategy of :func:`fallback_strategies` (the global variant, then
+            Gauss-Newton), each with its own ``max_iterations``; see :func:`solve_robust`.
     """
 
     variant: str = "local"
@@ -99,11 +112,14 @@ class DDPOptions:
     eig_floor: float = 1e-3
     continuation_step_rad: float = 1.0
     continuation_tol: float = 1e-6
+    gauss_newton_switch_mu: float = 1.0
+    short_step: float = 0.25
+    fallback: bool = True
 
     def __post_init__(self) -> None:
         if self.variant not in ("local", "global"):
             raise ValueError(f"variant must be 'local' or 'global', got {self.variant!r}")
-        for name in ("second_order", "gauss_newton_fallback"):
+        for name in ("second_order", "gauss_newton_fallback", "fallback"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         it = self.max_iterations
@@ -121,8 +137,11 @@ class DDPOptions:
         for name in ("tol_constraint", "tol_cost", "mu_min", "continuation_step_rad", "continuation_tol",
                      "merit_factor"):
             number(name, 0.0)
+        if self.gauss_newton_switch_mu != math.inf:
+            number("gauss_newton_switch_mu", 0.0)
         for name in ("mu_init", "terminal_penalty", "eig_floor"):
             number(name, 0.0, open_low=False)
+        number("short_step", 0.0, 1.0, open_low=False)
         number("mu_max", self.mu_min)
         number("mu_increase", 1.0)
         number("mu_decrease", 0.0, 1.0)
@@ -317,18 +336,20 @@ def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
 
-def _sweep_sequence(options: DDPOptions) -> tuple[tuple[bool, bool], ...]:
+def _sweep_sequence(options: DDPOptions, gauss_newton: bool = False) -> tuple[tuple[bool, bool], ...]:
     """The backward sweeps tried in one iteration, in order, as ``(global, second_order)``.
 
     The configured sweep first; if the line search rejects its step, the simpler sweeps
     follow (global -> local; full second order -> Gauss-Newton when
-    ``gauss_newton_fallback``) before the regularisation is raised.
+    ``gauss_newton_fallback``) before the regularisation is raised. ``gauss_newton``: the
+    Gauss-Newton sweeps only (after the switch of ``gauss_newton_switch_mu``).
     """
+    second = options.second_order and not gauss_newton
     seq = []
     if options.variant == "global":
-        seq.append((True, options.second_order))
-    seq.append((False, options.second_order))
-    if options.second_order and options.gauss_newton_fallback:
+        seq.append((True, second))
+    seq.append((False, second))
+    if second and options.gauss_newton_fallback:
         seq.append((False, False))
     return tuple(seq)
 
@@ -431,8 +452,9 @@ def solve_problem(
     n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
-        fz, fzz = model.derivatives(xs, us, options.second_order)
-        if not _finite(fz) or (options.second_order and not _finite(fzz)):
+        need_second = any(second for _, second in sweeps)
+        fz, fzz = model.derivatives(xs, us, need_second)
+        if not _finite(fz) or (need_second and not _finite(fzz)):
             status = "derivatives_not_finite"
             break
         candidates = []
@@ -498,6 +520,11 @@ def solve_problem(
                     mu[kind] = 0.0
             elif not got:  # this sweep's step was rejected: more regularisation
                 mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+            elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
+                # a short step: the quadratic model is trusted too far, damp it
+                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+        if options.second_order and mu[True] >= options.gauss_newton_switch_mu:
+            sweeps = _sweep_sequence(options, gauss_newton=True)
         accepted = 0.0
         if chosen is not None:
             accepted = chosen["eps"]
@@ -524,3 +551,62 @@ def solve_problem(
         status += f" ({n_unphysical} non-physical trial steps rejected)"
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
                       status, it, history, vxb_stage, vbb_stage)
+
+
+def fallback_strategies(options: DDPOptions) -> list[tuple[str, DDPOptions]]:
+    """The strategies :func:`solve_robust` tries in order, as ``(label, options)``.
+
+    The configured options first (label ``""``); with ``options.fallback`` then the global
+    variant (full second order) and local Gauss-Newton, each left out where it is the
+    configured strategy.
+    """
+    out = [("", options)]
+    if not options.fallback:
+        return out
+    for label, changes in (("global", dict(variant="global", second_order=True)),
+                           ("gauss-newton", dict(variant="local", second_order=False))):
+        candidate = replace(options, **changes)
+        if all(candidate != o for _, o in out):
+            out.append((label, candidate))
+    return out
+
+
+def solve_robust(
+    model,
+    controls: np.ndarray,
+    multipliers: np.ndarray | None = None,
+    options: DDPOptions = DDPOptions(),
+    callback: Callable[[IterationRecord], None] | None = None,
+    phase: str = "",
+    cost_scale: float = 1.0,
+    t_start: float | None = None,
+    tol_constraint: float | None = None,
+) -> CoreResult:
+    """:func:`solve_problem` with the fallback strategies of :func:`fallback_strategies`.
+
+    Each strategy starts from the last accepted iterate (controls and multipliers) of the
+    one before and has its own ``max_iterations``; its records carry the phase label
+    ``"<phase> [<strategy>]"``. Returns the first converged result, else the last one, whose
+    status names every strategy tried (``"max_iterations; global: line_search_failed"``).
+    The iteration count and history cover all attempts.
+    """
+    t0 = time.perf_counter() if t_start is None else t_start
+    history: list[IterationRecord] = []
+    iterations = 0
+    statuses = []
+    res = None
+    u, b = controls, multipliers
+    for label, opts in fallback_strategies(options):
+        name = f"{phase} [{label}]" if label else phase
+        res = solve_problem(model, u, b, opts, callback, name, cost_scale, t0, tol_constraint)
+        history += res.history
+        iterations += res.iterations
+        statuses.append(f"{label}: {res.status}" if label else res.status)
+        if res.converged or res.status == "initial_guess_not_finite":
+            break
+        u, b = res.controls, res.multipliers
+    res.history = history
+    res.iterations = iterations
+    if not res.converged:
+        res.status = "; ".join(statuses)
+    return res

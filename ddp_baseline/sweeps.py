@@ -77,6 +77,15 @@ def _chol_solve(L, B, X):
 
 
 @njit(cache=True)
+def _all_finite(a):
+    """Whether every entry of ``a`` (any shape) is finite."""
+    for v in a.ravel():
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
 def _regularise(Quu, mu, eig_floor, M):
     """``M = clamp(Quu) + mu I``; ``clamp`` raises eigenvalues below ``eig_floor`` to it."""
     nu = Quu.shape[0]
@@ -189,11 +198,14 @@ def _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
         sol: Output ``(nu, 1 + nx + nc)``: ``[alpha beta gamma]`` (unconstrained).
 
     Returns:
-        False (``rhs`` and ``sol`` untouched) if ``M`` is not positive definite, else True.
+        False (``rhs`` and ``sol`` untouched) if a ``Q`` block is not finite or ``M`` is not
+        positive definite, else True.
     """
     nu = Quu.shape[0]
     nx = Qux.shape[1]
     nc = Qub.shape[1]
+    if not (_all_finite(Quu) and _all_finite(Qu) and _all_finite(Qux) and _all_finite(Qub)):
+        return False
     _regularise(Quu, mu, eig_floor, M)
     if not _cholesky(M, Lc):
         return False

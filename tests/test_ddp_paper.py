@@ -173,9 +173,11 @@ def test_revolution_helpers():
 
 def test_rendezvous_failure_keeps_a_usable_iterate(slow):
     """Warm-started from the slow solution, the slow stage needs at most one iteration; two iterations
-    are too few for the rendezvous: the result says so and is still a valid trajectory."""
+    are too few for the rendezvous (without the fallback strategies, which would add their own
+    budgets): the result says so and is still a valid trajectory."""
     sc = Scenario.paper()
-    res = ddp_baseline.solve(sc, "mee", initial_thrust_N=slow["mee"].thrust_N, max_iterations=2)
+    res = ddp_baseline.solve(sc, "mee", initial_thrust_N=slow["mee"].thrust_N, max_iterations=2,
+                             fallback=False)
     assert not res.converged
     assert res.status.startswith("rendezvous 1/1: max_iterations"), res.status
     assert res.constrained == (0, 1, 2, 3, 4, 5) and res.multipliers.shape == (6,)
