@@ -39,6 +39,7 @@ from orbit_env.scenario import Scenario
 
 from .model import Problem
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
+from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
 
 ELEMENT_NAMES = {
@@ -243,6 +244,7 @@ def solve(
     rendezvous: bool = True,
     callback: Callable[[IterationRecord], None] | None = None,
     initial_thrust_N: np.ndarray | None = None,
+    first_guess: str = "auto",
     **options: Any,
 ) -> DDPResult:
     """Solves the scenario's minimum-``sum |u|^2 dt`` transfer by DDP.
@@ -255,8 +257,17 @@ def solve(
             slow-element stage.
         callback: Called with an :class:`IterationRecord` after every iteration; an
             exception it raises propagates out of :func:`solve` unchanged.
-        initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; default the constant
-            ``scenario.nominal_thrust_N``.
+        initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; ``None``: built as
+            ``first_guess`` says.
+        first_guess: ``"auto"`` (default), ``"nominal"`` or ``"tangential"``
+            (:func:`ddp_baseline.first_guess.first_guesses`): the scenario's constant
+            ``nominal_thrust_N``, or a tangential thrust sized from the circular-orbit
+            velocity change; ``"auto"`` takes the nominal unless its semi-major axis misses
+            the target's by more than the whole change. With ``fallback`` (default) a solve
+            that does not converge from the first guess is repeated from the next one
+            (``"nominal"`` and ``"auto"``: the other guess; ``initial_thrust_N``: the
+            tangential guess); the status then names each attempt
+            (``"...; tangential guess: ..."``).
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
@@ -277,6 +288,8 @@ def solve(
         raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
                          f"{sorted(DDPOptions.__dataclass_fields__)}")
     opts = DDPOptions(**options)
+    if first_guess not in FIRST_GUESSES:
+        raise ValueError(f"first_guess must be one of {FIRST_GUESSES}, got {first_guess!r}")
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
     element_code(elements)
@@ -289,19 +302,64 @@ def solve(
     target = np.append(target_state(scenario, elements), 0.0)
     problem = Problem.from_scenario(scenario, elements, SLOW, target, x0)
     force = problem.stage_map.reference.force_N
+    model = OrbitModel(problem)
     if initial_thrust_N is None:
-        u_init = np.tile(np.asarray(scenario.nominal_thrust_N) / force, (scenario.n_stages, 1))
+        guesses = first_guesses(scenario, first_guess)
     else:
-        u_init = check_thrust(initial_thrust_N, scenario, "initial_thrust_N") / force
-    why = OrbitModel(problem).unphysical(problem.rollout(u_init))
-    if why is not None:
+        guesses = [("given", check_thrust(initial_thrust_N, scenario, "initial_thrust_N"))]
+        if opts.fallback:
+            guesses.append(("tangential", tangential_thrust_N(scenario)))
+    user_callback = None if callback is None else _GuardedCallback(callback)
+    history: list[IterationRecord] = []
+    iterations = 0
+    statuses = []
+    attempt = None
+    unusable = []
+    for name, thrust in guesses:
+        u_init = thrust / force
+        why = model.unphysical(problem.rollout(u_init))
+        if why is not None:
+            # the guess asked for must be usable; "auto" passes over an unusable one
+            if not unusable and (initial_thrust_N is not None or first_guess != "auto"):
+                raise ValueError(
+                    f"the first guess leaves the physical orbits ({why}); choose another "
+                    "initial_thrust_N, scenario.nominal_thrust_N, or a scenario with more "
+                    "propellant (m0_kg, isp_s)")
+            unusable.append(f"{name}: {why}")
+            continue
+        attempt = _solve_from(problem, u_init, target, rendezvous, opts, user_callback, t0)
+        history += attempt.history
+        iterations += attempt.iterations
+        statuses.append(f"{name} guess: {attempt.status}" if statuses else attempt.status)
+        if attempt.converged or not opts.fallback:
+            break
+    if attempt is None:
         raise ValueError(
-            f"the first guess leaves the physical orbits ({why}); choose another initial_thrust_N, "
-            "scenario.nominal_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
+            f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
+            "initial_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
+    status = attempt.status if attempt.converged else "; ".join(statuses)
+    return _make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
+                        attempt.converged, status, iterations, attempt.revolutions, history, t0)
+
+
+@dataclass
+class _Attempt:
+    """One two-stage solve from one first guess."""
+
+    problem: Problem
+    res: CoreResult
+    converged: bool
+    status: str
+    iterations: int
+    revolutions: int | None
+    history: list[IterationRecord]
+
+
+def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,
+                opts: DDPOptions, user_callback, t0: float) -> _Attempt:
+    """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``."""
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
-
-    user_callback = None if callback is None else _GuardedCallback(callback)
 
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
@@ -353,8 +411,7 @@ def solve(
         problem, res = last_good
     elif rendezvous:
         status = f"slow: {res.status} (rendezvous not attempted)"
-    return _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
-                        iterations, revolutions, history, t0)
+    return _Attempt(problem, res, converged, status, iterations, revolutions, history)
 
 
 class _CallbackError(Exception):

@@ -136,3 +136,73 @@ def test_new_options_are_validated(bad):
     name = next(iter(bad))
     with pytest.raises(ValueError, match=name):
         DDPOptions(**bad)
+
+
+# ----------------------------------------------------------------------------- first guesses
+from ddp_baseline.first_guess import (  # noqa: E402
+    circular_velocity_change_km_s,
+    first_guesses,
+    guess_miss_km,
+    tangential_thrust_N,
+)
+
+
+def _raise(days: float, km_per_day: float = 300.0) -> Scenario:
+    """A raise from 500 km at 51.6 deg by ``km_per_day``, 600 stages a day, 0.6 N nominal."""
+    from orbit_env.constants import R_EARTH_KM
+
+    start = KeplerianElements(a_km=R_EARTH_KM + 500.0, e=0.01, i_deg=51.6, raan_deg=0.0, argp_deg=0.0,
+                              nu_deg=0.0)
+    end = KeplerianElements(a_km=R_EARTH_KM + 500.0 + km_per_day * days, e=0.01, i_deg=51.6,
+                            raan_deg=0.0, argp_deg=0.0, nu_deg=0.0)
+    base = Scenario.paper(tof_s=86400.0 * days, n_stages=int(600 * days), initial=start, target=end)
+    # aim the node where the tangential guess drifts under J2
+    raan = propagate(base, tangential_thrust_N(base)).kepler[-1, 3]
+    return base.replace(target=KeplerianElements(**{**end.__dict__, "raan_deg": float(raan)}))
+
+
+def test_tangential_guess_is_sized_by_the_rocket_equation():
+    s = Scenario.paper()
+    dv = circular_velocity_change_km_s(s)
+    assert dv == pytest.approx(math.sqrt(398600.4418 / s.initial.a_km) - math.sqrt(398600.4418 / s.target.a_km))
+    guess = tangential_thrust_N(s)
+    assert guess.shape == (600, 3) and np.all(guess[:, 1:] == 0.0) and np.all(guess[:, 0] == guess[0, 0])
+    # flown for the time of flight, the rocket equation gives back dv
+    c = s.isp_s * 9.80665
+    m_end = s.m0_kg - guess[0, 0] * s.tof_s / c
+    assert c * math.log(s.m0_kg / m_end) == pytest.approx(dv * 1e3, rel=1e-12)
+    lower = s.replace(initial=s.target, target=s.initial, nominal_thrust_N=(0.0, 0.0, 0.0))
+    assert np.all(tangential_thrust_N(lower)[:, 0] == -guess[0, 0])
+    assert np.all(tangential_thrust_N(s.replace(u_max_N=0.2, nominal_thrust_N=(0.1, 0.0, 0.0)))[:, 0] == 0.2)
+    assert np.all(tangential_thrust_N(s.replace(target=s.initial)) == 0.0)
+    # the guess lands near the target semi-major axis (750 km raise: within 10 km)
+    assert guess_miss_km(s, guess) < 10.0
+
+
+def test_auto_keeps_a_good_nominal_and_replaces_a_poor_one():
+    assert [name for name, _ in first_guesses(Scenario.paper(), "auto")] == ["nominal", "tangential"]
+    short = _raise(1.0)  # 0.6 N raises ~750 km a day: it misses a 300 km raise by more than 300 km
+    assert guess_miss_km(short, first_guesses(short, "nominal")[0][1]) > 300.0
+    assert [name for name, _ in first_guesses(short, "auto")] == ["tangential", "nominal"]
+    assert [name for name, _ in first_guesses(short, "tangential")] == ["tangential"]
+    with pytest.raises(ValueError, match="first_guess"):
+        first_guesses(short, "lyapunov")
+    with pytest.raises(ValueError, match="first_guess"):
+        ddp_baseline.solve(short, first_guess="zero")
+
+
+def test_paper_case_is_unchanged_by_the_auto_guess(paper):
+    scenario, res = paper
+    nominal = ddp_baseline.solve(scenario, first_guess="nominal")
+    np.testing.assert_array_equal(nominal.thrust_N, res.thrust_N)
+    assert nominal.iterations == res.iterations
+
+
+def test_poor_nominal_and_built_guess_reach_the_same_optimum():
+    s = _raise(1.0)
+    auto = ddp_baseline.solve(s)
+    nominal = ddp_baseline.solve(s, first_guess="nominal")
+    assert auto.status == "converged" and nominal.status == "converged", (auto.status, nominal.status)
+    assert auto.cost_N2s == pytest.approx(nominal.cost_N2s, rel=1e-7)
+    assert auto.iterations < 40
+    _check_replay(auto)

@@ -105,7 +105,9 @@ def test_propagate_never_returns_a_non_physical_row_without_a_reason(m0, isp, n,
 @pytest.mark.parametrize("change, reason", [({"m0_kg": 3.0}, "escape"), ({"isp_s": 1.0}, "mass_depleted")])
 def test_solve_refuses_a_non_physical_first_guess(change, reason):
     with pytest.raises(ValueError, match=f"first guess leaves the physical orbits \\({reason} at stage"):
-        solve(Scenario.paper(**change))
+        solve(Scenario.paper(**change), first_guess="nominal")
+    with pytest.raises(ValueError, match=f"first guess leaves the physical orbits \\({reason} at stage"):
+        solve(Scenario.paper(**change), initial_thrust_N=np.tile((0.6, 0.0, 0.0), (600, 1)))
 
 
 def test_solve_rejects_non_physical_iterates_and_says_so():
