@@ -15,8 +15,8 @@ Public API:
   :mod:`ddp_baseline.sweeps` (numba backward/forward kernels).
 """
 
-from .api import DDPResult, solve
+from .api import INFEASIBLE_PREFIX, DDPResult, solve
 from .result_file import ResultFileError
 from .solver import DDPOptions, IterationRecord
 
-__all__ = ["DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]
+__all__ = ["INFEASIBLE_PREFIX", "DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]

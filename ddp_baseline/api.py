@@ -19,7 +19,7 @@ import json
 import math
 import pathlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -46,6 +46,8 @@ ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
+#: Status prefix of a target certified unreachable within the thrust bound.
+INFEASIBLE_PREFIX = "infeasible: "
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -86,7 +88,8 @@ class DDPResult:
             anomaly entry is meaningful only when ``rendezvous``.
         constraint_violation: ``max |psi|`` (adimensional) of the last problem.
         converged: Whether every sub-problem converged.
-        status: Why it stopped (``"converged"`` or the failing phase and reason).
+        status: Why it stopped: ``"converged"``, ``"infeasible: <evidence>"`` or the failing
+            phase and reason (vocabulary: :func:`solve`, *Statuses*; :attr:`outcome` classifies).
         iterations: Total DDP iterations over all phases.
         revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
         history: Per-iteration :class:`IterationRecord` s.
@@ -123,6 +126,14 @@ class DDPResult:
     @property
     def final_mass_kg(self) -> float:
         return float(self.mass_kg[-1])
+
+    @property
+    def outcome(self) -> str:
+        """``"converged"``, ``"infeasible"`` (status prefix ``"infeasible: "``) or ``"failed"``:
+        the three classes of :attr:`status` (see :func:`solve`, *Statuses*)."""
+        if self.status == "converged":
+            return "converged"
+        return "infeasible" if self.status.startswith(INFEASIBLE_PREFIX) else "failed"
 
     def summary(self) -> dict[str, Any]:
         """A JSON-serialisable summary."""
@@ -277,6 +288,25 @@ def solve(
         whose orbit is not elliptic are rejected as failed line-search trials, and an
         unconverged status counts them (``"... (n non-physical trial steps rejected)"``).
 
+    Statuses (``DDPResult.status``; :attr:`DDPResult.outcome` gives the class):
+
+    * ``"converged"``: every sub-problem met ``tol_constraint`` (exactly this string).
+    * ``"infeasible: <evidence>"`` (:data:`INFEASIBLE_PREFIX`): with a thrust bound the solve
+      failed and the bound-relaxed problem (``u_max_N=None``) converged at a cost above
+      ``u_max_N^2 tof_s``, the most any control within the bound can spend, so no control
+      within the bound reaches the target (certain as far as the relaxed optimum is the
+      global one). The evidence gives that cost, the RMS thrust and the relaxed optimum's
+      max ``|u|`` (a bound that does reach the target), then ``"bounded solve: <failure>"``.
+      When the relaxed optimum lies within the bound, it is the bounded optimum and is
+      returned as ``"converged"``.
+    * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
+      ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
+      ``regularisation_limit``, ``derivatives_not_finite``, ``initial_guess_not_finite`` or
+      ``numerical_error: ...``; each fallback strategy adds ``"; <strategy>: <reason>"``
+      (``global``, ``gauss-newton``), each further first guess ``"; <name> guess: ..."``;
+      suffixes ``" (n non-physical trial steps rejected)"``,
+      ``" (rendezvous not attempted)"`` and, with a bound, what the relaxed problem showed.
+
     Raises:
         ValueError: unknown option or element set, a ``rendezvous`` that is not a bool,
             Keplerian elements on a singular orbit, a first guess of the wrong shape / over
@@ -313,7 +343,7 @@ def solve(
     history: list[IterationRecord] = []
     iterations = 0
     statuses = []
-    attempt = None
+    attempt = relaxed = None
     unusable = []
     for name, thrust in guesses:
         u_init = thrust / force
@@ -333,13 +363,72 @@ def solve(
         statuses.append(f"{name} guess: {attempt.status}" if statuses else attempt.status)
         if attempt.converged or not opts.fallback:
             break
+        if relaxed is None and scenario.u_max_N is not None and opts.certify_infeasible:
+            # before another first guess: is the target within the bound's reach at all?
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+                            first_guess, **dict(options, certify_infeasible=False))
+            if relaxed.converged and _rms_thrust_N(relaxed) > scenario.u_max_N:
+                break
     if attempt is None:
         raise ValueError(
             f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
             "initial_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
     status = attempt.status if attempt.converged else "; ".join(statuses)
-    return _make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
-                        attempt.converged, status, iterations, attempt.revolutions, history, t0)
+    result = _make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
+                          attempt.converged, status, iterations, attempt.revolutions, history, t0)
+    if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
+        if relaxed is None:
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+                            first_guess, **dict(options, certify_infeasible=False))
+        result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0)
+    return result
+
+
+def _rms_thrust_N(result: DDPResult) -> float:
+    """``sqrt(cost_N2s / tof_s)``: the RMS thrust of a solution [N]."""
+    return math.sqrt(result.cost_N2s / result.scenario.tof_s)
+
+
+def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvous: bool,
+                 first_guess: str, options: dict[str, Any], t0: float) -> DDPResult:
+    """After a failed bounded solve ``result``: tell an unreachable target from a solver
+    failure with ``relaxed``, the solve of the bound-relaxed problem (see :func:`solve`,
+    *Statuses*)."""
+    scenario = result.scenario
+    u_max = float(scenario.u_max_N)
+    # the relaxed problem is another problem: its iterations are not the result's
+    if not relaxed.converged:
+        result.status += f" (bound-relaxed problem not solved either: {relaxed.status})"
+        result.wall_s = time.perf_counter() - t0
+        return result
+    peak = float(np.max(np.linalg.norm(relaxed.thrust_N, axis=1)))
+    rms = _rms_thrust_N(relaxed)
+    if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
+        return replace(relaxed, scenario=scenario, iterations=result.iterations + relaxed.iterations,
+                       history=result.history + relaxed.history, wall_s=time.perf_counter() - t0)
+    if rms > u_max:
+        # every control within the bound costs at most u_max^2 tof < the relaxed minimum
+        result.status = (
+            f"{INFEASIBLE_PREFIX}the bound-relaxed optimum costs {relaxed.cost_N2s:.6g} N^2 s > "
+            f"u_max_N^2 tof_s = {u_max ** 2 * scenario.tof_s:.6g} N^2 s (RMS thrust {rms:.4g} N > "
+            f"u_max_N = {u_max:.4g} N; it reaches the target with max |u| = {peak:.4g} N); "
+            f"bounded solve: {result.status}")
+        result.wall_s = time.perf_counter() - t0
+        return result
+    # undecided by the energy argument: the bounded problem again, from the relaxed optimum
+    # scaled into the bound
+    norms = np.linalg.norm(relaxed.thrust_N, axis=1, keepdims=True)
+    start = relaxed.thrust_N * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
+    again = solve(scenario, elements, rendezvous, None, start, first_guess,
+                  **dict(options, certify_infeasible=False, fallback=False))
+    again.iterations += result.iterations
+    again.history = result.history + again.history
+    again.wall_s = time.perf_counter() - t0
+    if not again.converged:
+        again.status = (f"{result.status}; from the bound-relaxed optimum scaled into the bound: "
+                        f"{again.status} (bound-relaxed optimum: max |u| = {peak:.4g} N, RMS "
+                        f"{rms:.4g} N; reachable with u_max_N >= {peak:.4g} N)")
+    return again
 
 
 @dataclass

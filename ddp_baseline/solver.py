@@ -93,6 +93,9 @@ class DDPOptions:
             guess) is solved again from its last accepted iterate and multipliers by the
             next strategy of :func:`fallback_strategies` (the global variant, then
             Gauss-Newton), each with its own ``max_iterations``; see :func:`solve_robust`.
+        certify_infeasible: After a failed solve with a thrust bound, :func:`ddp_baseline.solve`
+            solves the bound-relaxed problem to tell an unreachable target (status
+            ``"infeasible: ..."``) from a solver failure (see its *Statuses*).
     """
 
     variant: str = "local"
@@ -115,11 +118,12 @@ class DDPOptions:
     gauss_newton_switch_mu: float = 1.0
     short_step: float = 0.25
     fallback: bool = True
+    certify_infeasible: bool = True
 
     def __post_init__(self) -> None:
         if self.variant not in ("local", "global"):
             raise ValueError(f"variant must be 'local' or 'global', got {self.variant!r}")
-        for name in ("second_order", "gauss_newton_fallback", "fallback"):
+        for name in ("second_order", "gauss_newton_fallback", "fallback", "certify_infeasible"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         it = self.max_iterations

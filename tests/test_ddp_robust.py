@@ -206,3 +206,53 @@ def test_poor_nominal_and_built_guess_reach_the_same_optimum():
     assert auto.cost_N2s == pytest.approx(nominal.cost_N2s, rel=1e-7)
     assert auto.iterations < 40
     _check_replay(auto)
+
+
+# ---------------------------------------------------------------------- infeasible vs failed
+def _hard_target(u_max_N: float) -> Scenario:
+    """The paper case with the target node and pericentre turned (RAAN 45, argp 90, i 88.5 deg)."""
+    s = Scenario.paper(u_max_N=u_max_N)
+    t = s.target
+    return s.replace(target=KeplerianElements(a_km=t.a_km, e=t.e, i_deg=88.5, raan_deg=45.0, argp_deg=90.0,
+                                              nu_deg=t.nu_deg))
+
+
+def test_unreachable_target_is_certified_infeasible():
+    """1.5 N cannot reach the hard target in 24 h: the bound-relaxed optimum's cost exceeds
+    what any thrust within the bound can spend, u_max^2 tof."""
+    res = ddp_baseline.solve(_hard_target(1.5), "mee")
+    assert not res.converged and res.status.startswith("infeasible: "), res.status
+    relaxed = ddp_baseline.solve(_hard_target(1.5).replace(u_max_N=None), "mee")
+    assert relaxed.converged
+    assert relaxed.cost_N2s > 1.5 ** 2 * 86400.0  # the certificate, checked independently
+    assert f"{relaxed.cost_N2s:.6g} N^2 s" in res.status
+    # the returned iterate is a usable bounded trajectory
+    assert np.linalg.norm(res.thrust_N, axis=1).max() <= 1.5 * (1 + 1e-12)
+    _check_replay(res)
+
+
+def test_relaxed_optimum_within_the_bound_is_the_bounded_solution(paper):
+    """Where the bounded iteration failed but the relaxed optimum lies inside the bound, that
+    optimum is the bounded problem's and is returned, converged."""
+    from ddp_baseline.api import _check_bound
+
+    scenario, bounded = paper
+    failed = ddp_baseline.solve(scenario, "mee", max_iterations=1, fallback=False, certify_infeasible=False)
+    assert not failed.converged
+    relaxed = ddp_baseline.solve(scenario.replace(u_max_N=None), "mee")
+    res = _check_bound(failed, relaxed, "mee", True, "auto", {}, 0.0)
+    assert res.status == "converged" and res.scenario == scenario
+    assert res.cost_N2s == pytest.approx(bounded.cost_N2s, rel=1e-9)
+    assert res.iterations == failed.iterations + relaxed.iterations
+    _check_replay(res)
+
+
+def test_outcome_classifies_the_status(paper):
+    _, res = paper
+    assert res.outcome == "converged"
+    assert ddp_baseline.INFEASIBLE_PREFIX == "infeasible: "
+    for status, outcome in (("infeasible: the bound-relaxed optimum ...", "infeasible"),
+                            ("slow: max_iterations", "failed"), ("converged (almost)", "failed")):
+        import dataclasses
+
+        assert dataclasses.replace(res, status=status).outcome == outcome
