@@ -452,7 +452,8 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
 
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
-            return solve_robust(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
+            return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
+                                cost_scale=scale, tol_constraint=tol)
         except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
             raise err.original
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak

@@ -575,18 +575,12 @@ def fallback_strategies(options: DDPOptions) -> list[tuple[str, DDPOptions]]:
     return out
 
 
-def solve_robust(
-    model,
-    controls: np.ndarray,
-    multipliers: np.ndarray | None = None,
-    options: DDPOptions = DDPOptions(),
-    callback: Callable[[IterationRecord], None] | None = None,
-    phase: str = "",
-    cost_scale: float = 1.0,
-    t_start: float | None = None,
-    tol_constraint: float | None = None,
-) -> CoreResult:
+def solve_robust(model, controls: np.ndarray, multipliers: np.ndarray | None = None,
+                 options: DDPOptions = DDPOptions(), phase: str = "", t_start: float | None = None,
+                 **kwargs: Any) -> CoreResult:
     """:func:`solve_problem` with the fallback strategies of :func:`fallback_strategies`.
+
+    ``kwargs`` (``callback``, ``cost_scale``, ``tol_constraint``) go to :func:`solve_problem`.
 
     Each strategy starts from the last accepted iterate (controls and multipliers) of the
     one before and has its own ``max_iterations``; its records carry the phase label
@@ -602,7 +596,7 @@ def solve_robust(
     u, b = controls, multipliers
     for label, opts in fallback_strategies(options):
         name = f"{phase} [{label}]" if label else phase
-        res = solve_problem(model, u, b, opts, callback, name, cost_scale, t0, tol_constraint)
+        res = solve_problem(model, u, b, opts, phase=name, t_start=t0, **kwargs)
         history += res.history
         iterations += res.iterations
         statuses.append(f"{label}: {res.status}" if label else res.status)
