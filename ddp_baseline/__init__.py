@@ -5,8 +5,11 @@ environment steps, so its controls replay exactly in the environment.
 
 Public API:
 
-* :func:`solve` ``(scenario, elements="mee", rendezvous=True, **options) -> DDPResult``:
-  the paper's two-stage strategy (slow elements, then the fast angle by continuation).
+* :func:`solve` ``(scenario, elements="mee", rendezvous=True, first_guess="auto", **options)
+  -> DDPResult``: the paper's two-stage strategy (slow elements, then the fast angle by
+  continuation), with fallback strategies and first guesses (:mod:`ddp_baseline.first_guess`);
+  ``DDPResult.outcome`` is ``"converged"``, ``"infeasible"`` (status prefix
+  :data:`INFEASIBLE_PREFIX`) or ``"failed"``.
 * :class:`DDPResult` (``save``/``load`` one ``.npz``; ``load`` validates the file and raises
   :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
