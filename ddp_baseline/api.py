@@ -345,12 +345,12 @@ def solve(
     statuses = []
     attempt = relaxed = None
     unusable = []
-    for name, thrust in guesses:
+    for j, (name, thrust) in enumerate(guesses):
         u_init = thrust / force
         why = model.unphysical(problem.rollout(u_init))
         if why is not None:
             # the guess asked for must be usable; "auto" passes over an unusable one
-            if not unusable and (initial_thrust_N is not None or first_guess != "auto"):
+            if j == 0 and (initial_thrust_N is not None or first_guess != "auto"):
                 raise ValueError(
                     f"the first guess leaves the physical orbits ({why}); choose another "
                     "initial_thrust_N, scenario.nominal_thrust_N, or a scenario with more "
@@ -367,8 +367,9 @@ def solve(
             # before another first guess: is the target within the bound's reach at all?
             relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
                             first_guess, **dict(options, certify_infeasible=False))
-            if relaxed.converged and _rms_thrust_N(relaxed) > scenario.u_max_N:
-                break
+            if relaxed.converged and (_rms_thrust_N(relaxed) > scenario.u_max_N
+                                      or _peak_thrust_N(relaxed) <= scenario.u_max_N):
+                break  # infeasible, or the relaxed optimum is the bounded one
     if attempt is None:
         raise ValueError(
             f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
@@ -382,6 +383,11 @@ def solve(
                             first_guess, **dict(options, certify_infeasible=False))
         result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0)
     return result
+
+
+def _peak_thrust_N(result: DDPResult) -> float:
+    """``max_k |u_k|`` of a solution [N]."""
+    return float(np.max(np.linalg.norm(result.thrust_N, axis=1)))
 
 
 def _rms_thrust_N(result: DDPResult) -> float:
@@ -401,7 +407,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
         result.status += f" (bound-relaxed problem not solved either: {relaxed.status})"
         result.wall_s = time.perf_counter() - t0
         return result
-    peak = float(np.max(np.linalg.norm(relaxed.thrust_N, axis=1)))
+    peak = _peak_thrust_N(relaxed)
     rms = _rms_thrust_N(relaxed)
     if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
         return replace(relaxed, scenario=scenario, iterations=result.iterations + relaxed.iterations,

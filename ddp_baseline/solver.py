@@ -27,8 +27,13 @@ Algorithm (one iteration):
 Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
 running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
 failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted step with
-``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``). ``mu > mu_max`` stops
-the run (status ``"regularisation_limit"`` or ``"line_search_failed"``).
+``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``); an accepted step
+shorter than ``short_step`` raises it like a rejected one. A backward sweep whose ``Q``
+blocks are not finite counts as a failed factorisation (a larger ``mu``, never an
+exception). Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` the
+sub-problem goes on with Gauss-Newton sweeps only. ``mu > mu_max`` stops the run (status
+``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
+the fallback strategies.
 
 Convergence: ``max |psi| <= tol_constraint`` *and* either the accepted step changed the cost
 by ``<= tol_cost * max(1, |J|)`` or the predicted change of the quadratic model is below
