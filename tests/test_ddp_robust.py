@@ -256,3 +256,22 @@ def test_outcome_classifies_the_status(paper):
         import dataclasses
 
         assert dataclasses.replace(res, status=status).outcome == outcome
+
+
+# ------------------------------------------------------------------------ many revolutions
+@pytest.mark.slow
+def test_hundred_revolution_raise_converges_from_the_default_guess():
+    """100 revolutions at 50 stages a revolution (5000 stages) with J2: converged from the
+    default first guess, replaying exactly; its rendezvous revolution count is 100."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "ddp_scale.py"
+    spec = importlib.util.spec_from_file_location("ddp_scale", path)
+    scale = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scale)
+    s = scale.leo_raise(100)
+    res = ddp_baseline.solve(s)
+    assert res.status == "converged", res.status
+    assert res.revolutions == 100 and res.iterations < 30
+    _check_replay(res)
