@@ -425,15 +425,21 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
     # scaled into the bound
     norms = np.linalg.norm(relaxed.thrust_N, axis=1, keepdims=True)
     start = relaxed.thrust_N * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
-    again = solve(scenario, elements, rendezvous, None, start, first_guess,
-                  **dict(options, certify_infeasible=False, fallback=False))
+    evidence = (f"bound-relaxed optimum: max |u| = {peak:.4g} N, RMS {rms:.4g} N; reachable "
+                f"with u_max_N >= {peak:.4g} N")
+    try:
+        again = solve(scenario, elements, rendezvous, None, start, first_guess,
+                      **dict(options, certify_infeasible=False, fallback=False))
+    except ValueError as exc:  # the scaled optimum leaves the physical orbits
+        result.status += f" ({evidence}; scaled into the bound it is unusable: {exc})"
+        result.wall_s = time.perf_counter() - t0
+        return result
     again.iterations += result.iterations
     again.history = result.history + again.history
     again.wall_s = time.perf_counter() - t0
     if not again.converged:
         again.status = (f"{result.status}; from the bound-relaxed optimum scaled into the bound: "
-                        f"{again.status} (bound-relaxed optimum: max |u| = {peak:.4g} N, RMS "
-                        f"{rms:.4g} N; reachable with u_max_N >= {peak:.4g} N)")
+                        f"{again.status} ({evidence})")
     return again
 
 
