@@ -5,8 +5,11 @@ environment steps, so its controls replay exactly in the environment.
 
 Public API:
 
-* :func:`solve` ``(scenario, elements="mee", rendezvous=True, **options) -> DDPResult``:
-  the paper's two-stage strategy (slow elements, then the fast angle by continuation).
+* :func:`solve` ``(scenario, elements="mee", rendezvous=True, first_guess="auto", **options)
+  -> DDPResult``: the paper's two-stage strategy (slow elements, then the fast angle by
+  continuation), with fallback strategies and first guesses (:mod:`ddp_baseline.first_guess`);
+  ``DDPResult.outcome`` is ``"converged"``, ``"infeasible"`` (status prefix
+  :data:`INFEASIBLE_PREFIX`) or ``"failed"``.
 * :class:`DDPResult` (``save``/``load`` one ``.npz``; ``load`` validates the file and raises
   :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
@@ -15,8 +18,8 @@ Public API:
   :mod:`ddp_baseline.sweeps` (numba backward/forward kernels).
 """
 
-from .api import DDPResult, solve
+from .api import INFEASIBLE_PREFIX, DDPResult, solve
 from .result_file import ResultFileError
 from .solver import DDPOptions, IterationRecord
 
-__all__ = ["DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]
+__all__ = ["INFEASIBLE_PREFIX", "DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]

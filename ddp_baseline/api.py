@@ -19,7 +19,7 @@ import json
 import math
 import pathlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -39,12 +39,15 @@ from orbit_env.scenario import Scenario
 
 from .model import Problem
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
-from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_problem
+from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
+from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
 
 ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
     "mee": ("p", "f", "g", "h", "k", "L"),
 }
+#: Status prefix of a target certified unreachable within the thrust bound.
+INFEASIBLE_PREFIX = "infeasible: "
 #: Names/units of :attr:`DDPResult.terminal_error`.
 TERMINAL_ERROR_NAMES = KeplerianElements.FIELDS
 
@@ -85,7 +88,8 @@ class DDPResult:
             anomaly entry is meaningful only when ``rendezvous``.
         constraint_violation: ``max |psi|`` (adimensional) of the last problem.
         converged: Whether every sub-problem converged.
-        status: Why it stopped (``"converged"`` or the failing phase and reason).
+        status: Why it stopped: ``"converged"``, ``"infeasible: <evidence>"`` or the failing
+            phase and reason (vocabulary: :func:`solve`, *Statuses*; :attr:`outcome` classifies).
         iterations: Total DDP iterations over all phases.
         revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
         history: Per-iteration :class:`IterationRecord` s.
@@ -122,6 +126,14 @@ class DDPResult:
     @property
     def final_mass_kg(self) -> float:
         return float(self.mass_kg[-1])
+
+    @property
+    def outcome(self) -> str:
+        """``"converged"``, ``"infeasible"`` (status prefix ``"infeasible: "``) or ``"failed"``:
+        the three classes of :attr:`status` (see :func:`solve`, *Statuses*)."""
+        if self.status == "converged":
+            return "converged"
+        return "infeasible" if self.status.startswith(INFEASIBLE_PREFIX) else "failed"
 
     def summary(self) -> dict[str, Any]:
         """A JSON-serialisable summary."""
@@ -243,6 +255,7 @@ def solve(
     rendezvous: bool = True,
     callback: Callable[[IterationRecord], None] | None = None,
     initial_thrust_N: np.ndarray | None = None,
+    first_guess: str = "auto",
     **options: Any,
 ) -> DDPResult:
     """Solves the scenario's minimum-``sum |u|^2 dt`` transfer by DDP.
@@ -255,8 +268,17 @@ def solve(
             slow-element stage.
         callback: Called with an :class:`IterationRecord` after every iteration; an
             exception it raises propagates out of :func:`solve` unchanged.
-        initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; default the constant
-            ``scenario.nominal_thrust_N``.
+        initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; ``None``: built as
+            ``first_guess`` says.
+        first_guess: ``"auto"`` (default), ``"nominal"`` or ``"tangential"``
+            (:func:`ddp_baseline.first_guess.first_guesses`): the scenario's constant
+            ``nominal_thrust_N``, or a tangential thrust sized from the circular-orbit
+            velocity change; ``"auto"`` takes the nominal unless its semi-major axis misses
+            the target's by more than the whole change. With ``fallback`` (default) a solve
+            that does not converge from the first guess is repeated from the next one
+            (``"nominal"`` and ``"auto"``: the other guess; ``initial_thrust_N``: the
+            tangential guess); the status then names each attempt
+            (``"...; tangential guess: ..."``).
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
@@ -265,6 +287,25 @@ def solve(
         iterates whose mass is used up, whose pericentre is below the Earth's surface or
         whose orbit is not elliptic are rejected as failed line-search trials, and an
         unconverged status counts them (``"... (n non-physical trial steps rejected)"``).
+
+    Statuses (``DDPResult.status``; :attr:`DDPResult.outcome` gives the class):
+
+    * ``"converged"``: every sub-problem met ``tol_constraint`` (exactly this string).
+    * ``"infeasible: <evidence>"`` (:data:`INFEASIBLE_PREFIX`): with a thrust bound the solve
+      failed and the bound-relaxed problem (``u_max_N=None``) converged at a cost above
+      ``u_max_N^2 tof_s``, the most any control within the bound can spend, so no control
+      within the bound reaches the target (certain as far as the relaxed optimum is the
+      global one). The evidence gives that cost, the RMS thrust and the relaxed optimum's
+      max ``|u|`` (a bound that does reach the target), then ``"bounded solve: <failure>"``.
+      When the relaxed optimum lies within the bound, it is the bounded optimum and is
+      returned as ``"converged"``.
+    * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
+      ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
+      ``regularisation_limit``, ``derivatives_not_finite``, ``initial_guess_not_finite`` or
+      ``numerical_error: ...``; each fallback strategy adds ``"; <strategy>: <reason>"``
+      (``global``, ``gauss-newton``), each further first guess ``"; <name> guess: ..."``;
+      suffixes ``" (n non-physical trial steps rejected)"``,
+      ``" (rendezvous not attempted)"`` and, with a bound, what the relaxed problem showed.
 
     Raises:
         ValueError: unknown option or element set, a ``rendezvous`` that is not a bool,
@@ -277,6 +318,8 @@ def solve(
         raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
                          f"{sorted(DDPOptions.__dataclass_fields__)}")
     opts = DDPOptions(**options)
+    if first_guess not in FIRST_GUESSES:
+        raise ValueError(f"first_guess must be one of {FIRST_GUESSES}, got {first_guess!r}")
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
     element_code(elements)
@@ -289,23 +332,140 @@ def solve(
     target = np.append(target_state(scenario, elements), 0.0)
     problem = Problem.from_scenario(scenario, elements, SLOW, target, x0)
     force = problem.stage_map.reference.force_N
+    model = OrbitModel(problem)
     if initial_thrust_N is None:
-        u_init = np.tile(np.asarray(scenario.nominal_thrust_N) / force, (scenario.n_stages, 1))
+        guesses = first_guesses(scenario, first_guess)
     else:
-        u_init = check_thrust(initial_thrust_N, scenario, "initial_thrust_N") / force
-    why = OrbitModel(problem).unphysical(problem.rollout(u_init))
-    if why is not None:
+        guesses = [("given", check_thrust(initial_thrust_N, scenario, "initial_thrust_N"))]
+        if opts.fallback:
+            guesses.append(("tangential", tangential_thrust_N(scenario)))
+    user_callback = None if callback is None else _GuardedCallback(callback)
+    history: list[IterationRecord] = []
+    iterations = 0
+    statuses = []
+    attempt = relaxed = None
+    unusable = []
+    for j, (name, thrust) in enumerate(guesses):
+        u_init = thrust / force
+        why = model.unphysical(problem.rollout(u_init))
+        if why is not None:
+            # the guess asked for must be usable; "auto" passes over an unusable one
+            if j == 0 and (initial_thrust_N is not None or first_guess != "auto"):
+                raise ValueError(
+                    f"the first guess leaves the physical orbits ({why}); choose another "
+                    "initial_thrust_N, scenario.nominal_thrust_N, or a scenario with more "
+                    "propellant (m0_kg, isp_s)")
+            unusable.append(f"{name}: {why}")
+            continue
+        attempt = _solve_from(problem, u_init, target, rendezvous, opts, user_callback, t0)
+        history += attempt.history
+        iterations += attempt.iterations
+        statuses.append(f"{name} guess: {attempt.status}" if statuses else attempt.status)
+        if attempt.converged or not opts.fallback:
+            break
+        if relaxed is None and scenario.u_max_N is not None and opts.certify_infeasible:
+            # before another first guess: is the target within the bound's reach at all?
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+                            first_guess, **dict(options, certify_infeasible=False))
+            if relaxed.converged and (_rms_thrust_N(relaxed) > scenario.u_max_N
+                                      or _peak_thrust_N(relaxed) <= scenario.u_max_N):
+                break  # infeasible, or the relaxed optimum is the bounded one
+    if attempt is None:
         raise ValueError(
-            f"the first guess leaves the physical orbits ({why}); choose another initial_thrust_N, "
-            "scenario.nominal_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
+            f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
+            "initial_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
+    status = attempt.status if attempt.converged else "; ".join(statuses)
+    result = _make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
+                          attempt.converged, status, iterations, attempt.revolutions, history, t0)
+    if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
+        if relaxed is None:
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+                            first_guess, **dict(options, certify_infeasible=False))
+        result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0)
+    return result
+
+
+def _peak_thrust_N(result: DDPResult) -> float:
+    """``max_k |u_k|`` of a solution [N]."""
+    return float(np.max(np.linalg.norm(result.thrust_N, axis=1)))
+
+
+def _rms_thrust_N(result: DDPResult) -> float:
+    """``sqrt(cost_N2s / tof_s)``: the RMS thrust of a solution [N]."""
+    return math.sqrt(result.cost_N2s / result.scenario.tof_s)
+
+
+def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvous: bool,
+                 first_guess: str, options: dict[str, Any], t0: float) -> DDPResult:
+    """After a failed bounded solve ``result``: tell an unreachable target from a solver
+    failure with ``relaxed``, the solve of the bound-relaxed problem (see :func:`solve`,
+    *Statuses*)."""
+    scenario = result.scenario
+    u_max = float(scenario.u_max_N)
+    # the relaxed problem is another problem: its iterations are not the result's
+    if not relaxed.converged:
+        result.status += f" (bound-relaxed problem not solved either: {relaxed.status})"
+        result.wall_s = time.perf_counter() - t0
+        return result
+    peak = _peak_thrust_N(relaxed)
+    rms = _rms_thrust_N(relaxed)
+    if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
+        return replace(relaxed, scenario=scenario, iterations=result.iterations + relaxed.iterations,
+                       history=result.history + relaxed.history, wall_s=time.perf_counter() - t0)
+    if rms > u_max:
+        # every control within the bound costs at most u_max^2 tof < the relaxed minimum
+        result.status = (
+            f"{INFEASIBLE_PREFIX}the bound-relaxed optimum costs {relaxed.cost_N2s:.6g} N^2 s > "
+            f"u_max_N^2 tof_s = {u_max ** 2 * scenario.tof_s:.6g} N^2 s (RMS thrust {rms:.4g} N > "
+            f"u_max_N = {u_max:.4g} N; it reaches the target with max |u| = {peak:.4g} N); "
+            f"bounded solve: {result.status}")
+        result.wall_s = time.perf_counter() - t0
+        return result
+    # undecided by the energy argument: the bounded problem again, from the relaxed optimum
+    # scaled into the bound
+    norms = np.linalg.norm(relaxed.thrust_N, axis=1, keepdims=True)
+    start = relaxed.thrust_N * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
+    evidence = (f"bound-relaxed optimum: max |u| = {peak:.4g} N, RMS {rms:.4g} N; reachable "
+                f"with u_max_N >= {peak:.4g} N")
+    try:
+        again = solve(scenario, elements, rendezvous, None, start, first_guess,
+                      **dict(options, certify_infeasible=False, fallback=False))
+    except ValueError as exc:  # the scaled optimum leaves the physical orbits
+        result.status += f" ({evidence}; scaled into the bound it is unusable: {exc})"
+        result.wall_s = time.perf_counter() - t0
+        return result
+    again.iterations += result.iterations
+    again.history = result.history + again.history
+    again.wall_s = time.perf_counter() - t0
+    if not again.converged:
+        again.status = (f"{result.status}; from the bound-relaxed optimum scaled into the bound: "
+                        f"{again.status} ({evidence})")
+    return again
+
+
+@dataclass
+class _Attempt:
+    """One two-stage solve from one first guess."""
+
+    problem: Problem
+    res: CoreResult
+    converged: bool
+    status: str
+    iterations: int
+    revolutions: int | None
+    history: list[IterationRecord]
+
+
+def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,
+                opts: DDPOptions, user_callback, t0: float) -> _Attempt:
+    """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``."""
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
 
-    user_callback = None if callback is None else _GuardedCallback(callback)
-
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
         try:
-            return solve_problem(OrbitModel(prob), u, b, opts, user_callback, phase, scale, t0, tol)
+            return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
+                                cost_scale=scale, tol_constraint=tol)
         except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
             raise err.original
         except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
@@ -353,8 +513,7 @@ def solve(
         problem, res = last_good
     elif rendezvous:
         status = f"slow: {res.status} (rendezvous not attempted)"
-    return _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
-                        iterations, revolutions, history, t0)
+    return _Attempt(problem, res, converged, status, iterations, revolutions, history)
 
 
 class _CallbackError(Exception):
@@ -386,6 +545,11 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
                  iterations, revolutions, history, t0) -> DDPResult:
     ref = problem.stage_map.reference
     thrust = res.controls * ref.force_N
+    replayed = thrust / ref.force_N
+    if not np.array_equal(replayed, res.controls):
+        # u * F / F is not always u: roll out what propagate() will, so the result replays
+        # bit for bit (the states then differ from the solver's by round-off)
+        res.controls, res.states = replayed, problem.rollout(replayed)
     kep = states_to_kepler(res.states, elements, ref)
     psi = problem.constraint(res.states[-1])
     return DDPResult(

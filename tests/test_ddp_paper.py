@@ -150,7 +150,8 @@ def test_failures_return_a_status_not_nan():
     # an unreachable target: too little thrust for 750 km in 24 h
     weak = Scenario.paper(u_max_N=0.05, nominal_thrust_N=(0.05, 0.0, 0.0))
     res = ddp_baseline.solve(weak, "mee", max_iterations=15)
-    assert not res.converged and res.status.startswith("slow")
+    assert not res.converged and res.status.startswith("infeasible: "), res.status
+    assert "bounded solve: slow: " in res.status
     assert np.all(np.isfinite(res.states)) and np.all(np.isfinite(res.thrust_N))
     assert np.linalg.norm(res.thrust_N, axis=1).max() <= 0.05 * (1 + 1e-12)
     _check_replay(res)
@@ -173,9 +174,11 @@ def test_revolution_helpers():
 
 def test_rendezvous_failure_keeps_a_usable_iterate(slow):
     """Warm-started from the slow solution, the slow stage needs at most one iteration; two iterations
-    are too few for the rendezvous: the result says so and is still a valid trajectory."""
+    are too few for the rendezvous (without the fallback strategies, which would add their own
+    budgets): the result says so and is still a valid trajectory."""
     sc = Scenario.paper()
-    res = ddp_baseline.solve(sc, "mee", initial_thrust_N=slow["mee"].thrust_N, max_iterations=2)
+    res = ddp_baseline.solve(sc, "mee", initial_thrust_N=slow["mee"].thrust_N, max_iterations=2,
+                             fallback=False)
     assert not res.converged
     assert res.status.startswith("rendezvous 1/1: max_iterations"), res.status
     assert res.constrained == (0, 1, 2, 3, 4, 5) and res.multipliers.shape == (6,)
