@@ -106,8 +106,14 @@ SolveFn = Callable[..., DDPResult]
 
 
 # ------------------------------------------------------------------------------------- keys
+#: Options of the robust solver that enter a key only when set to a non-default value: at
+#: their defaults a converged solve reaches the same optimum as before they existed, so the
+#: reference sets solved before keep their keys instead of being solved again.
+KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible")
+
 def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The complete, JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated).
+    """The JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated): every option,
+    except those of :data:`KEYED_ONLY_IF_SET` left at their defaults.
 
     Raises:
         ValueError: an unknown option or an invalid value.
@@ -120,6 +126,8 @@ def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[
     options = DDPOptions(**given).to_dict()
     for name, spec in DDPOptions.__dataclass_fields__.items():
         options[name] = _json_scalar(options[name], float_field=isinstance(spec.default, float))
+        if name in KEYED_ONLY_IF_SET and options[name] == spec.default:
+            del options[name]
     return options
 
 
