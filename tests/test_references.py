@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from ddp_baseline import DDPResult, solve
+from ddp_baseline import DDPOptions, DDPResult, solve
 from orbit_env.scenario import Scenario
 from training import references as refs_mod
 from training.parallel import RAY_INSTALL_HINT, WORKER_DIED
@@ -400,3 +400,16 @@ def test_cli_default_out_follows_the_options():
                                                                             "train", "process")
     assert refs_mod.default_out("random", "test", 7) == pathlib.Path(
         "outputs/references/random-test-seed7")
+
+
+def test_options_keyed_only_if_set_leave_default_keys_unchanged():
+    from training.references import KEYED_ONLY_IF_SET, canonical_ddp_options
+
+    s = Scenario.paper()
+    default = canonical_ddp_options()
+    assert not set(KEYED_ONLY_IF_SET) & set(default)
+    assert "max_iterations" in default  # every other option is always in the key
+    for name in KEYED_ONLY_IF_SET:
+        assert scenario_key(s, ddp_options={name: DDPOptions().to_dict()[name]}) == scenario_key(s)
+    assert scenario_key(s, ddp_options={"fallback": False}) != scenario_key(s)
+    assert canonical_ddp_options({"fallback": False})["fallback"] is False

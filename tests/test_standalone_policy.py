@@ -17,8 +17,8 @@ import tomllib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-MODEL = ROOT / "training" / "models" / "ppo_dagger"
-RESULT = ROOT / "training" / "results" / "ppo_dagger_none.json"
+#: Shipped standalone models and their committed held-out evaluations (both rungs).
+SHIPPED = [("ppo_dagger", "ppo_dagger_none.json"), ("ppo_dagger_slow", "dagger_slow_none.json")]
 
 SCRIPT = r"""
 import json, sys, tomllib
@@ -48,21 +48,29 @@ print(json.dumps({"ddp_importable": sys.modules.get("ddp_baseline") is not None,
 """
 
 
-def _committed() -> dict:
-    if not (MODEL / "model.zip").exists() or not RESULT.exists():
-        pytest.fail(f"the standalone model {MODEL} or its evaluation {RESULT} is missing")
-    return json.loads(RESULT.read_text())
+def _paths(name: str, result: str) -> tuple[pathlib.Path, pathlib.Path]:
+    return ROOT / "training" / "models" / name, ROOT / "training" / "results" / result
 
 
-def test_config_is_a_plain_sb3_model():
+def _committed(model: pathlib.Path, result: pathlib.Path) -> dict:
+    if not (model / "model.zip").exists() or not result.exists():
+        pytest.fail(f"the standalone model {model} or its evaluation {result} is missing")
+    return json.loads(result.read_text())
+
+
+@pytest.mark.parametrize("name, result", SHIPPED)
+def test_config_is_a_plain_sb3_model(name, result):
+    MODEL, _ = _paths(name, result)
     config = tomllib.loads((MODEL / "config.toml").read_text())
     assert config["algo"] == "ppo" and config["mode"] not in ("residual",)
     assert config["env"]["observation"] == "guidance"
     assert not (MODEL / "vecnormalize.pkl").exists() or config["normalize"]["obs"] is False
 
 
-def test_flies_held_out_episodes_without_the_optimiser():
-    committed = _committed()
+@pytest.mark.parametrize("name, result", SHIPPED)
+def test_flies_held_out_episodes_without_the_optimiser(name, result):
+    MODEL, RESULT = _paths(name, result)
+    committed = _committed(MODEL, RESULT)
     rows = committed["episodes"]
     successes = [r["episode"] for r in rows if r["is_success"]]
     assert successes, "the committed evaluation has no successful episode"
