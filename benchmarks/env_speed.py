@@ -87,7 +87,9 @@ def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario
     """Rows ``(label, spacecraft, spacecraft-steps/s)`` of one phase."""
     rows = [("single env, raw `OrbitRaisingEnv`", 1, single_env_rate(OrbitRaisingEnv(scenario=scenario), seconds)),
             ("single env, `gymnasium.make`", 1,
-             single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds))]
+             single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds)),
+            ("single env, raw, guidance observation", 1,
+             single_env_rate(OrbitRaisingEnv(scenario=scenario, observation="guidance"), seconds))]
     for n in counts:
         for parallel in (False, True):
             if parallel and n < PARALLEL_BATCH_THRESHOLD:
@@ -97,6 +99,10 @@ def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario
             label = "native, threaded kernel (`parallel=True`)" if parallel else "native, serial kernel (default)"
             rows.append((label, n, vector_rate(native, n, seconds)))
             native.close()
+        guidance = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                                scenario=scenario)
+        rows.append(("native, serial kernel, guidance observation", n, vector_rate(guidance, n, seconds)))
+        guidance.close()
         if n <= sync_max:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make(orbit_env.ENV_ID, scenario=scenario) for _ in range(n)])
             rows.append(("`SyncVectorEnv` of `gymnasium.make`", n, vector_rate(sync, n, seconds)))
