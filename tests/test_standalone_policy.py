@@ -18,7 +18,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 #: Shipped standalone models and their committed held-out evaluations (both rungs).
-SHIPPED = [("ppo_dagger", "ppo_dagger_none.json"), ("ppo_dagger_slow", "dagger_slow_none.json")]
+SHIPPED = [("ppo_dagger", "ppo_dagger_none.json"), ("ppo_dagger_slow", "ppo_dagger_slow_none.json")]
 
 SCRIPT = r"""
 import json, sys, tomllib
