@@ -1,0 +1,559 @@
+"""Seeded DDP benchmark suite: many random transfers, converged / infeasible / failed counts.
+
+Usage::
+
+    python benchmarks/ddp_suite.py --n 1000 --seed 0 --workers 2 --out outputs/ddp-suite
+    orbit-raising ddp-suite --n 1000 --seed 0 --workers 2 --out outputs/ddp-suite
+    python benchmarks/ddp_suite.py --n 50 --max-revolutions 12      # a quick slice
+
+Every case is solved by ``ddp_baseline.solve(scenario)`` (modified equinoctial elements,
+rendezvous, the solver's default options, first guess the scenario's nominal thrust). A
+case's outcome comes from :attr:`DDPResult.status`: ``"converged"``; ``"infeasible"``
+(a status that is or starts with ``"infeasible"``: the solver certifies that the thrust
+bound cannot reach the target); everything else is *failed*, with its status kept (a
+``ValueError`` of the solver, e.g. a first guess it refuses, is a failure with status
+``"error: ..."``; a solve that runs past its time budget, ``max(--min-budget-s,
+--budget-per-rev-s * R)`` for ``R`` revolutions (default ``max(20 s, 0.4 s * R)``: twice the
+aim of 60 s for 300 revolutions, for a shared machine), is stopped with status
+``"time_budget"``). Each converged control is replayed through ``orbit_env.propagate``
+and the replay's cost and largest state difference are recorded.
+
+The distribution
+----------------
+Case ``j`` of seed ``s`` is drawn from ``np.random.default_rng([SUITE_CODE, s, j])``, so it
+does not depend on ``--n``, the workers or the order of solving; all draws independent:
+
+* revolutions ``R`` in ``[10, 300]`` (``--min/--max-revolutions``), ``1 / R`` uniform (a
+  density proportional to ``1 / R^2``): every factor of ten in ``R`` holds the same expected
+  total of stages, so the long transfers do not take the whole run (median about 19
+  revolutions, mean about 35, 7 % above 100, 1.7 % above 200). The time of flight is ``R``
+  periods of the orbit of the mean semi-major axis;
+* stages per revolution: an integer uniform in ``[40, 60]``; ``n_stages = round(R * that)``;
+* initial altitude (over the equatorial radius) uniform in ``[300, 1000]`` km; raise of the
+  semi-major axis uniform in ``[5, 25]`` km per revolution;
+* initial eccentricity: 0 (circular) with probability 0.2, else uniform in ``[0.001, 0.05]``;
+  target eccentricity likewise, independently;
+* initial inclination: 0 (equatorial) with probability 0.1, else uniform in ``[0, 180)``
+  deg; the target is equatorial too with probability 0.5 if the initial orbit is, else the
+  target inclination is ``|i0 + di|`` with ``di`` uniform in ``[-1, 1]`` deg (reflected
+  below 180 deg);
+* initial RAAN, argument of pericentre and true anomaly, target argument of pericentre and
+  true anomaly: uniform in ``[0, 360)`` deg; target RAAN: where the nominal control takes
+  the node (J2 drift included) plus a uniform ``[-0.5, 0.5]`` deg;
+* spacecraft: mass uniform in ``[100, 1000]`` kg, specific impulse uniform in ``[1000,
+  3000]`` s, J2 on, 4 RK4 steps per stage;
+* thrust: ``T = m0 dv / tof`` with ``dv`` Edelbaum's circle-to-circle velocity change for
+  the semi-major-axis raise and the inclination change; the nominal (first-guess) thrust is
+  ``T`` tangential; bounded with probability 0.5, then ``u_max_N = T * r`` with ``r``
+  log-uniform in ``[1.2, 4]`` (tight bounds may be infeasible), else unbounded
+  (``u_max_N = None``).
+
+The mean case has about 1,750 stages.
+
+Outputs (in ``--out``)
+----------------------
+* ``suite.json``: the suite's parameters (seed, revolution range, budget, version). A
+  folder holds one suite: resuming with other parameters is refused.
+* ``cases.jsonl``: one JSON line per finished case, appended (and flushed) as each case
+  finishes, so an interrupted or failed run keeps what it finished; running the same
+  command again solves only the missing cases (a torn last line is dropped). ``--n``
+  may grow between runs.
+* ``results.json``: the summary and every case (sorted by index), rewritten at the end.
+* ``results.md``: the summary as markdown tables, for ``benchmarks/RESULTS.md``.
+
+Workers are spawned processes (``--workers``, default 1) with one numba thread each; each
+warms its kernels on the paper case first, so no case's time includes compilation. Case
+times are wall times on a possibly shared machine: compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import platform
+import sys
+import time
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+#: Version of the case draw and record layout (a folder of another version is refused).
+SUITE_VERSION = 1
+#: First entropy word of every case's generator (keeps these streams apart from others).
+SUITE_CODE = 0xDD95
+#: Default revolution range of the distribution.
+REVOLUTIONS = (10.0, 300.0)
+#: The outcome classes, in table order.
+OUTCOMES = ("converged", "infeasible", "failed")
+#: Default ``(min_s, per_rev_s)`` time budget of a case (:func:`case_budget_s`).
+BUDGET = (20.0, 0.4)
+#: Status of a solve stopped by the per-case time budget.
+TIME_BUDGET = "time_budget"
+#: Replay: largest state difference (adimensional) still counted as the same trajectory.
+REPLAY_TOL = 1e-9
+PERCENTILES = (50, 90, 99, 100)
+
+SUITE_FILE = "suite.json"
+CASES_FILE = "cases.jsonl"
+RESULTS_FILE = "results.json"
+TABLE_FILE = "results.md"
+
+
+# ------------------------------------------------------------------------------ the draw
+def _check_revolutions(revolutions: Sequence[float]) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in revolutions)
+    except (TypeError, ValueError):
+        raise ValueError(f"revolutions must be a (min, max) pair, got {revolutions!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 1.0 <= lo <= hi <= 10_000.0):
+        raise ValueError(f"revolutions = {revolutions!r} must satisfy 1 <= min <= max <= 10000")
+    return lo, hi
+
+
+def _check_count(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def draw_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS) -> dict[str, Any]:
+    """Case ``index`` of suite ``seed``: its draw parameters and ``scenario`` (a dict of
+    :meth:`orbit_env.Scenario.to_dict`). See the module docstring for the distribution."""
+    from orbit_env import KeplerianElements, Scenario, propagate
+    from orbit_env.constants import MU_KM3_S2, R_EARTH_KM
+
+    seed = _check_count("seed", seed, 0)
+    index = _check_count("index", index, 0)
+    r_lo, r_hi = _check_revolutions(revolutions)
+    rng = np.random.default_rng([SUITE_CODE, seed, index])
+    u = lambda lo, hi: float(rng.uniform(lo, hi))  # noqa: E731
+
+    revs = 1.0 / u(1.0 / r_hi, 1.0 / r_lo)
+    stages_per_rev = int(rng.integers(40, 61))
+    a0 = R_EARTH_KM + u(300.0, 1000.0)
+    a1 = a0 + revs * u(5.0, 25.0)
+    circular0 = bool(rng.random() < 0.2)
+    e0 = 0.0 if circular0 else u(0.001, 0.05)
+    circular1 = bool(rng.random() < 0.2)
+    e1 = 0.0 if circular1 else u(0.001, 0.05)
+    equatorial0 = bool(rng.random() < 0.1)
+    i0 = 0.0 if equatorial0 else u(0.0, 180.0)
+    equatorial1 = equatorial0 and bool(rng.random() < 0.5)
+    di = u(-1.0, 1.0)
+    i1 = 0.0 if equatorial1 else abs(i0 + di)
+    if i1 >= 180.0:
+        i1 = 360.0 - i1
+    angles0 = [u(0.0, 360.0) for _ in range(3)]
+    angles1 = [u(0.0, 360.0) for _ in range(2)]
+    d_raan = u(-0.5, 0.5)
+    m0 = u(100.0, 1000.0)
+    isp = u(1000.0, 3000.0)
+    bounded = bool(rng.random() < 0.5)
+    bound_ratio = math.exp(u(math.log(1.2), math.log(4.0)))
+
+    a_mean = 0.5 * (a0 + a1)
+    tof = revs * 2.0 * math.pi * math.sqrt(a_mean**3 / MU_KM3_S2)
+    v0, v1 = math.sqrt(MU_KM3_S2 / a0), math.sqrt(MU_KM3_S2 / a1)
+    dv_km_s = math.sqrt(v0**2 + v1**2 - 2.0 * v0 * v1 * math.cos(0.5 * math.pi * math.radians(i1 - i0)))
+    thrust = m0 * dv_km_s * 1.0e3 / tof
+    u_max = thrust * bound_ratio if bounded else None
+    initial = KeplerianElements(a_km=a0, e=e0, i_deg=i0, raan_deg=angles0[0], argp_deg=angles0[1],
+                                nu_deg=angles0[2])
+    base = Scenario(m0_kg=m0, isp_s=isp, tof_s=tof, n_stages=max(1, round(revs * stages_per_rev)),
+                    u_max_N=u_max, j2=True, initial=initial, target=initial,
+                    nominal_thrust_N=(thrust, 0.0, 0.0))
+    raan_nominal = float(propagate(base).kepler[-1, 3])
+    target = KeplerianElements(a_km=a1, e=e1, i_deg=i1, raan_deg=float(np.mod(raan_nominal + d_raan, 360.0)),
+                               argp_deg=angles1[0], nu_deg=angles1[1])
+    scenario = base.replace(target=target)
+    return {
+        "index": index,
+        "revolutions": revs,
+        "stages_per_rev": stages_per_rev,
+        "n_stages": scenario.n_stages,
+        "bounded": bounded,
+        "u_max_N": u_max,
+        "nominal_thrust_N": thrust,
+        "equatorial_initial": equatorial0,
+        "equatorial_target": equatorial1,
+        "circular_initial": circular0,
+        "circular_target": circular1,
+        "scenario": scenario.to_dict(),
+    }
+
+
+def outcome_of(status: str) -> str:
+    """``"converged"``, ``"infeasible"`` (a status that starts with it) or ``"failed"``."""
+    if status == "converged":
+        return "converged"
+    if status.startswith("infeasible"):
+        return "infeasible"
+    return "failed"
+
+
+# ------------------------------------------------------------------------------ one case
+class _OverBudget(Exception):
+    """Raised by the iteration callback when a solve runs past the case's time budget."""
+
+
+_WARM = False
+
+
+def _warm_up() -> None:
+    # The first solve of a process compiles or loads the numba kernels: not a case's time.
+    global _WARM
+    if not _WARM:
+        from ddp_baseline import solve
+        from orbit_env import Scenario
+
+        solve(Scenario.paper())
+        _WARM = True
+
+
+def _record(case: dict[str, Any], seed: int, **fields: Any) -> dict[str, Any]:
+    """A case's record, its results unset except ``fields``."""
+    empty = dict.fromkeys(("budget_s", "status", "outcome", "iterations", "iteration_0", "wall_s", "cost_N2s",
+                           "constraint_violation", "replay_completed", "replay_cost_N2s",
+                           "replay_max_abs_dx", "error"))
+    return {**case, "version": SUITE_VERSION, "seed": seed, **empty, **fields}
+
+
+def case_budget_s(revolutions: float, budget: Sequence[float] | None) -> float | None:
+    """The time budget [s] of a case of ``revolutions``: ``max(min_s, per_rev_s * revolutions)``
+    for ``budget = (min_s, per_rev_s)``; ``None`` (no budget) for ``budget=None``."""
+    return None if budget is None else max(float(budget[0]), float(budget[1]) * revolutions)
+
+
+def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
+               budget: Sequence[float] | None = None) -> tuple[dict[str, Any], Any]:
+    """Draws and solves one case: ``(record, DDPResult or None)`` (``None`` when the solve
+    raised or ran out of time). The record is what ``cases.jsonl`` holds; ``budget`` as for
+    :func:`case_budget_s`."""
+    from ddp_baseline import solve
+    from orbit_env import Scenario, propagate
+
+    _warm_up()
+    case = draw_case(seed, index, revolutions)
+    scenario = Scenario.from_dict(case["scenario"])
+    budget_s = case_budget_s(case["revolutions"], budget)
+    record = _record(case, seed, budget_s=budget_s)
+    t0 = time.perf_counter()
+
+    def budget(_record: Any) -> None:
+        if budget_s is not None and time.perf_counter() - t0 > budget_s:
+            raise _OverBudget
+
+    result = None
+    try:
+        result = solve(scenario, elements="mee", callback=budget)
+    except _OverBudget:
+        record["status"] = TIME_BUDGET
+    except ValueError as exc:
+        record["status"] = f"error: {exc}"
+        record["error"] = f"ValueError: {exc}"
+    record["wall_s"] = time.perf_counter() - t0
+    if result is not None:
+        record.update(status=result.status, iterations=int(result.iterations),
+                      iteration_0=bool(result.iterations == 0), cost_N2s=float(result.cost_N2s),
+                      constraint_violation=float(result.constraint_violation))
+        if result.converged:
+            replay = propagate(scenario, result.thrust_N, elements="mee")
+            record.update(replay_completed=bool(replay.completed), replay_cost_N2s=float(replay.cost_N2s))
+            if replay.completed:
+                record["replay_max_abs_dx"] = float(np.max(np.abs(replay.states - result.states)))
+    record["outcome"] = outcome_of(record["status"])
+    return record, result
+
+
+def run_case(seed: int, index: int, revolutions: Sequence[float], budget: Sequence[float] | None) -> dict[str, Any]:
+    """The worker's task: :func:`solve_case`'s record."""
+    return solve_case(seed, index, revolutions, budget)[0]
+
+
+# ------------------------------------------------------------------------------ the folder
+def _check_budget(budget: Sequence[float] | None) -> list[float] | None:
+    if budget is None:
+        return None
+    try:
+        lo, per_rev = (float(v) for v in budget)
+    except (TypeError, ValueError):
+        raise ValueError(f"budget must be None or a (min_s, per_rev_s) pair, got {budget!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(per_rev) and lo > 0.0 and per_rev >= 0.0):
+        raise ValueError(f"budget = {budget!r} must have min_s > 0 and per_rev_s >= 0 (finite)")
+    return [lo, per_rev]
+
+
+def _suite_params(seed: int, revolutions: Sequence[float], budget: Sequence[float] | None) -> dict[str, Any]:
+    return {"version": SUITE_VERSION, "seed": seed, "revolutions": list(_check_revolutions(revolutions)),
+            "budget": _check_budget(budget)}
+
+
+def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """The valid records of ``cases.jsonl`` by index (torn, foreign or duplicate lines dropped)."""
+    records: dict[int, dict[str, Any]] = {}
+    if not path.exists():
+        return records
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if (isinstance(rec, dict) and rec.get("version") == SUITE_VERSION and rec.get("seed") == params["seed"]
+                and isinstance(rec.get("index"), int) and rec.get("outcome") in OUTCOMES):
+            records.setdefault(rec["index"], rec)
+    return records
+
+
+def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    """Creates or reopens a suite folder; returns the finished records by index.
+
+    Raises:
+        ValueError: the folder holds a suite with other parameters (named).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    meta = out / SUITE_FILE
+    if meta.exists():
+        try:
+            stored = json.loads(meta.read_text())
+        except json.JSONDecodeError:
+            stored = None
+        if stored != params:
+            raise ValueError(f"{out} holds a suite with parameters {stored}, not {params}; "
+                             "use another --out, or the same seed, revolution range and budget")
+    else:
+        meta.write_text(json.dumps(params, indent=2) + "\n")
+    records = _read_cases(out / CASES_FILE, params)
+    # Rewrite without torn or foreign lines, so appends start on a clean line.
+    tmp = out / (CASES_FILE + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for _, r in sorted(records.items())))
+    os.replace(tmp, out / CASES_FILE)
+    return records
+
+
+def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
+              revolutions: Sequence[float] = REVOLUTIONS, budget: Sequence[float] | None = BUDGET,
+              progress: Callable[[dict[str, Any], int, int], None] | None = None) -> dict[str, Any]:
+    """Solves cases ``0..n-1`` of suite ``seed`` not yet in ``out``; writes the outputs.
+
+    Args:
+        n: Number of cases, >= 1.
+        seed: Suite seed, >= 0.
+        out: The suite folder (see the module docstring).
+        workers: Worker processes, >= 1 (1: in this process).
+        revolutions: ``(min, max)`` of the log-uniform revolution count.
+        budget: ``(min_s, per_rev_s)`` of :func:`case_budget_s`, or ``None`` (no budget).
+        progress: Called ``progress(record, done, n)`` after each case is recorded.
+
+    Returns:
+        :func:`summarize` of the ``n`` cases. An exception (or ``KeyboardInterrupt``) leaves
+        every case finished so far in ``cases.jsonl``.
+    """
+    from training.parallel import Task, run_tasks
+
+    n = _check_count("n", n, 1)
+    seed = _check_count("seed", seed, 0)
+    workers = _check_count("workers", workers, 1)
+    params = _suite_params(seed, revolutions, budget)
+    out = pathlib.Path(out)
+    records = open_suite(out, params)
+    todo = [j for j in range(n) if j not in records]
+    tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"])) for j in todo]
+    backend = "serial" if workers == 1 else "process"
+    with open(out / CASES_FILE, "a") as fh:
+        for outcome in run_tasks(run_case, tasks, backend=backend, workers=workers):
+            rec = outcome.value
+            if outcome.error is not None:  # the worker died or the task raised
+                case = draw_case(seed, int(outcome.key), params["revolutions"])
+                rec = _record(case, seed, budget_s=case_budget_s(case["revolutions"], params["budget"]),
+                              status=f"error: {outcome.error}", outcome="failed", wall_s=outcome.wall_s,
+                              error=outcome.error)
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            records[rec["index"]] = rec
+            if progress is not None:
+                progress(rec, sum(j in records for j in range(n)), n)
+    cases = [records[j] for j in range(n)]
+    summary = summarize(cases)
+    meta = {**params, "n": n, "workers": workers, "machine": machine_description(),
+            "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    (out / RESULTS_FILE).write_text(json.dumps({"suite": meta, "summary": summary, "cases": cases}, indent=1) + "\n")
+    (out / TABLE_FILE).write_text(markdown(summary, meta))
+    return summary
+
+
+def machine_description() -> str:
+    import numba
+
+    return (f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} CPUs, "
+            f"Python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}").replace("  ", " ")
+
+
+# ------------------------------------------------------------------------------ the summary
+def _percentiles(values: Iterable[float]) -> dict[str, float | None]:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    return {f"p{q}": (float(np.percentile(v, q)) if v.size else None) for q in PERCENTILES}
+
+
+def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    counts = {k: sum(c["outcome"] == k for c in cases) for k in OUTCOMES}
+    conv = [c for c in cases if c["outcome"] == "converged"]
+    return {
+        "n": len(cases),
+        **counts,
+        "iteration_0": sum(bool(c.get("iteration_0")) for c in cases),
+        "iterations": _percentiles(c["iterations"] for c in cases),
+        "wall_s": _percentiles(c["wall_s"] for c in cases),
+        "iterations_converged": _percentiles(c["iterations"] for c in conv),
+        "wall_s_converged": _percentiles(c["wall_s"] for c in conv),
+    }
+
+
+REVOLUTION_BINS = ((0.0, 30.0), (30.0, 100.0), (100.0, math.inf))
+
+
+def _failure_kind(status: str) -> str:
+    """A failed status without its phase and counts: ``"slow: line_search_failed (3 ...)"``
+    -> ``"line_search_failed"``; errors -> ``"error"``."""
+    if status.startswith("error:"):
+        return "error"
+    tail = status.split(":", 1)[1] if ":" in status else status
+    return tail.strip().split(" ")[0].split(":")[0] or status
+
+
+def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Counts and percentiles, overall and by group; replay check of the converged cases."""
+    groups = {
+        "all": cases,
+        "bounded": [c for c in cases if c["bounded"]],
+        "unbounded": [c for c in cases if not c["bounded"]],
+        "equatorial initial": [c for c in cases if c["equatorial_initial"]],
+        "circular initial": [c for c in cases if c["circular_initial"]],
+    }
+    for lo, hi in REVOLUTION_BINS:
+        name = f"{lo:g}-{hi:g} rev" if math.isfinite(hi) else f">= {lo:g} rev"
+        groups[name] = [c for c in cases if lo <= c["revolutions"] < hi]
+    failures: dict[str, int] = {}
+    for c in cases:
+        if c["outcome"] == "failed":
+            kind = _failure_kind(c["status"])
+            failures[kind] = failures.get(kind, 0) + 1
+    conv = [c for c in cases if c["outcome"] == "converged"]
+    replay_bad = [c["index"] for c in conv if not (
+        c.get("replay_completed") and c.get("replay_max_abs_dx") is not None
+        and c["replay_max_abs_dx"] <= REPLAY_TOL
+        and math.isclose(c["replay_cost_N2s"], c["cost_N2s"], rel_tol=1e-9))]
+    return {"groups": {k: _group(v) for k, v in groups.items()},
+            "failures": dict(sorted(failures.items(), key=lambda kv: -kv[1])),
+            "replay_mismatch": replay_bad}
+
+
+def _budget_text(budget: Sequence[float] | None) -> str:
+    return "none" if budget is None else f"max({budget[0]:g} s, {budget[1]:g} s x revolutions)"
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    """The summary as markdown (what ``results.md`` holds)."""
+    lines = [f"DDP suite: {meta['n']} cases, seed {meta['seed']}, revolutions "
+             f"{meta['revolutions'][0]:g}-{meta['revolutions'][1]:g} (1/R uniform), per-case budget "
+             f"{_budget_text(meta['budget'])}, {meta['workers']} worker(s); {meta['machine']}; {meta['date_utc']} UTC.",
+             "",
+             "| group | cases | converged | infeasible | failed | ended at iteration 0 | iterations p50 / p90 / max "
+             "| time p50 / p90 / p99 / max [s] | converged: time p50 / p90 / max [s] |",
+             "|---|---:|---:|---:|---:|---:|---|---|---|"]
+    for name, g in summary["groups"].items():
+        if not g["n"]:
+            continue
+        it, w, wc = g["iterations"], g["wall_s"], g["wall_s_converged"]
+        pct = 100.0 * g["converged"] / g["n"]
+        lines.append(
+            f"| {name} | {g['n']} | {g['converged']} ({pct:.1f} %) | {g['infeasible']} | {g['failed']} "
+            f"| {g['iteration_0']} | {_fmt(it['p50'], 0)} / {_fmt(it['p90'], 0)} / {_fmt(it['p100'], 0)} "
+            f"| {_fmt(w['p50'])} / {_fmt(w['p90'])} / {_fmt(w['p99'])} / {_fmt(w['p100'])} "
+            f"| {_fmt(wc['p50'])} / {_fmt(wc['p90'])} / {_fmt(wc['p100'])} |")
+    lines += ["", "| failure | cases |", "|---|---:|"]
+    lines += [f"| {k} | {v} |" for k, v in summary["failures"].items()] or ["| (none) | 0 |"]
+    bad = summary["replay_mismatch"]
+    lines += ["", f"Replay through `orbit_env.propagate`: "
+              f"{'every converged control reproduces its cost and states' if not bad else f'mismatch in cases {bad}'}."]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------ the CLI
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("--n", type=int, default=1000, help="number of cases, >= 1 (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="suite seed, >= 0 (default 0)")
+    p.add_argument("--out", default="outputs/ddp-suite", help="suite folder (default outputs/ddp-suite)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes, >= 1 (default 1; each uses one numba thread)")
+    p.add_argument("--min-revolutions", type=float, default=REVOLUTIONS[0],
+                   help=f"smallest revolution count (default {REVOLUTIONS[0]:g})")
+    p.add_argument("--max-revolutions", type=float, default=REVOLUTIONS[1],
+                   help=f"largest revolution count (default {REVOLUTIONS[1]:g})")
+    p.add_argument("--min-budget-s", type=float, default=BUDGET[0],
+                   help=f"time budget of a case: at least this [s] (default {BUDGET[0]:g})")
+    p.add_argument("--budget-per-rev-s", type=float, default=BUDGET[1],
+                   help=f"time budget of a case: this [s] per revolution, if more (default {BUDGET[1]:g})")
+    p.add_argument("--no-budget", action="store_true", help="no time budget: every solve runs to its end")
+    p.add_argument("--quiet", action="store_true", help="no line per case")
+    p.set_defaults(handler=run_cli, interrupted=_interrupted)
+    return p
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Adds the ``ddp-suite`` subcommand to an argparse ``subparsers`` object."""
+    p = subparsers.add_parser(
+        "ddp-suite", help="seeded DDP benchmark over a wide random set of transfers (resumable)",
+        description="Solves a seeded random set of transfers by DDP and records converged / "
+        "infeasible / failed counts and iteration and time percentiles. Finished cases are kept; "
+        "running the command again resumes.")
+    return add_arguments(p)
+
+
+def _interrupted(args: argparse.Namespace) -> str:
+    return f"the finished cases are kept in {args.out}/{CASES_FILE}; run the same command again to resume"
+
+
+def _print_case(rec: dict[str, Any], done: int, n: int) -> None:
+    its = "-" if rec["iterations"] is None else rec["iterations"]
+    print(f"[{done:5d}/{n}] case {rec['index']:5d}  {rec['revolutions']:6.1f} rev  {rec['n_stages']:6d} stages  "
+          f"{'bounded  ' if rec['bounded'] else 'unbounded'}  {rec['outcome']:>10}  it {its!s:>4}  "
+          f"{rec['wall_s']:7.2f} s  {rec['status'][:80]}", flush=True)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Handler of ``ddp-suite``: 0 when every case converged or was certified infeasible, else 1."""
+    summary = run_suite(args.n, args.seed, args.out, workers=args.workers,
+                        revolutions=(args.min_revolutions, args.max_revolutions),
+                        budget=None if args.no_budget else (args.min_budget_s, args.budget_per_rev_s),
+                        progress=None if args.quiet else _print_case)
+    out = pathlib.Path(args.out)
+    print((out / TABLE_FILE).read_text())
+    print(f"wrote {out / RESULTS_FILE} and {out / TABLE_FILE}")
+    return 0 if summary["groups"]["all"]["failed"] == 0 else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from orbit_env.interrupt import Terminated, exit_status, sigterm_raises
+
+    parser = add_arguments(argparse.ArgumentParser(prog="ddp_suite", description=__doc__.split("\n\n")[0]))
+    args = parser.parse_args(argv)
+    try:
+        with sigterm_raises():
+            return run_cli(args)
+    except ValueError as exc:
+        print(f"ddp_suite: error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, Terminated) as exc:
+        print(f"ddp_suite: interrupted; {_interrupted(args)}", file=sys.stderr)
+        return exit_status(exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
