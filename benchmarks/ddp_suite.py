@@ -13,9 +13,10 @@ case's outcome comes from :attr:`DDPResult.status`: ``"converged"``; ``"infeasib
 bound cannot reach the target); everything else is *failed*, with its status kept (a
 ``ValueError`` of the solver, e.g. a first guess it refuses, is a failure with status
 ``"error: ..."``; a solve that runs past its time budget, ``max(--min-budget-s,
---budget-per-rev-s * R)`` for ``R`` revolutions (default ``max(20 s, 0.4 s * R)``: twice the
-aim of 60 s for 300 revolutions, for a shared machine), is stopped with status
-``"time_budget"``). Each converged control is replayed through ``orbit_env.propagate``
+--budget-per-rev-s * R)`` seconds of CPU time of its process for ``R`` revolutions (default
+``max(5 s, 0.2 s * R)``: the project's speed aim of 60 s for 300 revolutions, and ten times
+the paper case's aim of 0.5 s; CPU time, so that a busy shared machine does not cut solves
+short), is stopped with status ``"time_budget"`` and the iterations it completed). Each converged control is replayed through ``orbit_env.propagate``
 and the replay's cost and largest state difference are recorded.
 
 The distribution
@@ -31,8 +32,9 @@ does not depend on ``--n``, the workers or the order of solving; all draws indep
 * stages per revolution: an integer uniform in ``[40, 60]``; ``n_stages = round(R * that)``;
 * initial altitude (over the equatorial radius) uniform in ``[300, 1000]`` km; raise of the
   semi-major axis uniform in ``[5, 25]`` km per revolution;
-* initial eccentricity: 0 (circular) with probability 0.2, else uniform in ``[0.001, 0.05]``;
-  target eccentricity likewise, independently;
+* initial eccentricity: 0 (circular) with probability 0.2, else uniform in ``[0.001,
+  e_max]`` with ``e_max = min(0.05, 1 - (R_E + 200 km) / a)`` (pericentre at least 200 km
+  up); target eccentricity likewise, independently;
 * initial inclination: 0 (equatorial) with probability 0.1, else uniform in ``[0, 180)``
   deg; the target is equatorial too with probability 0.5 if the initial orbit is, else the
   target inclination is ``|i0 + di|`` with ``di`` uniform in ``[-1, 1]`` deg (reflected
@@ -61,9 +63,10 @@ Outputs (in ``--out``)
 * ``results.json``: the summary and every case (sorted by index), rewritten at the end.
 * ``results.md``: the summary as markdown tables, for ``benchmarks/RESULTS.md``.
 
-Workers are spawned processes (``--workers``, default 1) with one numba thread each; each
-warms its kernels on the paper case first, so no case's time includes compilation. Case
-times are wall times on a possibly shared machine: compare within one run.
+``--workers 1`` (the default) solves in this process; more are spawned processes with one
+numba thread each. Each process warms its kernels on the paper case first, so no case's time
+includes compilation. Wall and CPU times are recorded per case; on a shared machine the
+wall times depend on the load: compare within one run.
 """
 
 from __future__ import annotations
@@ -80,6 +83,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+#: Lowest pericentre altitude [km] of a drawn orbit.
+PERIGEE_MIN_KM = 200.0
 #: Version of the case draw and record layout (a folder of another version is refused).
 SUITE_VERSION = 1
 #: First entropy word of every case's generator (keeps these streams apart from others).
@@ -89,7 +94,7 @@ REVOLUTIONS = (10.0, 300.0)
 #: The outcome classes, in table order.
 OUTCOMES = ("converged", "infeasible", "failed")
 #: Default ``(min_s, per_rev_s)`` time budget of a case (:func:`case_budget_s`).
-BUDGET = (20.0, 0.4)
+BUDGET = (5.0, 0.2)
 #: Status of a solve stopped by the per-case time budget.
 TIME_BUDGET = "time_budget"
 #: Replay: largest state difference (adimensional) still counted as the same trajectory.
@@ -135,10 +140,11 @@ def draw_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS)
     stages_per_rev = int(rng.integers(40, 61))
     a0 = R_EARTH_KM + u(300.0, 1000.0)
     a1 = a0 + revs * u(5.0, 25.0)
+    e_max = lambda a: min(0.05, 1.0 - (R_EARTH_KM + PERIGEE_MIN_KM) / a)  # noqa: E731
     circular0 = bool(rng.random() < 0.2)
-    e0 = 0.0 if circular0 else u(0.001, 0.05)
+    e0 = 0.0 if circular0 else u(0.001, e_max(a0))
     circular1 = bool(rng.random() < 0.2)
-    e1 = 0.0 if circular1 else u(0.001, 0.05)
+    e1 = 0.0 if circular1 else u(0.001, e_max(a1))
     equatorial0 = bool(rng.random() < 0.1)
     i0 = 0.0 if equatorial0 else u(0.0, 180.0)
     equatorial1 = equatorial0 and bool(rng.random() < 0.5)
@@ -215,14 +221,15 @@ def _warm_up() -> None:
 
 def _record(case: dict[str, Any], seed: int, **fields: Any) -> dict[str, Any]:
     """A case's record, its results unset except ``fields``."""
-    empty = dict.fromkeys(("budget_s", "status", "outcome", "iterations", "iteration_0", "wall_s", "cost_N2s",
+    empty = dict.fromkeys(("budget_s", "status", "outcome", "iterations", "iteration_0", "wall_s", "cpu_s",
+                           "cost_N2s",
                            "constraint_violation", "replay_completed", "replay_cost_N2s",
                            "replay_max_abs_dx", "error"))
     return {**case, "version": SUITE_VERSION, "seed": seed, **empty, **fields}
 
 
 def case_budget_s(revolutions: float, budget: Sequence[float] | None) -> float | None:
-    """The time budget [s] of a case of ``revolutions``: ``max(min_s, per_rev_s * revolutions)``
+    """The CPU-time budget [s] of a case of ``revolutions``: ``max(min_s, per_rev_s * revolutions)``
     for ``budget = (min_s, per_rev_s)``; ``None`` (no budget) for ``budget=None``."""
     return None if budget is None else max(float(budget[0]), float(budget[1]) * revolutions)
 
@@ -240,21 +247,23 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
     scenario = Scenario.from_dict(case["scenario"])
     budget_s = case_budget_s(case["revolutions"], budget)
     record = _record(case, seed, budget_s=budget_s)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    done = [0]
 
     def budget(_record: Any) -> None:
-        if budget_s is not None and time.perf_counter() - t0 > budget_s:
+        done[0] += 1
+        if budget_s is not None and time.process_time() - cpu0 > budget_s:
             raise _OverBudget
 
     result = None
     try:
         result = solve(scenario, elements="mee", callback=budget)
     except _OverBudget:
-        record["status"] = TIME_BUDGET
+        record.update(status=TIME_BUDGET, iterations=done[0])
     except ValueError as exc:
         record["status"] = f"error: {exc}"
         record["error"] = f"ValueError: {exc}"
-    record["wall_s"] = time.perf_counter() - t0
+    record.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - cpu0)
     if result is not None:
         record.update(status=result.status, iterations=int(result.iterations),
                       iteration_0=bool(result.iterations == 0), cost_N2s=float(result.cost_N2s),
@@ -375,13 +384,38 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
             records[rec["index"]] = rec
             if progress is not None:
                 progress(rec, sum(j in records for j in range(n)), n)
-    cases = [records[j] for j in range(n)]
+    return _write_outputs(out, params, [records[j] for j in range(n)], n, workers)
+
+
+def _write_outputs(out: pathlib.Path, params: dict[str, Any], cases: list[dict[str, Any]], n: int,
+                   workers: int | None) -> dict[str, Any]:
     summary = summarize(cases)
-    meta = {**params, "n": n, "workers": workers, "machine": machine_description(),
+    meta = {**params, "n": n, "finished": len(cases), "workers": workers, "machine": machine_description(),
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     (out / RESULTS_FILE).write_text(json.dumps({"suite": meta, "summary": summary, "cases": cases}, indent=1) + "\n")
     (out / TABLE_FILE).write_text(markdown(summary, meta))
     return summary
+
+
+def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
+    """Writes ``results.json`` and ``results.md`` of the cases finished so far (of indices
+    below ``n``, default all) without solving anything; the folder's ``cases.jsonl`` is only
+    read, so this is safe while a run is still appending to it.
+
+    Raises:
+        ValueError: ``out`` holds no suite, or no finished case.
+    """
+    out = pathlib.Path(out)
+    try:
+        params = json.loads((out / SUITE_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{out} holds no readable suite ({SUITE_FILE}): {exc}") from None
+    records = _read_cases(out / CASES_FILE, params)
+    limit = max(records, default=-1) + 1 if n is None else _check_count("n", n, 1)
+    cases = [records[j] for j in sorted(records) if j < limit]
+    if not cases:
+        raise ValueError(f"{out} holds no finished case")
+    return _write_outputs(out, params, cases, limit, None)
 
 
 def machine_description() -> str:
@@ -408,6 +442,7 @@ def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "wall_s": _percentiles(c["wall_s"] for c in cases),
         "iterations_converged": _percentiles(c["iterations"] for c in conv),
         "wall_s_converged": _percentiles(c["wall_s"] for c in conv),
+        "cpu_s": _percentiles(c.get("cpu_s") for c in cases),
     }
 
 
@@ -451,7 +486,7 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _budget_text(budget: Sequence[float] | None) -> str:
-    return "none" if budget is None else f"max({budget[0]:g} s, {budget[1]:g} s x revolutions)"
+    return "none" if budget is None else f"max({budget[0]:g} s, {budget[1]:g} s x revolutions) of CPU time"
 
 
 def _fmt(x: float | None, digits: int = 1) -> str:
@@ -460,22 +495,26 @@ def _fmt(x: float | None, digits: int = 1) -> str:
 
 def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     """The summary as markdown (what ``results.md`` holds)."""
-    lines = [f"DDP suite: {meta['n']} cases, seed {meta['seed']}, revolutions "
+    done = "" if meta["finished"] == meta["n"] else f" ({meta['finished']} finished of the first {meta['n']})"
+    workers = "" if meta["workers"] is None else f", {meta['workers']} worker(s)"
+    lines = [f"DDP suite: {meta['finished']} cases{done}, seed {meta['seed']}, revolutions "
              f"{meta['revolutions'][0]:g}-{meta['revolutions'][1]:g} (1/R uniform), per-case budget "
-             f"{_budget_text(meta['budget'])}, {meta['workers']} worker(s); {meta['machine']}; {meta['date_utc']} UTC.",
+             f"{_budget_text(meta['budget'])}{workers}; {meta['machine']}; {meta['date_utc']} UTC.",
              "",
              "| group | cases | converged | infeasible | failed | ended at iteration 0 | iterations p50 / p90 / max "
-             "| time p50 / p90 / p99 / max [s] | converged: time p50 / p90 / max [s] |",
-             "|---|---:|---:|---:|---:|---:|---|---|---|"]
+             "| wall time p50 / p90 / p99 / max [s] | CPU time p50 / p90 / max [s] "
+             "| converged: wall time p50 / p90 / max [s] |",
+             "|---|---:|---:|---:|---:|---:|---|---|---|---|"]
     for name, g in summary["groups"].items():
         if not g["n"]:
             continue
-        it, w, wc = g["iterations"], g["wall_s"], g["wall_s_converged"]
+        it, w, wc, cpu = g["iterations"], g["wall_s"], g["wall_s_converged"], g["cpu_s"]
         pct = 100.0 * g["converged"] / g["n"]
         lines.append(
             f"| {name} | {g['n']} | {g['converged']} ({pct:.1f} %) | {g['infeasible']} | {g['failed']} "
             f"| {g['iteration_0']} | {_fmt(it['p50'], 0)} / {_fmt(it['p90'], 0)} / {_fmt(it['p100'], 0)} "
             f"| {_fmt(w['p50'])} / {_fmt(w['p90'])} / {_fmt(w['p99'])} / {_fmt(w['p100'])} "
+            f"| {_fmt(cpu['p50'])} / {_fmt(cpu['p90'])} / {_fmt(cpu['p100'])} "
             f"| {_fmt(wc['p50'])} / {_fmt(wc['p90'])} / {_fmt(wc['p100'])} |")
     lines += ["", "| failure | cases |", "|---|---:|"]
     lines += [f"| {k} | {v} |" for k, v in summary["failures"].items()] or ["| (none) | 0 |"]
@@ -497,11 +536,14 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--max-revolutions", type=float, default=REVOLUTIONS[1],
                    help=f"largest revolution count (default {REVOLUTIONS[1]:g})")
     p.add_argument("--min-budget-s", type=float, default=BUDGET[0],
-                   help=f"time budget of a case: at least this [s] (default {BUDGET[0]:g})")
+                   help=f"CPU-time budget of a case: at least this [s] (default {BUDGET[0]:g})")
     p.add_argument("--budget-per-rev-s", type=float, default=BUDGET[1],
-                   help=f"time budget of a case: this [s] per revolution, if more (default {BUDGET[1]:g})")
+                   help=f"CPU-time budget of a case: this [s] per revolution, if more (default {BUDGET[1]:g})")
     p.add_argument("--no-budget", action="store_true", help="no time budget: every solve runs to its end")
     p.add_argument("--quiet", action="store_true", help="no line per case")
+    p.add_argument("--report", action="store_true",
+                   help="solve nothing: write results.json/.md of the cases of --out finished so far "
+                   "(safe while a run is going)")
     p.set_defaults(handler=run_cli, interrupted=_interrupted)
     return p
 
@@ -529,11 +571,15 @@ def _print_case(rec: dict[str, Any], done: int, n: int) -> None:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Handler of ``ddp-suite``: 0 when every case converged or was certified infeasible, else 1."""
+    out = pathlib.Path(args.out)
+    if args.report:
+        summary = report(out)
+        print((out / TABLE_FILE).read_text())
+        return 0 if summary["groups"]["all"]["failed"] == 0 else 1
     summary = run_suite(args.n, args.seed, args.out, workers=args.workers,
                         revolutions=(args.min_revolutions, args.max_revolutions),
                         budget=None if args.no_budget else (args.min_budget_s, args.budget_per_rev_s),
                         progress=None if args.quiet else _print_case)
-    out = pathlib.Path(args.out)
     print((out / TABLE_FILE).read_text())
     print(f"wrote {out / RESULTS_FILE} and {out / TABLE_FILE}")
     return 0 if summary["groups"]["all"]["failed"] == 0 else 1

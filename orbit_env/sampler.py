@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -21,9 +22,18 @@ def _check_range(name: str, bounds: tuple[float, float], lo: float, hi: float) -
         raise ValueError(f"{name} = {bounds!r} must satisfy {lo} <= low <= high <= {hi}")
 
 
+def _check_fraction(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+
+
 @dataclass(frozen=True)
 class ScenarioSampler:
     """Draws scenarios around a base case (by default the paper's), uniformly in each range.
+
+    Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`): ``"paper"`` (the defaults
+    below), ``"wide-leo"`` and ``"many-rev"``; ``ScenarioSampler(...)`` with no preset is
+    ``"paper"``.
 
     Everything not drawn (mass, engine, time of flight, stages, J2, thrust bound, nominal
     control) is taken from ``base``. The defaults keep the transfers within reach of the
@@ -42,6 +52,20 @@ class ScenarioSampler:
             includes the J2 drift of the node) [deg]. Default (-0.2, 0.2).
         Initial RAAN, argument of pericentre and true anomaly, and target argument of
         pericentre and true anomaly, are uniform in [0, 360) deg.
+
+    Exact special orbits (probabilities, default 0: no extra random numbers are drawn, so
+    the draws of a sampler that leaves them at 0 do not change):
+        circular_fraction: Probability that the initial orbit is exactly circular (``e = 0``)
+            instead of drawn from ``initial_e``, and, independently, that the target is.
+        equatorial_fraction: Probability that the initial orbit is exactly equatorial
+            (``i = 0``) instead of drawn from ``initial_i_deg``.
+
+    The target inclination is the initial one plus ``delta_i_deg``, clipped at 0 (so an
+    equatorial initial orbit with a symmetric ``delta_i_deg`` has an equatorial target half
+    the time) and reflected at 180 deg (``360 - i``: exactly retrograde equatorial orbits
+    are singular in every element set the project integrates). Circular and equatorial
+    orbits can be flown and solved with modified equinoctial elements only (the Keplerian
+    ones are singular there and are refused with a ``ValueError``).
     """
 
     base: Scenario = field(default_factory=Scenario.paper)
@@ -52,6 +76,22 @@ class ScenarioSampler:
     target_e: tuple[float, float] = (0.01, 0.05)
     delta_i_deg: tuple[float, float] = (-0.5, 0.5)
     delta_raan_deg: tuple[float, float] = (-0.2, 0.2)
+    circular_fraction: float = 0.0
+    equatorial_fraction: float = 0.0
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> "ScenarioSampler":
+        """The sampler of preset ``name`` (:data:`SAMPLER_PRESETS`), with fields replaced by
+        ``overrides`` (e.g. ``ScenarioSampler.preset("wide-leo", initial_i_deg=(0, 90))``).
+
+        Raises:
+            ValueError: unknown preset (the allowed names are listed) or invalid field.
+        """
+        unknown = set(overrides) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown ScenarioSampler field(s) {sorted(unknown)}; allowed: "
+                             f"{[f.name for f in fields(cls)]}")
+        return cls(**{**preset_fields(name), **overrides})
 
     def __post_init__(self) -> None:
         if not isinstance(self.base, Scenario):
@@ -68,6 +108,12 @@ class ScenarioSampler:
         for f in fields(self):
             if f.name in limits:
                 _check_range(f.name, getattr(self, f.name), *limits[f.name])
+        for name in ("circular_fraction", "equatorial_fraction"):
+            _check_fraction(name, getattr(self, name))
+
+    def _special(self, rng: np.random.Generator, fraction: float) -> bool:
+        # Draws only when the fraction is set: samplers without special orbits keep their stream.
+        return fraction > 0.0 and bool(rng.random() < fraction)
 
     def sample(self, rng: np.random.Generator) -> Scenario:
         """One scenario drawn with ``rng`` (e.g. an environment's ``np_random``)."""
@@ -76,25 +122,83 @@ class ScenarioSampler:
         def u(bounds: tuple[float, float]) -> float:
             return float(rng.uniform(bounds[0], bounds[1]))
 
+        a_km = R_EARTH_KM + u(self.initial_altitude_km)
+        e = 0.0 if self._special(rng, self.circular_fraction) else u(self.initial_e)
+        i_deg = 0.0 if self._special(rng, self.equatorial_fraction) else u(self.initial_i_deg)
         initial = KeplerianElements(
-            a_km=R_EARTH_KM + u(self.initial_altitude_km),
-            e=u(self.initial_e),
-            i_deg=u(self.initial_i_deg),
+            a_km=a_km,
+            e=e,
+            i_deg=i_deg,
             raan_deg=u((0.0, 360.0)),
             argp_deg=u((0.0, 360.0)),
             nu_deg=u((0.0, 360.0)),
         )
-        i_target = min(max(initial.i_deg + u(self.delta_i_deg), 0.0), 180.0)
+        i_target = max(initial.i_deg + u(self.delta_i_deg), 0.0)
+        if i_target >= 180.0:
+            i_target = 360.0 - i_target
         # The node drifts under J2 (degrees a day at mid inclinations): aim the target node
         # relative to where the nominal control takes it, so every draw is reachable.
         placeholder = self.base.replace(initial=initial, target=initial)
         raan_nominal = propagate(placeholder).kepler[-1, 3]
         target = KeplerianElements(
             a_km=R_EARTH_KM + u(self.target_altitude_km),
-            e=u(self.target_e),
+            e=0.0 if self._special(rng, self.circular_fraction) else u(self.target_e),
             i_deg=i_target,
             raan_deg=float(np.mod(raan_nominal + u(self.delta_raan_deg), 360.0)),
             argp_deg=u((0.0, 360.0)),
             nu_deg=u((0.0, 360.0)),
         )
         return self.base.replace(initial=initial, target=target)
+
+
+_DAY_S = 86400.0
+
+#: The named presets of :meth:`ScenarioSampler.preset`: their fields, and what they are.
+SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "doc": "The defaults: near-polar raises around the paper case (24 h, 600 stages, 1.5 N "
+               "on 150 kg, about 15 revolutions); the draws of ScenarioSampler().",
+        "fields": {},
+    },
+    "wide-leo": {
+        "doc": "Any inclination and low orbit, circular and equatorial orbits included, on the "
+               "paper's spacecraft and 24 h: initial altitude 300-900 km, e 0-0.05 (20 % exactly "
+               "circular, initial and target independently), inclination 0-180 deg (10 % exactly "
+               "equatorial), target altitude 900-1400 km, e 0-0.05, inclination change +-1 deg, "
+               "node +-0.5 deg off where J2 takes it. The largest raises need most of the 1.5 N "
+               "bound: some draws may be infeasible.",
+        "fields": {
+            "initial_altitude_km": (300.0, 900.0), "initial_e": (0.0, 0.05), "initial_i_deg": (0.0, 180.0),
+            "target_altitude_km": (900.0, 1400.0), "target_e": (0.0, 0.05), "delta_i_deg": (-1.0, 1.0),
+            "delta_raan_deg": (-0.5, 0.5), "circular_fraction": 0.2, "equatorial_fraction": 0.1,
+        },
+    },
+    "many-rev": {
+        "doc": "About 130 revolutions: 10 days in 6,000 stages (144 s each, as the paper's), the "
+               "paper's spacecraft with a 0.2 N tangential nominal thrust (roughly the velocity "
+               "change of the raise spread over the 10 days); near-polar raises from 400-600 km "
+               "to 2,800-3,800 km altitude, e 0.005-0.02 to 0.01-0.05, inclination change "
+               "+-0.5 deg, node +-0.2 deg off where J2 takes it.",
+        "fields": {
+            "base": {"tof_s": 10.0 * _DAY_S, "n_stages": 6000, "nominal_thrust_N": (0.2, 0.0, 0.0)},
+            "target_altitude_km": (2800.0, 3800.0),
+        },
+    },
+}
+#: The preset names.
+PRESET_NAMES = tuple(SAMPLER_PRESETS)
+
+
+def preset_fields(name: str) -> dict[str, Any]:
+    """The :class:`ScenarioSampler` fields of preset ``name`` (a preset's ``base`` holds
+    changes to :meth:`Scenario.paper`; here it is built).
+
+    Raises:
+        ValueError: ``name`` is not one of :data:`PRESET_NAMES` (listed).
+    """
+    if not isinstance(name, str) or name not in SAMPLER_PRESETS:
+        raise ValueError(f"unknown scenario preset {name!r}; allowed: {list(PRESET_NAMES)}")
+    out = dict(SAMPLER_PRESETS[name]["fields"])
+    if "base" in out:
+        out["base"] = Scenario.paper(**out["base"])
+    return out

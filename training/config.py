@@ -22,13 +22,17 @@ Keys (top level):
 * ``scenarios``: ``"random"`` (the environment's :class:`~orbit_env.ScenarioSampler` for
   ``scratch``; a reference set of ``train``-split draws for ``residual`` and ``bc``) or
   ``"paper"``.
+* ``scenario_preset``: the :class:`~orbit_env.ScenarioSampler` preset of the random
+  scenarios (training envs, reference sets, DAgger validation): ``"paper"`` (default),
+  ``"wide-leo"`` or ``"many-rev"`` (:data:`orbit_env.sampler.SAMPLER_PRESETS`).
 * ``residual_scale`` (0 < s <= 1): residual action bound, fraction of ``u_max``.
 * ``perturbation``: a preset name of :class:`training.wrappers.Perturbation` or a table of
   its fields; applied during training.
 * ``[env]``: keyword arguments of :class:`orbit_env.envs.OrbitRaisingEnv` (``elements``,
   ``rendezvous``, ``terminal_weight``, ``failure_penalty``, ...).
 * ``[references]``: ``n_scenarios`` (train-split draws), ``seed``, ``path`` (default
-  ``outputs/references/train-seed<seed>-n<n>``), ``workers``.
+  ``outputs/references/train-seed<seed>-n<n>``, with ``-<preset>`` after ``train`` for a
+  ``scenario_preset`` other than ``"paper"``), ``workers``.
 * ``[normalize]``: ``obs``, ``reward`` (bools), ``clip_obs`` (VecNormalize).
 * ``[bc]``: ``epochs``, ``batch_size``, ``learning_rate``, ``rollouts_per_reference``,
   ``action_noise`` (std of the noise injected into the expert's rollouts, in action units,
@@ -57,6 +61,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from orbit_env.elements import check_int
+from orbit_env.sampler import PRESET_NAMES
 
 CONFIG_VERSION = 1
 ALGOS = ("ppo", "sac", "td3")
@@ -98,6 +103,7 @@ class TrainConfig:
     n_envs: int = 4
     vec_env: str = "subproc"
     scenarios: str = "random"
+    scenario_preset: str = "paper"
     residual_scale: float = 0.1
     perturbation: str | dict[str, Any] = "none"
     checkpoint_every_steps: int = 50_000
@@ -113,6 +119,7 @@ class TrainConfig:
         _check_choice("mode", self.mode, MODES)
         _check_choice("vec_env", self.vec_env, VEC_ENVS)
         _check_choice("scenarios", self.scenarios, SCENARIO_SOURCES)
+        _check_choice("scenario_preset", self.scenario_preset, PRESET_NAMES)
         check_int("total_timesteps", self.total_timesteps, 0)  # 0: no RL (e.g. BC only)
         check_int("seed", self.seed, 0)
         check_int("n_envs", self.n_envs, 1)
@@ -178,7 +185,8 @@ class TrainConfig:
         r = self.references
         if r["path"]:
             return pathlib.Path(r["path"])
-        return pathlib.Path("outputs/references") / f"train-seed{r['seed']}-n{r['n_scenarios']}"
+        preset = "" if self.scenario_preset == "paper" else f"-{self.scenario_preset}"
+        return pathlib.Path("outputs/references") / f"train{preset}-seed{r['seed']}-n{r['n_scenarios']}"
 
     def to_dict(self) -> dict[str, Any]:
         d = {"config_version": CONFIG_VERSION, **copy.deepcopy(asdict(self))}

@@ -352,12 +352,13 @@ def pretrain_dagger(model, config, run_dir: pathlib.Path, references: Sequence) 
 
     from orbit_env.envs import OrbitRaisingEnv
 
-    from .scenarios import random_scenarios
+    from .scenarios import random_scenarios, sampler_of
 
     settings = config.dagger
     options = OrbitRaisingEnv(**config.env).options
     n_val = int(settings["validation_episodes"])
-    validation = random_scenarios(n_val, int(settings["validation_seed"]), "train") if n_val else []
+    validation = (random_scenarios(n_val, int(settings["validation_seed"]), "train",
+                                   sampler_of(config.scenario_preset)) if n_val else [])
     history = run_dagger(model.policy, references, options, settings, pathlib.Path(run_dir), validation,
                          seed=config.seed)
     with th.no_grad():

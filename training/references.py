@@ -86,6 +86,7 @@ import numpy as np
 
 from ddp_baseline import DDPOptions, DDPResult, ResultFileError
 from ddp_baseline.api import RESULT_FORMAT
+from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
 from .parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
@@ -651,6 +652,9 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     )
     p.add_argument("--scenarios", choices=("paper", "random"), default="paper",
                    help="the paper case or random draws of ScenarioSampler (default paper)")
+    p.add_argument("--preset", choices=PRESET_NAMES, default="paper",
+                   help="ScenarioSampler preset of the random draws (default paper; see "
+                   "orbit_env.sampler.SAMPLER_PRESETS)")
     p.add_argument("--n", type=int, default=16,
                    help="number of random draws, >= 1 (default 16; ignored for paper)")
     p.add_argument("--seed", type=int, default=0, help="seed of the draws, >= 0 (default 0)")
@@ -658,7 +662,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
                    help="scenario stream (default train)")
     p.add_argument("--out", default=None,
                    help="reference-set directory (default outputs/references/"
-                   "<scenarios>-<split>-seed<seed>)")
+                   "<scenarios>[-<preset>]-<split>-seed<seed>)")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes / Ray CPUs, >= 1 (default: CPU count)")
     p.add_argument("--backend", choices=BACKENDS, default="process",
@@ -674,9 +678,11 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     return p
 
 
-def default_out(scenarios: str, split: str, seed: int) -> pathlib.Path:
-    """``outputs/references/<scenarios>-<split>-seed<seed>``."""
-    return pathlib.Path("outputs") / "references" / f"{scenarios}-{split}-seed{seed}"
+def default_out(scenarios: str, split: str, seed: int, preset: str = "paper") -> pathlib.Path:
+    """``outputs/references/<scenarios>-<split>-seed<seed>``, with ``-<preset>`` after
+    ``<scenarios>`` for random draws of a preset other than ``"paper"``."""
+    name = scenarios if scenarios == "paper" or preset == "paper" else f"{scenarios}-{preset}"
+    return pathlib.Path("outputs") / "references" / f"{name}-{split}-seed{seed}"
 
 
 def _check_cli(args: argparse.Namespace) -> None:
@@ -695,8 +701,9 @@ def run_cli(args: argparse.Namespace) -> int:
     from .scenarios import scenario_set
 
     _check_cli(args)
-    out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed)
-    scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split)
+    preset = getattr(args, "preset", "paper")
+    out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed, preset)
+    scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split, preset)
     t0 = time.perf_counter()
     refs = generate_references(
         scenarios, out, elements=args.elements, rendezvous=not args.no_rendezvous,

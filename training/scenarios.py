@@ -32,12 +32,21 @@ def random_scenarios(n: int, seed: int, split: str = "train",
     return [sampler.sample(np.random.default_rng([SPLIT_CODE[split], seed, j])) for j in range(n)]
 
 
-def scenario_set(kind: str, n: int = 1, seed: int = 0, split: str = "test") -> list[Scenario]:
-    """``kind="paper"``: the paper case (``n`` is ignored); ``"random"``: :func:`random_scenarios`."""
+def sampler_of(preset: str = "paper") -> ScenarioSampler:
+    """``ScenarioSampler.preset(preset)`` (one of :data:`orbit_env.sampler.PRESET_NAMES`)."""
+    return ScenarioSampler.preset(preset)
+
+
+def scenario_set(kind: str, n: int = 1, seed: int = 0, split: str = "test",
+                 preset: str = "paper") -> list[Scenario]:
+    """``kind="paper"``: the paper case (``n`` and ``preset`` are ignored); ``"random"``:
+    :func:`random_scenarios` of the sampler preset ``preset``
+    (:data:`orbit_env.sampler.PRESET_NAMES`)."""
+    sampler = sampler_of(preset)
     if kind == "paper":
         return [Scenario.paper()]
     if kind == "random":
-        return random_scenarios(n, seed, split)
+        return random_scenarios(n, seed, split, sampler)
     raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
 
 

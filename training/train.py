@@ -50,7 +50,7 @@ def algo_class(name: str):
 def reference_files(config: TrainConfig, workers: int | None = None, progress: bool = True) -> list[str]:
     """Paths of the converged DDP references a residual/BC run trains on (generated if missing)."""
     from .references import generate_references, scenario_key
-    from .scenarios import random_scenarios
+    from .scenarios import random_scenarios, sampler_of
 
     root = config.references_path()
     if config.scenarios == "paper":
@@ -58,7 +58,8 @@ def reference_files(config: TrainConfig, workers: int | None = None, progress: b
         root = root.parent / "paper"
     else:
         r = config.references
-        scenarios = random_scenarios(r["n_scenarios"], r["seed"], split="train")
+        scenarios = random_scenarios(r["n_scenarios"], r["seed"], split="train",
+                                     sampler=sampler_of(config.scenario_preset))
     # The references are solved for the env the agent trains in (as the evaluator does).
     elements, rendezvous = reference_problem(config)
     refs = generate_references(scenarios, root, elements=elements, rendezvous=rendezvous,
@@ -109,9 +110,10 @@ def reference_scenarios(files: Sequence[str]) -> list[Scenario]:
 
 def training_sampler(config: TrainConfig) -> ScenarioSampler | None:
     """The sampler of a run's training envs: random scenarios except for residual and BC runs,
-    which fly their references' scenarios (DAgger's standalone policy fine-tunes on fresh draws)."""
+    which fly their references' scenarios (DAgger's standalone policy fine-tunes on fresh draws);
+    random draws come from the sampler preset ``config.scenario_preset``."""
     if config.scenarios == "random" and config.mode not in ("residual", "bc"):
-        return ScenarioSampler()
+        return ScenarioSampler.preset(config.scenario_preset)
     return None
 
 

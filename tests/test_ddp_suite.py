@@ -1,0 +1,181 @@
+"""The seeded DDP benchmark suite: its distribution, bookkeeping, replay and resume.
+
+A slice of 50 cases of 2-4 revolutions is solved once (about a minute on one core); the
+pass rate is recorded by the suite, not asserted here.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import pathlib
+
+import numpy as np
+import pytest
+
+import ddp_baseline
+from orbit_env import Scenario, propagate
+from orbit_env.constants import R_EARTH_KM
+
+_PATH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "ddp_suite.py"
+_spec = importlib.util.spec_from_file_location("ddp_suite_under_test", _PATH)
+suite = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(suite)
+
+SLICE = {"n": 50, "seed": 3, "revolutions": (2.0, 4.0), "budget": None}
+
+
+@pytest.fixture(scope="module")
+def slice_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("suite")
+    summary = suite.run_suite(SLICE["n"], SLICE["seed"], out, workers=1, revolutions=SLICE["revolutions"],
+                              budget=SLICE["budget"])
+    return out, summary, json.loads((out / suite.RESULTS_FILE).read_text())
+
+
+def _solution(rec):
+    """What must not depend on the run: everything but the times."""
+    return {k: v for k, v in rec.items() if k not in ("wall_s",)}
+
+
+def test_draws_follow_the_documented_distribution():
+    cases = [suite.draw_case(0, j) for j in range(300)]
+    revs = np.array([c["revolutions"] for c in cases])
+    assert revs.min() >= 10.0 and revs.max() <= 300.0
+    # 1 / R uniform: median 1 / mean(1/10, 1/300) = 19.4 revolutions
+    assert 0.4 < np.mean(revs < 19.35) < 0.6
+    assert np.any(revs > 100.0)
+    for c in cases:
+        s = Scenario.from_dict(c["scenario"])
+        assert 40 <= c["stages_per_rev"] <= 60 and s.n_stages == round(c["revolutions"] * c["stages_per_rev"])
+        assert 300.0 <= s.initial.a_km - R_EARTH_KM <= 1000.0 and s.target.a_km > s.initial.a_km
+        assert s.j2 and 0.0 <= s.initial.i_deg < 180.0 and 0.0 <= s.target.i_deg < 180.0
+        assert (s.initial.e == 0.0) == c["circular_initial"] and (s.target.e == 0.0) == c["circular_target"]
+        assert (s.initial.i_deg == 0.0) == c["equatorial_initial"]
+        assert (s.target.i_deg == 0.0) == c["equatorial_target"]
+        assert abs(s.target.i_deg - s.initial.i_deg) <= 1.0 + 1e-12
+        assert s.nominal_thrust_N[1:] == (0.0, 0.0) and s.nominal_thrust_N[0] > 0.0
+        if c["bounded"]:
+            assert 1.2 - 1e-12 <= s.u_max_N / s.nominal_thrust_N[0] <= 4.0 + 1e-12
+        else:
+            assert s.u_max_N is None
+    for key, low, high in (("bounded", 0.4, 0.6), ("circular_initial", 0.1, 0.3), ("equatorial_initial", 0.04, 0.17)):
+        assert low < np.mean([c[key] for c in cases]) < high, key
+    assert any(c["equatorial_target"] for c in cases)
+    incl = [Scenario.from_dict(c["scenario"]).initial.i_deg for c in cases]
+    assert max(incl) > 170.0 and np.mean(np.array(incl) > 90.0) > 0.3  # retrograde orbits too
+
+
+def test_draws_depend_on_seed_and_index_only():
+    assert suite.draw_case(5, 7) == suite.draw_case(5, 7)
+    assert suite.draw_case(5, 7)["scenario"] != suite.draw_case(6, 7)["scenario"]
+    assert suite.draw_case(5, 7)["scenario"] != suite.draw_case(5, 8)["scenario"]
+
+
+def test_singular_orbits_need_modified_equinoctial_elements():
+    case = next(c for c in (suite.draw_case(0, j) for j in range(100)) if c["equatorial_initial"])
+    s = Scenario.from_dict(case["scenario"])
+    with pytest.raises(ValueError):
+        ddp_baseline.solve(s, "kepler")
+    assert propagate(s, elements="mee").completed
+
+
+@pytest.mark.parametrize("status, outcome", [
+    ("converged", "converged"), ("infeasible", "infeasible"),
+    ("infeasible: the bound 0.2 N cannot reach the target", "infeasible"),
+    ("slow: max_iterations", "failed"), ("rendezvous 2/3: line_search_failed", "failed"),
+    ("time_budget", "failed"), ("error: ValueError: bad", "failed"), ("not converged (infeasible?)", "failed"),
+])
+def test_outcome_classes(status, outcome):
+    assert suite.outcome_of(status) == outcome
+
+
+def test_slice_counts_add_up(slice_run):
+    out, summary, results = slice_run
+    cases = results["cases"]
+    assert [c["index"] for c in cases] == list(range(SLICE["n"]))
+    for name, g in summary["groups"].items():
+        assert g["converged"] + g["infeasible"] + g["failed"] == g["n"], name
+    groups = summary["groups"]
+    assert groups["all"]["n"] == SLICE["n"] == groups["bounded"]["n"] + groups["unbounded"]["n"]
+    assert sum(summary["failures"].values()) == groups["all"]["failed"]
+    for c in cases:
+        assert c["outcome"] == suite.outcome_of(c["status"])
+        assert c["wall_s"] > 0.0 and 2.0 <= c["revolutions"] <= 4.0
+        if c["error"] is None:
+            assert c["iterations"] >= 0 and c["iteration_0"] == (c["iterations"] == 0)
+    table = (out / suite.TABLE_FILE).read_text()
+    assert f"| all | {SLICE['n']} | {groups['all']['converged']} " in table
+    assert len((out / suite.CASES_FILE).read_text().splitlines()) == SLICE["n"]
+
+
+def test_every_converged_solution_replays_to_its_cost(slice_run):
+    _, summary, results = slice_run
+    converged = [c for c in results["cases"] if c["outcome"] == "converged"]
+    assert converged, "no case of the slice converged: nothing to replay"
+    assert summary["replay_mismatch"] == []
+    for c in converged:
+        assert c["replay_completed"] and c["replay_max_abs_dx"] <= suite.REPLAY_TOL
+        assert c["replay_cost_N2s"] == pytest.approx(c["cost_N2s"], rel=1e-9)
+    # independently of the suite's own bookkeeping: solve one again and fly it
+    c = converged[0]
+    rec, res = suite.solve_case(SLICE["seed"], c["index"], SLICE["revolutions"])
+    assert _solution(rec) == _solution(c)
+    s = Scenario.from_dict(c["scenario"])
+    replay = propagate(s, res.thrust_N)
+    assert replay.completed and replay.cost_N2s == pytest.approx(c["cost_N2s"], rel=1e-12)
+    np.testing.assert_allclose(replay.kepler[-1], res.kepler[-1], rtol=1e-10, atol=1e-8)
+
+
+def test_interrupted_run_resumes_to_the_same_records(slice_run, tmp_path):
+    _, _, results = slice_run
+    n = 6
+
+    def stop_after_three(rec, done, total):
+        if done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        suite.run_suite(n, SLICE["seed"], tmp_path, revolutions=SLICE["revolutions"], budget=None,
+                        progress=stop_after_three)
+    kept = (tmp_path / suite.CASES_FILE).read_text().splitlines()
+    assert len(kept) == 3
+    with open(tmp_path / suite.CASES_FILE, "a") as fh:  # a line torn by a kill
+        fh.write('{"index": 4, "outcome": "conv')
+    solved = []
+    suite.run_suite(n, SLICE["seed"], tmp_path, revolutions=SLICE["revolutions"], budget=None,
+                    progress=lambda rec, done, total: solved.append(rec["index"]))
+    assert sorted(solved) == [3, 4, 5]  # only the missing cases
+    again = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["cases"]
+    assert [_solution(c) for c in again] == [_solution(c) for c in results["cases"][:n]]
+    with pytest.raises(ValueError, match="parameters"):
+        suite.run_suite(n, SLICE["seed"] + 1, tmp_path, revolutions=SLICE["revolutions"], budget=None)
+
+
+def test_report_of_a_partial_folder(slice_run, tmp_path):
+    out, _, results = slice_run
+    (tmp_path / suite.SUITE_FILE).write_text((out / suite.SUITE_FILE).read_text())
+    lines = (out / suite.CASES_FILE).read_text().splitlines()
+    (tmp_path / suite.CASES_FILE).write_text("\n".join(lines[:10]) + "\n")
+    summary = suite.report(tmp_path)
+    assert summary["groups"]["all"]["n"] == 10
+    assert "10 cases" in (tmp_path / suite.TABLE_FILE).read_text()
+    with pytest.raises(ValueError, match="no readable suite"):
+        suite.report(tmp_path / "nothing")
+
+
+def test_budget_stops_a_long_solve(tmp_path):
+    rec, res = suite.solve_case(0, 1, (10.0, 10.0), budget=(1e-3, 0.0))
+    assert res is None and rec["status"] == suite.TIME_BUDGET and rec["outcome"] == "failed"
+    assert rec["iterations"] >= 1
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"n": 0}, "n must be"), ({"seed": -1}, "seed must be"), ({"workers": 0}, "workers must be"),
+    ({"revolutions": (20.0, 10.0)}, "revolutions"), ({"budget": (0.0, 1.0)}, "budget"),
+])
+def test_bad_arguments_are_refused(tmp_path, kwargs, match):
+    args = {"n": 1, "seed": 0, "out": tmp_path, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        suite.run_suite(**args)
