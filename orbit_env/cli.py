@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import pathlib
 import sys
 from typing import Sequence
 
@@ -67,7 +68,20 @@ def build_parser() -> argparse.ArgumentParser:
     for module in ("ddp_baseline.cli", "training.cli"):
         if importlib.util.find_spec(module.split(".")[0]) and importlib.util.find_spec(module):
             importlib.import_module(module).register(sub)
+    _register_benchmarks(sub)
     return parser
+
+
+def _register_benchmarks(sub) -> None:
+    """``ddp-suite`` (``benchmarks/ddp_suite.py``), in a source checkout: ``benchmarks/`` is
+    not part of the installed packages. Its root goes on ``sys.path`` (which spawned worker
+    processes inherit) so the suite imports as ``benchmarks.ddp_suite`` everywhere."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    if not (root / "benchmarks" / "ddp_suite.py").is_file() or not importlib.util.find_spec("ddp_baseline"):
+        return
+    if str(root) not in sys.path:
+        sys.path.append(str(root))
+    importlib.import_module("benchmarks.ddp_suite").register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

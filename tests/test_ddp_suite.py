@@ -6,10 +6,9 @@ pass rate is recorded by the suite, not asserted here.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import math
 import pathlib
+import sys
 
 import numpy as np
 import pytest
@@ -18,10 +17,10 @@ import ddp_baseline
 from orbit_env import Scenario, propagate
 from orbit_env.constants import R_EARTH_KM
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "ddp_suite.py"
-_spec = importlib.util.spec_from_file_location("ddp_suite_under_test", _PATH)
-suite = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(suite)
+_ROOT = str(pathlib.Path(__file__).resolve().parents[1])
+if _ROOT not in sys.path:  # benchmarks/ is not an installed package
+    sys.path.append(_ROOT)
+import benchmarks.ddp_suite as suite  # noqa: E402
 
 SLICE = {"n": 50, "seed": 3, "revolutions": (2.0, 4.0), "budget": None}
 
@@ -36,7 +35,7 @@ def slice_run(tmp_path_factory):
 
 def _solution(rec):
     """What must not depend on the run: everything but the times."""
-    return {k: v for k, v in rec.items() if k not in ("wall_s",)}
+    return {k: v for k, v in rec.items() if k not in ("wall_s", "cpu_s")}
 
 
 def test_draws_follow_the_documented_distribution():
@@ -179,3 +178,21 @@ def test_bad_arguments_are_refused(tmp_path, kwargs, match):
     args = {"n": 1, "seed": 0, "out": tmp_path, **kwargs}
     with pytest.raises(ValueError, match=match):
         suite.run_suite(**args)
+
+
+def test_orbit_raising_ddp_suite_command(slice_run, tmp_path, capsys):
+    from orbit_env.cli import main
+
+    out, _, _ = slice_run
+    assert main(["ddp-suite", "--report", "--out", str(out)]) in (0, 1)
+    assert f"| all | {SLICE['n']} |" in capsys.readouterr().out
+    assert main(["ddp-suite", "--n", "0", "--out", str(tmp_path)]) == 2
+    assert "n must be an integer >= 1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_serial_records(slice_run, tmp_path):
+    _, _, results = slice_run
+    suite.run_suite(4, SLICE["seed"], tmp_path, workers=2, revolutions=SLICE["revolutions"], budget=None)
+    cases = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["cases"]
+    assert [_solution(c) for c in cases] == [_solution(c) for c in results["cases"][:4]]
