@@ -7,7 +7,8 @@ Usage::
     python benchmarks/ddp_suite.py --n 50 --max-revolutions 12      # a quick slice
 
 Every case is solved by ``ddp_baseline.solve(scenario)`` (modified equinoctial elements,
-rendezvous, the solver's default options, first guess the scenario's nominal thrust). A
+rendezvous, the solver's default options and first guess; ``--solver module:function``
+names another function called the same way). A
 case's outcome comes from :attr:`DDPResult.status`: ``"converged"``; ``"infeasible"``
 (a status that is or starts with ``"infeasible"``: the solver certifies that the thrust
 bound cannot reach the target); everything else is *failed*, with its status kept (a
@@ -93,6 +94,8 @@ SUITE_CODE = 0xDD95
 REVOLUTIONS = (10.0, 300.0)
 #: The outcome classes, in table order.
 OUTCOMES = ("converged", "infeasible", "failed")
+#: The solve function of the cases (``--solver``).
+SOLVER = "ddp_baseline:solve"
 #: Default ``(min_s, per_rev_s)`` time budget of a case (:func:`case_budget_s`).
 BUDGET = (5.0, 0.2)
 #: Status of a solve stopped by the per-case time budget.
@@ -234,13 +237,33 @@ def case_budget_s(revolutions: float, budget: Sequence[float] | None) -> float |
     return None if budget is None else max(float(budget[0]), float(budget[1]) * revolutions)
 
 
+def solver_function(solver: str) -> Callable[..., Any]:
+    """The solve function named ``"module:function"`` (default :data:`SOLVER`); it is called
+    like :func:`ddp_baseline.solve` and must return a ``DDPResult``.
+
+    Raises:
+        ValueError: not of the form ``module:function``, or not importable (named).
+    """
+    import importlib
+
+    module, _, name = str(solver).partition(":")
+    try:
+        fn = getattr(importlib.import_module(module), name) if module and name else None
+    except (ImportError, AttributeError):
+        fn = None
+    if not callable(fn):
+        raise ValueError(f"solver must name an importable function as 'module:function', got {solver!r}")
+    return fn
+
+
 def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
-               budget: Sequence[float] | None = None) -> tuple[dict[str, Any], Any]:
+               budget: Sequence[float] | None = None, solver: str = SOLVER) -> tuple[dict[str, Any], Any]:
     """Draws and solves one case: ``(record, DDPResult or None)`` (``None`` when the solve
     raised or ran out of time). The record is what ``cases.jsonl`` holds; ``budget`` as for
-    :func:`case_budget_s`."""
-    from ddp_baseline import solve
+    :func:`case_budget_s`, ``solver`` as for :func:`solver_function`."""
     from orbit_env import Scenario, propagate
+
+    solve = solver_function(solver)
 
     _warm_up()
     case = draw_case(seed, index, revolutions)
@@ -277,9 +300,10 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
     return record, result
 
 
-def run_case(seed: int, index: int, revolutions: Sequence[float], budget: Sequence[float] | None) -> dict[str, Any]:
+def run_case(seed: int, index: int, revolutions: Sequence[float], budget: Sequence[float] | None,
+             solver: str = SOLVER) -> dict[str, Any]:
     """The worker's task: :func:`solve_case`'s record."""
-    return solve_case(seed, index, revolutions, budget)[0]
+    return solve_case(seed, index, revolutions, budget, solver)[0]
 
 
 # ------------------------------------------------------------------------------ the folder
@@ -295,9 +319,12 @@ def _check_budget(budget: Sequence[float] | None) -> list[float] | None:
     return [lo, per_rev]
 
 
-def _suite_params(seed: int, revolutions: Sequence[float], budget: Sequence[float] | None) -> dict[str, Any]:
-    return {"version": SUITE_VERSION, "seed": seed, "revolutions": list(_check_revolutions(revolutions)),
-            "budget": _check_budget(budget)}
+def _suite_params(seed: int, revolutions: Sequence[float], budget: Sequence[float] | None,
+                  solver: str = SOLVER) -> dict[str, Any]:
+    solver_function(solver)  # validates
+    params = {"version": SUITE_VERSION, "seed": seed, "revolutions": list(_check_revolutions(revolutions)),
+              "budget": _check_budget(budget)}
+    return params if solver == SOLVER else {**params, "solver": solver}
 
 
 def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str, Any]]:
@@ -344,7 +371,8 @@ def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str,
 
 def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
               revolutions: Sequence[float] = REVOLUTIONS, budget: Sequence[float] | None = BUDGET,
-              progress: Callable[[dict[str, Any], int, int], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[dict[str, Any], int, int], None] | None = None,
+              solver: str = SOLVER) -> dict[str, Any]:
     """Solves cases ``0..n-1`` of suite ``seed`` not yet in ``out``; writes the outputs.
 
     Args:
@@ -355,6 +383,7 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
         revolutions: ``(min, max)`` of the log-uniform revolution count.
         budget: ``(min_s, per_rev_s)`` of :func:`case_budget_s`, or ``None`` (no budget).
         progress: Called ``progress(record, done, n)`` after each case is recorded.
+        solver: The solve function, ``"module:function"`` (:func:`solver_function`).
 
     Returns:
         :func:`summarize` of the ``n`` cases. An exception (or ``KeyboardInterrupt``) leaves
@@ -365,11 +394,11 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
     n = _check_count("n", n, 1)
     seed = _check_count("seed", seed, 0)
     workers = _check_count("workers", workers, 1)
-    params = _suite_params(seed, revolutions, budget)
+    params = _suite_params(seed, revolutions, budget, solver)
     out = pathlib.Path(out)
     records = open_suite(out, params)
     todo = [j for j in range(n) if j not in records]
-    tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"])) for j in todo]
+    tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"], solver)) for j in todo]
     backend = "serial" if workers == 1 else "process"
     with open(out / CASES_FILE, "a") as fh:
         for outcome in run_tasks(run_case, tasks, backend=backend, workers=workers):
@@ -391,6 +420,7 @@ def _write_outputs(out: pathlib.Path, params: dict[str, Any], cases: list[dict[s
                    workers: int | None) -> dict[str, Any]:
     summary = summarize(cases)
     meta = {**params, "n": n, "finished": len(cases), "workers": workers, "machine": machine_description(),
+            "solver_source": solver_source(params.get("solver", SOLVER)),
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
     (out / RESULTS_FILE).write_text(json.dumps({"suite": meta, "summary": summary, "cases": cases}, indent=1) + "\n")
     (out / TABLE_FILE).write_text(markdown(summary, meta))
@@ -416,6 +446,24 @@ def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
     if not cases:
         raise ValueError(f"{out} holds no finished case")
     return _write_outputs(out, params, cases, limit, None)
+
+
+def solver_source(solver: str) -> str:
+    """Where the solver's code comes from: its module's folder and git commit (``+`` if the
+    work tree has changes), as far as they can be found."""
+    import importlib
+    import subprocess
+
+    try:
+        folder = pathlib.Path(importlib.import_module(solver.partition(":")[0]).__file__).resolve().parent
+        git = ["git", "-C", str(folder)]
+        commit = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                timeout=10).stdout.strip()
+        dirty = subprocess.run(git + ["status", "--porcelain", "--", "."], capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+    except Exception:  # noqa: BLE001 - only a description
+        return "unknown"
+    return f"{folder}" + (f" at {commit}{'+' if dirty else ''}" if commit else "")
 
 
 def machine_description() -> str:
@@ -499,7 +547,8 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     workers = "" if meta["workers"] is None else f", {meta['workers']} worker(s)"
     lines = [f"DDP suite: {meta['finished']} cases{done}, seed {meta['seed']}, revolutions "
              f"{meta['revolutions'][0]:g}-{meta['revolutions'][1]:g} (1/R uniform), per-case budget "
-             f"{_budget_text(meta['budget'])}{workers}; {meta['machine']}; {meta['date_utc']} UTC.",
+             f"{_budget_text(meta['budget'])}{workers}; solver {meta.get('solver', SOLVER)} "
+             f"({meta.get('solver_source', '?')}); {meta['machine']}; {meta['date_utc']} UTC.",
              "",
              "| group | cases | converged | infeasible | failed | ended at iteration 0 | iterations p50 / p90 / max "
              "| wall time p50 / p90 / p99 / max [s] | CPU time p50 / p90 / max [s] "
@@ -540,6 +589,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--budget-per-rev-s", type=float, default=BUDGET[1],
                    help=f"CPU-time budget of a case: this [s] per revolution, if more (default {BUDGET[1]:g})")
     p.add_argument("--no-budget", action="store_true", help="no time budget: every solve runs to its end")
+    p.add_argument("--solver", default=SOLVER,
+                   help=f"solve function as module:function, called like ddp_baseline.solve (default {SOLVER})")
     p.add_argument("--quiet", action="store_true", help="no line per case")
     p.add_argument("--report", action="store_true",
                    help="solve nothing: write results.json/.md of the cases of --out finished so far "
@@ -579,7 +630,7 @@ def run_cli(args: argparse.Namespace) -> int:
     summary = run_suite(args.n, args.seed, args.out, workers=args.workers,
                         revolutions=(args.min_revolutions, args.max_revolutions),
                         budget=None if args.no_budget else (args.min_budget_s, args.budget_per_rev_s),
-                        progress=None if args.quiet else _print_case)
+                        progress=None if args.quiet else _print_case, solver=args.solver)
     print((out / TABLE_FILE).read_text())
     print(f"wrote {out / RESULTS_FILE} and {out / TABLE_FILE}")
     return 0 if summary["groups"]["all"]["failed"] == 0 else 1

@@ -196,3 +196,12 @@ def test_worker_processes_give_the_serial_records(slice_run, tmp_path):
     suite.run_suite(4, SLICE["seed"], tmp_path, workers=2, revolutions=SLICE["revolutions"], budget=None)
     cases = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["cases"]
     assert [_solution(c) for c in cases] == [_solution(c) for c in results["cases"][:4]]
+
+
+def test_another_solver_is_named_and_recorded(tmp_path):
+    with pytest.raises(ValueError, match="module:function"):
+        suite.solver_function("ddp_baseline.solve")
+    with pytest.raises(ValueError, match="module:function"):
+        suite.run_suite(1, 0, tmp_path, solver="ddp_baseline:no_such_function")
+    rec, _ = suite.solve_case(SLICE["seed"], 0, SLICE["revolutions"], solver="ddp_baseline.api:solve")
+    assert rec["outcome"] in suite.OUTCOMES
