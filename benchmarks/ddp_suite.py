@@ -73,6 +73,7 @@ wall times depend on the load: compare within one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -80,7 +81,7 @@ import pathlib
 import platform
 import sys
 import time
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -108,6 +109,7 @@ SUITE_FILE = "suite.json"
 CASES_FILE = "cases.jsonl"
 RESULTS_FILE = "results.json"
 TABLE_FILE = "results.md"
+LOCK_FILE = ".lock"
 
 
 # ------------------------------------------------------------------------------ the draw
@@ -380,7 +382,7 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
         seed: Suite seed, >= 0.
         out: The suite folder (see the module docstring).
         workers: Worker processes, >= 1 (1: in this process).
-        revolutions: ``(min, max)`` of the log-uniform revolution count.
+        revolutions: ``(min, max)`` of the revolution count (``1 / R`` uniform).
         budget: ``(min_s, per_rev_s)`` of :func:`case_budget_s`, or ``None`` (no budget).
         progress: Called ``progress(record, done, n)`` after each case is recorded.
         solver: The solve function, ``"module:function"`` (:func:`solver_function`).
@@ -388,14 +390,38 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
     Returns:
         :func:`summarize` of the ``n`` cases. An exception (or ``KeyboardInterrupt``) leaves
         every case finished so far in ``cases.jsonl``.
-    """
-    from training.parallel import Task, run_tasks
 
+    Raises:
+        ValueError: a bad argument (named), a folder of another suite, or a folder another
+            run is using.
+    """
     n = _check_count("n", n, 1)
     seed = _check_count("seed", seed, 0)
     workers = _check_count("workers", workers, 1)
     params = _suite_params(seed, revolutions, budget, solver)
     out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out):
+        return _run_locked(n, seed, out, workers, params, progress, solver)
+
+
+@contextlib.contextmanager
+def _exclusive(out: pathlib.Path) -> Iterator[None]:
+    """Holds ``out/.lock``: two runs appending to one folder would lose records."""
+    import fcntl
+
+    with open(out / LOCK_FILE, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ValueError(f"another run is using {out} (it holds {out / LOCK_FILE}); wait for it, "
+                             "or read its progress with --report") from None
+        yield
+
+
+def _run_locked(n, seed, out, workers, params, progress, solver) -> dict[str, Any]:
+    from training.parallel import Task, run_tasks
+
     records = open_suite(out, params)
     todo = [j for j in range(n) if j not in records]
     tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"], solver)) for j in todo]

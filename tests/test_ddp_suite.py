@@ -205,3 +205,9 @@ def test_another_solver_is_named_and_recorded(tmp_path):
         suite.run_suite(1, 0, tmp_path, solver="ddp_baseline:no_such_function")
     rec, _ = suite.solve_case(SLICE["seed"], 0, SLICE["revolutions"], solver="ddp_baseline.api:solve")
     assert rec["outcome"] in suite.OUTCOMES
+
+
+def test_a_folder_in_use_is_refused(tmp_path):
+    with suite._exclusive(tmp_path):
+        with pytest.raises(ValueError, match="another run is using"):
+            suite.run_suite(1, 0, tmp_path)
