@@ -462,11 +462,8 @@ def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
         ValueError: ``out`` holds no suite, or no finished case.
     """
     out = pathlib.Path(out)
-    try:
-        params = json.loads((out / SUITE_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{out} holds no readable suite ({SUITE_FILE}): {exc}") from None
-    records = _read_cases(out / CASES_FILE, params)
+    records = _folder_cases(out)
+    params = json.loads((out / SUITE_FILE).read_text())
     limit = max(records, default=-1) + 1 if n is None else _check_count("n", n, 1)
     cases = [records[j] for j in sorted(records) if j < limit]
     if not cases:
@@ -599,6 +596,45 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _folder_cases(out: pathlib.Path) -> dict[int, dict[str, Any]]:
+    try:
+        params = json.loads((out / SUITE_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{out} holds no readable suite ({SUITE_FILE}): {exc}") from None
+    return _read_cases(out / CASES_FILE, params)
+
+
+def compare(out_a: str | os.PathLike, out_b: str | os.PathLike) -> str:
+    """Markdown comparison of two folders of the same suite (e.g. two solvers) on the cases
+    finished in both: the outcome in one against the outcome in the other, and percentiles.
+
+    Raises:
+        ValueError: a folder holds no suite, the two hold different cases, or they share no
+            finished case.
+    """
+    a, b = _folder_cases(pathlib.Path(out_a)), _folder_cases(pathlib.Path(out_b))
+    common = sorted(set(a) & set(b))
+    if not common:
+        raise ValueError(f"{out_a} and {out_b} share no finished case")
+    if any(a[j]["scenario"] != b[j]["scenario"] for j in common):
+        raise ValueError(f"{out_a} and {out_b} hold different cases (another seed or revolution range)")
+    lines = [f"Same {len(common)} cases (finished in both): rows {out_a}, columns {out_b}.", "",
+             "| | " + " | ".join(OUTCOMES) + " | total |", "|---|" + "---:|" * (len(OUTCOMES) + 1)]
+    for oa in OUTCOMES:
+        row = [sum(a[j]["outcome"] == oa and b[j]["outcome"] == ob for j in common) for ob in OUTCOMES]
+        lines.append(f"| {oa} | " + " | ".join(map(str, row)) + f" | {sum(row)} |")
+    col = [sum(b[j]["outcome"] == ob for j in common) for ob in OUTCOMES]
+    lines.append("| total | " + " | ".join(map(str, col)) + f" | {len(common)} |")
+    lines += ["", "| folder | iteration 0 | iterations p50 / p90 / max | CPU time p50 / p90 / max [s] |",
+              "|---|---:|---|---|"]
+    for name, recs in ((out_a, a), (out_b, b)):
+        g = _group([recs[j] for j in common])
+        it, cpu = g["iterations"], g["cpu_s"]
+        lines.append(f"| {name} | {g['iteration_0']} | {_fmt(it['p50'], 0)} / {_fmt(it['p90'], 0)} / "
+                     f"{_fmt(it['p100'], 0)} | {_fmt(cpu['p50'])} / {_fmt(cpu['p90'])} / {_fmt(cpu['p100'])} |")
+    return "\n".join(lines) + "\n"
+
+
 # ------------------------------------------------------------------------------ the CLI
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=1000, help="number of cases, >= 1 (default 1000)")
@@ -618,6 +654,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--solver", default=SOLVER,
                    help=f"solve function as module:function, called like ddp_baseline.solve (default {SOLVER})")
     p.add_argument("--quiet", action="store_true", help="no line per case")
+    p.add_argument("--compare", metavar="FOLDER", default=None,
+                   help="solve nothing: compare --out with another folder of the same suite, case by case")
     p.add_argument("--report", action="store_true",
                    help="solve nothing: write results.json/.md of the cases of --out finished so far "
                    "(safe while a run is going)")
@@ -649,6 +687,9 @@ def _print_case(rec: dict[str, Any], done: int, n: int) -> None:
 def run_cli(args: argparse.Namespace) -> int:
     """Handler of ``ddp-suite``: 0 when every case converged or was certified infeasible, else 1."""
     out = pathlib.Path(args.out)
+    if args.compare:
+        print(compare(out, args.compare))
+        return 0
     if args.report:
         summary = report(out)
         print((out / TABLE_FILE).read_text())

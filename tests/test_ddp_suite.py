@@ -211,3 +211,23 @@ def test_a_folder_in_use_is_refused(tmp_path):
     with suite._exclusive(tmp_path):
         with pytest.raises(ValueError, match="another run is using"):
             suite.run_suite(1, 0, tmp_path)
+
+
+def test_compare_two_folders_case_by_case(slice_run, tmp_path):
+    out, _, results = slice_run
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / suite.SUITE_FILE).write_text((out / suite.SUITE_FILE).read_text())
+    cases = results["cases"][:20]
+    flipped = [{**c, "outcome": "infeasible", "status": "infeasible: test"} if c["outcome"] == "failed" else c
+               for c in cases]
+    (other / suite.CASES_FILE).write_text("".join(json.dumps(c) + "\n" for c in flipped))
+    text = suite.compare(out, other)
+    n_failed = sum(c["outcome"] == "failed" for c in cases)
+    n_conv = sum(c["outcome"] == "converged" for c in cases)
+    assert "Same 20 cases" in text
+    assert f"| failed | 0 | {n_failed} | 0 | {n_failed} |" in text
+    assert f"| converged | {n_conv} | 0 | 0 | {n_conv} |" in text
+    with pytest.raises(ValueError, match="share no finished case"):
+        (other / suite.CASES_FILE).write_text("")
+        suite.compare(out, other)
