@@ -5,6 +5,12 @@ Usage::
     python benchmarks/ddp_suite.py --n 1000 --seed 0 --workers 2 --out outputs/ddp-suite
     orbit-raising ddp-suite --n 1000 --seed 0 --workers 2 --out outputs/ddp-suite
     python benchmarks/ddp_suite.py --n 50 --max-revolutions 12      # a quick slice
+    python benchmarks/ddp_suite.py --report --out outputs/ddp-suite  # a run's state so far
+    python benchmarks/ddp_suite.py --out outputs/ddp-suite --compare outputs/other  # case by case
+    PYTHONPATH=/path/to/other/checkout python benchmarks/ddp_suite.py ...  # another solver's code
+
+The suite needs only ``orbit_env``, ``ddp_baseline.solve`` and ``training.parallel``, so it
+runs on any checkout of the project that has them.
 
 Every case is solved by ``ddp_baseline.solve(scenario)`` (modified equinoctial elements,
 rendezvous, the solver's default options and first guess; ``--solver module:function``
@@ -62,7 +68,8 @@ Outputs (in ``--out``)
   command again solves only the missing cases (a torn last line is dropped). ``--n``
   may grow between runs.
 * ``results.json``: the summary and every case (sorted by index), rewritten at the end.
-* ``results.md``: the summary as markdown tables, for ``benchmarks/RESULTS.md``.
+* ``results.md``: the summary as markdown tables, for ``benchmarks/RESULTS.md`` (with the
+  solver's folder and git commit when the report was written).
 
 ``--workers 1`` (the default) solves in this process; more are spawned processes with one
 numba thread each. Each process warms its kernels on the paper case first, so no case's time
