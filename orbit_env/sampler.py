@@ -162,13 +162,14 @@ SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
     },
     "wide-leo": {
         "doc": "Any inclination and low orbit, circular and equatorial orbits included, on the "
-               "paper's spacecraft and 24 h: initial altitude 300-900 km, e 0-0.05 (20 % exactly "
-               "circular, initial and target independently), inclination 0-180 deg (10 % exactly "
-               "equatorial), target altitude 900-1400 km, e 0-0.05, inclination change +-1 deg, "
+               "paper's spacecraft and 24 h: initial altitude 300-900 km, e 0-0.01 (pericentre at least "
+               "230 km up), target e 0-0.05, 20 % of the initial and of the target orbits exactly "
+               "circular (independently), inclination 0-180 deg (10 % exactly "
+               "equatorial), target altitude 900-1400 km, inclination change +-1 deg, "
                "node +-0.5 deg off where J2 takes it. The largest raises need most of the 1.5 N "
                "bound: some draws may be infeasible.",
         "fields": {
-            "initial_altitude_km": (300.0, 900.0), "initial_e": (0.0, 0.05), "initial_i_deg": (0.0, 180.0),
+            "initial_altitude_km": (300.0, 900.0), "initial_e": (0.0, 0.01), "initial_i_deg": (0.0, 180.0),
             "target_altitude_km": (900.0, 1400.0), "target_e": (0.0, 0.05), "delta_i_deg": (-1.0, 1.0),
             "delta_raan_deg": (-0.5, 0.5), "circular_fraction": 0.2, "equatorial_fraction": 0.1,
         },

@@ -59,7 +59,8 @@ def test_wide_leo_draws_circular_equatorial_and_retrograde_orbits():
     draws = [sampler.sample(rng) for _ in range(300)]
     for s in draws:
         assert 300.0 <= s.initial.a_km - R_EARTH_KM <= 900.0 and 900.0 <= s.target.a_km - R_EARTH_KM <= 1400.0
-        assert 0.0 <= s.initial.e <= 0.05 and 0.0 <= s.target.e <= 0.05
+        assert 0.0 <= s.initial.e <= 0.01 and 0.0 <= s.target.e <= 0.05
+        assert s.initial.a_km * (1.0 - s.initial.e) - R_EARTH_KM >= 230.0  # pericentre altitude
         assert 0.0 <= s.initial.i_deg < 180.0 and 0.0 <= s.target.i_deg < 180.0
         assert abs(s.target.i_deg - s.initial.i_deg) <= 1.0 + 1e-9 or s.target.i_deg > 179.0
         assert s.n_stages == 600 and s.u_max_N == 1.5
@@ -107,3 +108,14 @@ def test_the_preset_reaches_training_and_reference_sets():
     assert str(default_out("random", "train", 0)).endswith("random-train-seed0")
     wide = scenario_set("random", 2, 0, "train", preset="wide-leo")
     assert wide == random_scenarios(2, 0, "train", ScenarioSampler.preset("wide-leo"))
+
+
+@pytest.mark.parametrize("name", PRESET_NAMES)
+def test_the_environment_draws_from_every_preset(name):
+    from orbit_env.envs import OrbitRaisingEnv
+
+    env = OrbitRaisingEnv(sampler=ScenarioSampler.preset(name))
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        assert np.all(np.isfinite(obs))
+    assert env.scenario.n_stages == ScenarioSampler.preset(name).base.n_stages
