@@ -364,7 +364,8 @@ def test_cli_runs_and_prints_the_summary(tmp_path, monkeypatch, capsys):
 
     asked = []
 
-    def small_set(kind, n, seed, split):
+    def small_set(kind, n, seed, split, preset):
+        assert preset == "paper"  # the default preset
         asked.append((kind, n, seed, split))
         return [tiny(), not_converging()]
 
