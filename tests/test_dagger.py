@@ -107,7 +107,7 @@ def test_label_rollouts_resolves_where_the_reference_is_not_trusted(paper_refere
 def _settings(rounds):
     return dict(rounds=rounds, rollouts_per_round=2, noisy_rollouts_per_reference=1, demo_noise=0.05,
                 epochs_first=1, epochs_per_round=1, batch_size=512, learning_rate=1e-3, trust_scale=1.0,
-                max_resolves_per_rollout=1, min_resolve_stages=60, workers=1)
+                max_resolves_per_rollout=1, min_resolve_stages=60, workers=1, correction_shrink=1.0)
 
 
 def test_dagger_aggregates_and_resumes(paper_reference, guidance_options, tmp_path):

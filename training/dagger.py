@@ -326,7 +326,7 @@ def run_dagger(policy, results: Sequence, options: EpisodeOptions, settings: dic
         np.savez(state_dir / f"data_round{rnd}.npz", obs=obs, actions=actions)
         loss = fit(policy, obs, actions, epochs=epochs, batch_size=int(settings["batch_size"]),
                    learning_rate=float(settings["learning_rate"]), rng=rng)
-        policy.shrink_correction(float(settings.get("correction_shrink", 1.0)))
+        policy.shrink_correction(float(settings["correction_shrink"]))
         val = rollout_summary(rollout(act, validation, options), tol) if validation else None
         entry = {"round": rnd, "samples": int(len(obs)), "loss": loss, "wall_s": time.time() - t0,
                  "stats": stats, "validation": val}

@@ -143,8 +143,7 @@ def short_period_fg(a, h, k, arg_latitude, j2c):
     argument of latitude ``u``); ``f + i g = (q1 + i q2) exp(i raan)``. Terms of order
     ``e J2`` are neglected (checked against a coast in the tests).
     """
-    hk2 = h * h + k * k
-    sin2_i = 4.0 * hk2 / (1.0 + hk2) ** 2
+    sin2_i = sin2_inclination(h, k)
     K = 1.5 * j2c / (a * a)
     u = arg_latitude
     q1 = K * ((1.0 - 1.25 * sin2_i) * math.cos(u) + 7.0 / 12.0 * sin2_i * math.cos(3.0 * u))
@@ -159,8 +158,7 @@ def mean_a_fg(p, f, g, h, k, L, j2c):
     """Mean ``(a, f, g)``: the osculating ones less their first-order J2 short-period parts."""
     e2 = f * f + g * g
     a = p / (1.0 - e2)
-    hk2 = h * h + k * k
-    sin2_i = 4.0 * hk2 / (1.0 + hk2) ** 2
+    sin2_i = sin2_inclination(h, k)
     e = math.sqrt(e2)
     cos_nu = math.cos(L - math.atan2(g, f)) if e > 0.0 else 1.0
     u = L - math.atan2(k, h)
@@ -172,6 +170,12 @@ def mean_a_fg(p, f, g, h, k, L, j2c):
 def cos_inclination(h, k):
     hk2 = h * h + k * k
     return (1.0 - hk2) / (1.0 + hk2)
+
+
+@njit(cache=True, error_model="numpy")
+def sin2_inclination(h, k):
+    hk2 = h * h + k * k
+    return 4.0 * hk2 / (1.0 + hk2) ** 2
 
 
 @njit(cache=True, error_model="numpy")
@@ -232,19 +236,14 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     w = 1.0 + f * math.cos(L) + g * math.sin(L)
     L_mid = L + 0.5 * dt * w * w / (p * math.sqrt(p))
     sens = np.empty((6, 3))
-    sensitivities(p, f, g, h, k, L_mid, m, umax, j2c, sens)
-    for d in range(3):
-        sens[0, d] *= ERR_SCALE / a_target
-        for j in range(1, 5):
-            sens[j, d] *= ERR_SCALE
+    _scaled_sensitivities(p, f, g, h, k, L_mid, m, umax, j2c, a_target, tof, sens)
     for j in range(6):
         for d in range(3):
-            obs[SENSITIVITY + 3 * j + d] = sens[j, d] * tof
+            obs[SENSITIVITY + 3 * j + d] = sens[j, d]
     for j in range(5):
         obs[RATE_ERRORS + j] = min(max(obs[7 + j] / tau_eff, -CLIP), CLIP)
     time_to_go = (n_stages - step) * dt
     e2 = f * f + g * g
-    a = p / (1.0 - e2)
     ci = cos_inclination(h, k)
     # Mean elements (first-order J2 short-period terms removed from both ends: the ~10 km
     # twice-per-revolution swing of a and the ~1e-3 swing of the eccentricity vector would
@@ -252,16 +251,15 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     # at the final true longitude: the target's with rendezvous, else the predicted one.
     a_m, f_m, g_m = mean_a_fg(p, f, g, h, k, L, j2c)
     tp, tf, tg, th, tk, tL = target[0], target[1], target[2], target[3], target[4], target[5]
-    lon_final = predicted_mean_longitude(a_m, a_target, e2, ci, f, g, L, time_to_go, j2c)
     if rendezvous:
-        L_final = tL
-    else:  # true from mean longitude, to first order in e
-        L_final = lon_final + 2.0 * (tf * math.sin(lon_final) - tg * math.cos(lon_final))
-    ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, L_final, j2c)
-    dphi = 0.0
-    if rendezvous:
+        ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, tL, j2c)
         lon_final = predicted_mean_longitude(a_m, ta_m, e2, ci, f, g, L, time_to_go, j2c)
         dphi = angle_difference(mean_longitude(tf, tg, tL), lon_final)
+    else:  # final true longitude from the predicted mean longitude, to first order in e
+        lon_final = predicted_mean_longitude(a_m, a_target, e2, ci, f, g, L, time_to_go, j2c)
+        L_final = lon_final + 2.0 * (tf * math.sin(lon_final) - tg * math.cos(lon_final))
+        ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, L_final, j2c)
+        dphi = 0.0
     obs[PHASE] = math.sin(dphi)
     obs[PHASE + 1] = math.cos(dphi)
     obs[PHASE + 2] = dphi / math.pi
