@@ -344,6 +344,22 @@ def solve(
     iterations = 0
     statuses = []
     attempt = relaxed = None
+    continued = False
+    if scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None:
+        # the bound-relaxed problem first: it decides most bounded problems outright (its
+        # optimum within the bound, or an RMS thrust over it) and warm-starts the rest
+        relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
+                        first_guess, **dict(options, certify_infeasible=False))
+        if relaxed.converged:
+            decided, failure = _decide_bound(scenario, relaxed, opts, user_callback, t0)
+            if decided is not None:
+                return decided
+            continued = failure is not None
+            if continued:
+                history += failure.history
+                iterations += failure.iterations
+                statuses.append(f"from the bound-relaxed optimum by continuation on the bound: "
+                                f"{failure.status}")
     unusable = []
     for j, (name, thrust) in enumerate(guesses):
         u_init = thrust / force
@@ -370,6 +386,8 @@ def solve(
             if relaxed.converged and (_rms_thrust_N(relaxed) > scenario.u_max_N
                                       or _peak_thrust_N(relaxed) <= scenario.u_max_N):
                 break  # infeasible, or the relaxed optimum is the bounded one
+    if continued and attempt is not None and not attempt.converged:
+        statuses = statuses[1:] + statuses[:1]  # the bound continuation's account goes last
     if attempt is None:
         raise ValueError(
             f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
@@ -379,9 +397,10 @@ def solve(
                           attempt.converged, status, iterations, attempt.revolutions, history, t0)
     if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
         if relaxed is None:
-            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
                             first_guess, **dict(options, certify_infeasible=False))
-        result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0)
+        result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0,
+                              retry=not continued)
     return result
 
 
@@ -395,11 +414,143 @@ def _rms_thrust_N(result: DDPResult) -> float:
     return math.sqrt(result.cost_N2s / result.scenario.tof_s)
 
 
+def _into_bound(thrust: np.ndarray, u_max: float) -> np.ndarray:
+    """``thrust (N, 3)`` with every stage longer than ``u_max`` scaled back onto it."""
+    norms = np.linalg.norm(thrust, axis=1, keepdims=True)
+    return thrust * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
+
+
+def _infeasible_status(relaxed: DDPResult, u_max: float, tof_s: float) -> str:
+    """The ``"infeasible: ..."`` evidence of a bound-relaxed optimum whose RMS thrust exceeds
+    ``u_max`` [N]."""
+    return (f"{INFEASIBLE_PREFIX}the bound-relaxed optimum costs {relaxed.cost_N2s:.6g} N^2 s > "
+            f"u_max_N^2 tof_s = {u_max ** 2 * tof_s:.6g} N^2 s (RMS thrust {_rms_thrust_N(relaxed):.4g} N "
+            f"> u_max_N = {u_max:.4g} N; it reaches the target with max |u| = "
+            f"{_peak_thrust_N(relaxed):.4g} N)")
+
+
+#: The bound continuation gives up when a step would shrink the bound by less than this ratio.
+MIN_BOUND_RATIO = 1.05
+#: A control within this fraction of the bound counts as on it (:func:`_saturated`).
+SATURATION_TOL = 1e-3
+
+
+def _saturated(controls: np.ndarray, u_max: float) -> bool:
+    """Whether every stage's control is on the bound ``u_max`` (same units), to 0.1 %."""
+    return bool(np.all(np.linalg.norm(controls, axis=1) >= u_max * (1.0 - SATURATION_TOL)))
+
+
+@dataclass
+class _Account:
+    """What an unsuccessful bound continuation did: its status, iterations and records."""
+
+    status: str
+    iterations: int
+    history: list[IterationRecord]
+
+
+def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_callback,
+                  t0: float) -> tuple[DDPResult | None, _Account | None]:
+    """The bounded problem of ``scenario`` decided from ``relaxed``, its converged
+    bound-relaxed optimum: ``(result, None)`` when decided (the relaxed optimum within the
+    bound: converged; an RMS thrust over the bound: infeasible; the continuation on the
+    bound converged), else ``(None, account)`` of the failed continuation, or ``(None,
+    None)`` when not even tried (the relaxed optimum scaled into the bound leaves the
+    physical orbits).
+
+    The continuation solves the full problem (all constrained elements, the relaxed
+    optimum's revolution count) for decreasing bounds from the relaxed optimum's peak
+    thrust: each is the last bound solved divided by a ratio of at most ``bound_step``,
+    solved from that solution scaled into it, with its multipliers (intermediate bounds to
+    ``continuation_tol``, no fallback strategies). A failed step is retried with the square
+    root of its ratio, down to :data:`MIN_BOUND_RATIO`; a solved one lets the ratio grow
+    back (squared). A failed step whose every stage is on its bound ends it as infeasible
+    (a larger bound does not reach the target near this control, so neither does
+    ``u_max_N``).
+    """
+    u_max = float(scenario.u_max_N)
+    peak = _peak_thrust_N(relaxed)
+    records = relaxed.history
+    if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
+        return replace(relaxed, scenario=scenario, options=opts, wall_s=time.perf_counter() - t0), None
+    x0 = initial_state(scenario, relaxed.elements)
+    target = np.append(relaxed.target_state, 0.0)
+    problem = Problem.from_scenario(scenario, relaxed.elements, relaxed.constrained, target, x0)
+    force = problem.stage_map.reference.force_N
+    scale = problem.cost_scale_N2s
+    u = relaxed.thrust_N / force
+    b = relaxed.multipliers / scale
+    if _rms_thrust_N(relaxed) > u_max:
+        # certain without a bounded solve; the control returned is the relaxed optimum
+        # scaled into the bound (it misses the target)
+        u = _into_bound(relaxed.thrust_N, u_max) / force
+        xs = problem.rollout(u)
+        if OrbitModel(problem).unphysical(xs) is not None:
+            return None, None
+        n, nc = len(u), len(problem.idx)
+        res = CoreResult(u, xs, b, np.zeros((n, 3)), np.zeros((n, 3, 7)), np.zeros((n, 3, nc)),
+                         problem.cost(u), problem.constraint(xs[-1]), False, "", 0, [])
+        status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve not needed"
+        return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res, False,
+                            status, relaxed.iterations, relaxed.revolutions, records, t0), None
+    history: list[IterationRecord] = []
+    iterations = 0
+    steps = 0
+    ratio = opts.bound_step
+    solved = peak  # the smallest bound solved so far (the relaxed optimum's peak)
+    quick = replace(opts, fallback=False)  # a failed step is retried shorter, not harder
+    while True:
+        bound = solved / ratio
+        if bound <= u_max * (1.0 + 1e-9):
+            bound = u_max
+        steps += 1
+        phase = f"bound {steps} ({bound:.4g} N)"
+        prob = replace(problem, u_max=bound / force)
+        start = _into_bound(u * force, bound) / force
+        final = bound == u_max
+        res = None
+        if OrbitModel(prob).unphysical(prob.rollout(start)) is None:
+            tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
+            res = _run(prob, start, b, quick, phase, tol, user_callback, t0, scale)
+            history += res.history
+            iterations += res.iterations
+            if res.converged:
+                if final:
+                    return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, prob, res,
+                                        True, "converged", relaxed.iterations + iterations,
+                                        relaxed.revolutions, records + history, t0), None
+                u, b, solved = res.controls, res.multipliers, bound
+                ratio = min(opts.bound_step, ratio * ratio)
+                continue
+            if _saturated(res.controls, prob.u_max):
+                # every stage at the bound and still short of the target: outside the reach
+                # of this bound near this control, hence of the smaller u_max too
+                status = (f"{INFEASIBLE_PREFIX}at a bound of {bound:.4g} N every stage is within "
+                          f"{SATURATION_TOL:.1%} of the bound and max|psi| stalls at "
+                          f"{float(np.max(np.abs(res.constraint))):.3g} ({res.status}): the target is "
+                          f"outside that bound's reach near this control; the continuation from the "
+                          f"bound-relaxed optimum (max |u| = {peak:.4g} N, RMS "
+                          f"{_rms_thrust_N(relaxed):.4g} N) solved down to a bound of {solved:.4g} N")
+                res.controls = _into_bound(res.controls * force, u_max) / force
+                res.states = problem.rollout(res.controls)
+                if OrbitModel(problem).unphysical(res.states) is None:
+                    return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
+                                        False, status, relaxed.iterations + iterations,
+                                        relaxed.revolutions, records + history, t0), None
+        # a failed step: a shorter one from the last bound solved
+        ratio = math.sqrt(ratio)
+        if ratio < MIN_BOUND_RATIO:
+            why = "the start leaves the physical orbits" if res is None else res.status
+            return None, _Account(f"{phase}: {why} (solved down to a bound of {solved:.4g} N)",
+                                  iterations, history)
+
+
 def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvous: bool,
-                 first_guess: str, options: dict[str, Any], t0: float) -> DDPResult:
+                 first_guess: str, options: dict[str, Any], t0: float, retry: bool = True) -> DDPResult:
     """After a failed bounded solve ``result``: tell an unreachable target from a solver
     failure with ``relaxed``, the solve of the bound-relaxed problem (see :func:`solve`,
-    *Statuses*)."""
+    *Statuses*); ``retry``: when the energy argument does not decide, solve the bounded
+    problem once more from the relaxed optimum scaled into the bound."""
     scenario = result.scenario
     u_max = float(scenario.u_max_N)
     # the relaxed problem is another problem: its iterations are not the result's
@@ -414,19 +565,18 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
                        history=result.history + relaxed.history, wall_s=time.perf_counter() - t0)
     if rms > u_max:
         # every control within the bound costs at most u_max^2 tof < the relaxed minimum
-        result.status = (
-            f"{INFEASIBLE_PREFIX}the bound-relaxed optimum costs {relaxed.cost_N2s:.6g} N^2 s > "
-            f"u_max_N^2 tof_s = {u_max ** 2 * scenario.tof_s:.6g} N^2 s (RMS thrust {rms:.4g} N > "
-            f"u_max_N = {u_max:.4g} N; it reaches the target with max |u| = {peak:.4g} N); "
-            f"bounded solve: {result.status}")
+        result.status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve: {result.status}"
         result.wall_s = time.perf_counter() - t0
         return result
     # undecided by the energy argument: the bounded problem again, from the relaxed optimum
     # scaled into the bound
-    norms = np.linalg.norm(relaxed.thrust_N, axis=1, keepdims=True)
-    start = relaxed.thrust_N * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
+    start = _into_bound(relaxed.thrust_N, u_max)
     evidence = (f"bound-relaxed optimum: max |u| = {peak:.4g} N, RMS {rms:.4g} N; reachable "
                 f"with u_max_N >= {peak:.4g} N")
+    if not retry:
+        result.status += f" ({evidence})"
+        result.wall_s = time.perf_counter() - t0
+        return result
     try:
         again = solve(scenario, elements, rendezvous, None, start, first_guess,
                       **dict(options, certify_infeasible=False, fallback=False))
@@ -456,6 +606,23 @@ class _Attempt:
     history: list[IterationRecord]
 
 
+def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, tol: float,
+         user_callback, t0: float, scale: float) -> CoreResult:
+    """One sub-problem by :func:`solve_robust`; never raises on numerical failure."""
+    try:
+        return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
+                            cost_scale=scale, tol_constraint=tol)
+    except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
+        raise err.original
+    except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
+        xs = prob.rollout(u)
+        nc = len(prob.idx)
+        return CoreResult(u, xs, np.zeros(nc) if b is None else b,
+                          np.zeros((len(u), 3)), np.zeros((len(u), 3, 7)),
+                          np.zeros((len(u), 3, nc)), prob.cost(u), prob.constraint(xs[-1]),
+                          False, f"numerical_error: {exc}", 0, [])
+
+
 def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,
                 opts: DDPOptions, user_callback, t0: float) -> _Attempt:
     """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``."""
@@ -463,18 +630,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
     history: list[IterationRecord] = []
 
     def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
-        try:
-            return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
-                                cost_scale=scale, tol_constraint=tol)
-        except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
-            raise err.original
-        except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
-            xs = prob.rollout(u)
-            nc = len(prob.idx)
-            return CoreResult(u, xs, np.zeros(nc) if b is None else b,
-                              np.zeros((len(u), 3)), np.zeros((len(u), 3, 7)),
-                              np.zeros((len(u), 3, nc)), prob.cost(u), prob.constraint(xs[-1]),
-                              False, f"numerical_error: {exc}", 0, [])
+        return _run(prob, u, b, opts, phase, tol, user_callback, t0, scale)
 
     res = run(problem, u_init, None, "slow", opts.tol_constraint)
     if not _finite(res):

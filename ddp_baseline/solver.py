@@ -121,6 +121,11 @@ class DDPOptions:
     continuation_step_rad: float = 1.0
     continuation_tol: float = 1e-6
     gauss_newton_switch_mu: float = 1.0
+    gauss_newton_return: float = 0.01
+    second_order_correction: int = 3
+    penalty_ratio: float = 0.1
+    penalty_max: float = 1e12
+    bound_step: float = 1.5
     short_step: float = 0.25
     fallback: bool = True
     certify_infeasible: bool = True
@@ -131,9 +136,10 @@ class DDPOptions:
         for name in ("second_order", "gauss_newton_fallback", "fallback", "certify_infeasible"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        it = self.max_iterations
-        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
-            raise ValueError(f"max_iterations must be an integer >= 1, got {it!r}")
+        for name, low in (("max_iterations", 1), ("second_order_correction", 0)):
+            it = getattr(self, name)
+            if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {it!r}")
 
         def number(name: str, low: float, high: float = math.inf, open_low: bool = True) -> None:
             value = getattr(self, name)
@@ -148,7 +154,9 @@ class DDPOptions:
             number(name, 0.0)
         if self.gauss_newton_switch_mu != math.inf:
             number("gauss_newton_switch_mu", 0.0)
-        for name in ("mu_init", "terminal_penalty", "eig_floor"):
+        number("penalty_max", 0.0)
+        number("bound_step", 1.0)
+        for name in ("mu_init", "terminal_penalty", "eig_floor", "penalty_ratio", "gauss_newton_return"):
             number(name, 0.0, open_low=False)
         number("short_step", 0.0, 1.0, open_low=False)
         number("mu_max", self.mu_min)
@@ -367,15 +375,35 @@ def _sweep_name(glob: bool, second: bool) -> str:
     return ("global" if glob else "local") + ("" if second else "-gn")
 
 
-def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, glob, second,
+def penalty_cap(options: DDPOptions, b: np.ndarray, psi: np.ndarray) -> float:
+    """The largest adaptive terminal penalty allowed at multipliers ``b`` and constraint
+    values ``psi``: ``penalty_ratio |b|_inf / |psi|_inf`` (capped at ``penalty_max``), so
+    the penalty's share ``c psi`` of the terminal costate stays below ``penalty_ratio``
+    times the multipliers' (0 when ``penalty_ratio`` is 0 or ``b`` is 0)."""
+    b_inf = float(np.max(np.abs(b), initial=0.0))
+    psi_inf = float(np.max(np.abs(psi), initial=0.0))
+    if options.penalty_ratio == 0.0 or b_inf == 0.0:
+        return 0.0
+    if options.penalty_ratio * b_inf >= options.penalty_max * psi_inf:
+        return options.penalty_max
+    return options.penalty_ratio * b_inf / psi_inf
+
+
+def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
               alpha, beta, gamma, value0, vxb_stage, vbb_stage):
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
-    Returns ``(mu, n_active, dV, Vb, db)`` or ``None`` when ``mu`` exceeds ``mu_max``.
+    A sweep that fails (``Quu`` not positive definite, or ``Q`` not finite) is first retried
+    with the adaptive terminal penalty raised to its cap (:func:`penalty_cap`), then with a
+    larger ``mu``.
+
+    Returns ``(mu, penalty, n_active, dV, Vb, db)`` or ``None`` when ``mu`` exceeds ``mu_max``.
     """
     nc = psi.shape[0]
-    c = options.terminal_penalty
+    cap = penalty_cap(options, b, psi)
+    penalty = min(penalty, cap)
     while True:
+        c = options.terminal_penalty + penalty
         code, _, n_active = backward_sweep(
             fz, fzz, second, us, model.weight, model.u_max,
             jac_psi.T @ (b + c * psi), c * (jac_psi.T @ jac_psi), np.ascontiguousarray(jac_psi.T),
@@ -384,6 +412,10 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, 
         )
         if code == BACKWARD_OK and _finite(alpha, beta, gamma, value0):
             break
+        if penalty < cap:
+            # climb by decades from |b|_inf: too large a penalty ill-conditions the sweep
+            penalty = min(cap, max(float(np.max(np.abs(b))), options.mu_increase * penalty))
+            continue
         mu = max(options.mu_min, mu * options.mu_increase)
         if mu > options.mu_max:
             return None
@@ -391,14 +423,18 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, hess_scale, 
     Vb = value0[2:2 + nc].copy()
     Vbb = value0[2 + nc:].reshape(nc, nc)
     negVbb = -0.5 * (Vbb + Vbb.T)
+    return mu, penalty, n_active, dV, Vb, _multiplier_step(negVbb, Vb), negVbb
+
+
+def _multiplier_step(negVbb: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """``(-Vbb)^-1 residual`` (least squares if ``-Vbb`` is rank deficient; 0 if not finite):
+    the multiplier step that cancels a predicted terminal ``residual``."""
     try:
         chol = np.linalg.cholesky(negVbb)
-        db = np.linalg.solve(chol.T, np.linalg.solve(chol, Vb))
+        db = np.linalg.solve(chol.T, np.linalg.solve(chol, residual))
     except np.linalg.LinAlgError:  # rank-deficient: least-squares multiplier step
-        db = np.linalg.lstsq(negVbb, Vb, rcond=1e-13)[0]
-    if not _finite(db):
-        db = np.zeros(nc)
-    return mu, n_active, dV, Vb, db
+        db = np.linalg.lstsq(negVbb, residual, rcond=1e-13)[0]
+    return db if _finite(db) else np.zeros(len(residual))
 
 
 def solve_problem(
@@ -452,17 +488,25 @@ def solve_problem(
     hess_scale = 2.0 * model.weight
     # one regularisation per sweep kind: full second order (True) and Gauss-Newton (False)
     mu = {True: options.mu_init, False: 0.0}
+    penalty = 0.0  # the adaptive terminal penalty (see penalty_cap), non-decreasing below its cap
     sigma = max(1e-12, options.merit_factor * float(np.max(np.abs(b), initial=0.0)))
     status = "max_iterations"
     converged = False
     it = 0
     sweeps = _sweep_sequence(options)
+    switched_at = None  # max|psi| when the Gauss-Newton switch was made
+    cached = None  # (fz, fzz, with second order) of the current trajectory
+    rejected = 0
     unphysical = getattr(model, "unphysical", None)  # models without a physical domain: None
     n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
         need_second = any(second for _, second in sweeps)
-        fz, fzz = model.derivatives(xs, us, need_second)
+        if cached is None or (need_second and not cached[2]):
+            # after a rejected iteration the trajectory is unchanged: so are its derivatives
+            fz, fzz = model.derivatives(xs, us, need_second)
+            cached = (fz, fzz, need_second)
+        fz, fzz = cached[0], cached[1]
         if not _finite(fz) or (need_second and not _finite(fzz)):
             status = "derivatives_not_finite"
             break
@@ -473,13 +517,13 @@ def solve_problem(
         for glob, second in sweeps:
             if mu[second] > options.mu_max:
                 continue  # this sweep kind has been given up in this problem
-            swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second],
+            swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second], penalty,
                               hess_scale, glob, second, alpha, beta, gamma, value0,
                               vxb_stage, vbb_stage)
             if swept is None:
                 mu[second] = math.inf
                 continue
-            mu[second], n_active, dV, Vb, db = swept
+            mu[second], penalty, n_active, dV, Vb, db, negVbb = swept
             tried.append(second)
             if not checked:
                 checked = True
@@ -493,8 +537,11 @@ def solve_problem(
                     break
             sigma = max(sigma, options.merit_factor * float(np.max(np.abs(b + db), initial=0.0)))
             merit0 = J + sigma * float(np.sum(np.abs(psi)))
-            for eps in options.line_search:
-                code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db, eps)
+            trials = [(eps, db) for eps in options.line_search]
+            n_corrections, residual = 0, math.inf
+            while trials:
+                eps, db_t = trials.pop(0)
+                code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db_t, eps)
                 if code != FORWARD_OK or not _finite(xs_t, us_t):
                     continue
                 if unphysical is not None and unphysical(xs_t) is not None:
@@ -502,7 +549,16 @@ def solve_problem(
                     continue
                 J_t = model.cost(us_t)
                 psi_t = model.constraint(xs_t[-1])
-                if J_t + sigma * float(np.sum(np.abs(psi_t))) < merit0:
+                accept = J_t + sigma * float(np.sum(np.abs(psi_t))) < merit0
+                if (not accept and eps == 1.0 and n_corrections < options.second_order_correction
+                        and (db_t is db or np.sum(np.abs(psi_t)) < 0.5 * residual)):
+                    # second-order correction (against the Maratos effect): the full step
+                    # again with the multiplier feed-forward that cancels its terminal
+                    # residual, repeated while the residual halves
+                    n_corrections += 1
+                    residual = float(np.sum(np.abs(psi_t)))
+                    trials.insert(0, (1.0, db_t + _multiplier_step(negVbb, psi_t)))
+                if accept:
                     candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
                                            second=second, glob=glob, n_active=n_active,
                                            gains=(alpha.copy(), beta.copy(), gamma.copy(),
@@ -527,15 +583,19 @@ def solve_problem(
                 mu[kind] = mu[kind] * options.mu_decrease
                 if mu[kind] < options.mu_min:
                     mu[kind] = 0.0
-            elif not got:  # this sweep's step was rejected: more regularisation
-                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+                penalty *= options.mu_decrease  # relaxed like mu: no more than needed
+            elif not got:  # this sweep's step was rejected: more regularisation, faster each time
+                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase ** (1 + (chosen is None) * rejected))
             elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
                 # a short step: the quadratic model is trusted too far, damp it
                 mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
-        if options.second_order and mu[True] >= options.gauss_newton_switch_mu:
+        if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
             sweeps = _sweep_sequence(options, gauss_newton=True)
+            switched_at = float(np.max(np.abs(psi), initial=0.0))
+        rejected = 0 if chosen is not None else rejected + 1  # iterations in a row without a step
         accepted = 0.0
         if chosen is not None:
+            cached = None
             accepted = chosen["eps"]
             dJ = chosen["J"] - J
             xs, us, J, psi = chosen["xs"], chosen["us"], chosen["J"], chosen["psi"]
@@ -548,6 +608,12 @@ def solve_problem(
         history.append(rec)
         if callback is not None:
             callback(rec)
+        if switched_at is not None and rec.violation <= options.gauss_newton_return * switched_at:
+            # near enough to the solution for the full second-order sweep again (Gauss-Newton
+            # converges only linearly there)
+            sweeps = _sweep_sequence(options)
+            mu[True] = options.mu_init
+            switched_at = None
         if accepted > 0.0:
             if rec.violation <= tol_c and abs(dJ) <= options.tol_cost * max(1.0, abs(J)):
                 converged, status = True, "converged"

@@ -151,7 +151,7 @@ def test_failures_return_a_status_not_nan():
     weak = Scenario.paper(u_max_N=0.05, nominal_thrust_N=(0.05, 0.0, 0.0))
     res = ddp_baseline.solve(weak, "mee", max_iterations=15)
     assert not res.converged and res.status.startswith("infeasible: "), res.status
-    assert "bounded solve: slow: " in res.status
+    assert res.status.endswith("bounded solve not needed"), res.status
     assert np.all(np.isfinite(res.states)) and np.all(np.isfinite(res.thrust_N))
     assert np.linalg.norm(res.thrust_N, axis=1).max() <= 0.05 * (1 + 1e-12)
     _check_replay(res)

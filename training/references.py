@@ -110,7 +110,9 @@ SolveFn = Callable[..., DDPResult]
 #: Options of the robust solver that enter a key only when set to a non-default value: at
 #: their defaults a converged solve reaches the same optimum as before they existed, so the
 #: reference sets solved before keep their keys instead of being solved again.
-KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible")
+KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible",
+                     "gauss_newton_return", "second_order_correction", "penalty_ratio", "penalty_max",
+                     "bound_step")
 
 def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated): every option,

@@ -1,0 +1,143 @@
+"""Convergence aids of the DDP solver: the adaptive terminal penalty, the second-order
+correction, the Gauss-Newton return, derivative reuse after a rejected iteration, and the
+bounded problem decided from its bound-relaxed optimum (continuation on the bound, the
+saturation certificate)."""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+from orbit_env import Scenario, propagate
+
+import ddp_baseline
+from ddp_baseline.solver import DDPOptions, LinearModel, penalty_cap, solve_problem
+from ddp_baseline.sweeps import FORWARD_NOT_FINITE
+
+_ROOT = str(pathlib.Path(__file__).resolve().parents[1])
+if _ROOT not in sys.path:  # benchmarks/ is not an installed package
+    sys.path.append(_ROOT)
+import benchmarks.ddp_suite as suite  # noqa: E402
+
+
+def _check_replay(res):
+    traj = propagate(res.scenario, res.thrust_N, elements=res.elements)
+    np.testing.assert_array_equal(traj.states, res.states)
+    assert traj.cost_N2s == res.cost_N2s
+
+
+def _suite_case(index: int) -> Scenario:
+    return Scenario.from_dict(suite.draw_case(0, index)["scenario"])
+
+
+# ------------------------------------------------------------------- the adaptive penalty
+def test_penalty_cap_keeps_the_penalty_a_fraction_of_the_multipliers():
+    opts = DDPOptions(penalty_ratio=0.1, penalty_max=1e12)
+    b, psi = np.array([3.0, -20.0]), np.array([1e-4, -2e-5])
+    assert penalty_cap(opts, b, psi) == pytest.approx(0.1 * 20.0 / 1e-4)
+    assert penalty_cap(opts, np.zeros(2), psi) == 0.0  # no multipliers yet: no penalty
+    assert penalty_cap(DDPOptions(penalty_ratio=0.0), b, psi) == 0.0  # disabled
+    assert penalty_cap(opts, b, np.zeros(2)) == 1e12  # feasible: only penalty_max caps it
+
+
+def test_penalty_and_correction_restore_fast_convergence():
+    """An unbounded 14-revolution suite transfer whose plain iteration needs mu = 1 at every
+    slow-stage iteration (Quu + 0.1 * 2w is indefinite on some stage) and converges linearly;
+    the adaptive penalty convexifies the sweep along the constraint normals without changing
+    the Newton step, so the same optimum is reached in a fraction of the iterations."""
+    s = _suite_case(734)
+    assert s.u_max_N is None
+    fast = ddp_baseline.solve(s, "mee")
+    plain = ddp_baseline.solve(s, "mee", penalty_ratio=0.0, second_order_correction=0, fallback=False)
+    assert fast.converged and plain.converged, (fast.status, plain.status)
+    assert fast.cost_N2s == pytest.approx(plain.cost_N2s, rel=1e-8)
+    slow_fast = sum(r.phase == "slow" for r in fast.history)
+    slow_plain = sum(r.phase == "slow" for r in plain.history)
+    assert slow_fast <= 8 and slow_plain >= 40, (slow_fast, slow_plain)
+    _check_replay(fast)
+
+
+def test_second_order_correction_accepts_full_steps():
+    """A bounded 13-revolution suite transfer whose full steps the L1 merit rejects (the
+    violation grows quadratically along the curved constraints: the Maratos effect); the
+    correction re-aims the multiplier feed-forward at the step's terminal residual."""
+    s = _suite_case(144)
+    with_soc = ddp_baseline.solve(s, "mee")
+    without = ddp_baseline.solve(s, "mee", second_order_correction=0, max_iterations=40, fallback=False)
+    assert with_soc.converged, with_soc.status
+    assert with_soc.iterations <= 40
+    assert not without.converged or without.iterations > 2 * with_soc.iterations, without.status
+    _check_replay(with_soc)
+
+
+# ------------------------------------------------------------------- rejected iterations
+class _NeverAccepted(LinearModel):
+    """An LQ model whose forward pass always fails, counting derivative evaluations."""
+
+    def __init__(self):
+        A = np.eye(7)
+        B = np.zeros((7, 3))
+        B[0, 0] = B[1, 1] = B[2, 2] = 0.1
+        target = np.zeros(7)
+        target[:3] = (1.0, -0.5, 0.3)
+        super().__init__(A, B, np.zeros(7), target, (0, 1, 2), 10)
+        self.n_derivatives = 0
+
+    def derivatives(self, states, controls, second):
+        self.n_derivatives += 1
+        return super().derivatives(states, controls, second)
+
+    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
+        return FORWARD_NOT_FINITE, xbar.copy(), ubar.copy()
+
+
+def test_rejected_iterations_reuse_derivatives_and_raise_mu_faster():
+    model = _NeverAccepted()
+    res = solve_problem(model, np.zeros((10, 3)), options=DDPOptions())
+    assert res.status == "line_search_failed"
+    assert model.n_derivatives == 1  # the trajectory never changed
+    # mu_min, then x10^2, x10^3, ...: past mu_max = 1e8 within 6 iterations (16 at x10 each)
+    assert res.iterations <= 6
+
+
+# --------------------------------------------------------------------- bounded problems
+def test_bound_continuation_reaches_the_bounded_optimum():
+    """u_max = 1 N lies between the relaxed optimum's RMS (0.75 N) and peak (1.22 N): the
+    continuation on the bound from the relaxed optimum reaches the optimum the bounded
+    iteration from the nominal reaches."""
+    s = Scenario.paper(u_max_N=1.0)
+    res = ddp_baseline.solve(s, "mee")
+    direct = ddp_baseline.solve(s, "mee", certify_infeasible=False)
+    assert res.converged and direct.converged, (res.status, direct.status)
+    assert any(r.phase.startswith("bound ") for r in res.history)
+    assert res.cost_N2s == pytest.approx(direct.cost_N2s, rel=1e-8)
+    assert np.linalg.norm(res.thrust_N, axis=1).max() <= 1.0 * (1 + 1e-12)
+    _check_replay(res)
+
+
+def test_saturated_bound_is_certified_infeasible():
+    """A 10-revolution suite transfer whose relaxed optimum's RMS thrust (1.325 N) is under
+    the bound (1.343 N), so the energy argument does not decide; the continuation ends with
+    every stage on the bound and the violation stalled."""
+    s = _suite_case(371)
+    res = ddp_baseline.solve(s, "mee")
+    relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
+    assert relaxed.converged
+    assert math.sqrt(relaxed.cost_N2s / s.tof_s) < s.u_max_N  # not the energy certificate
+    assert res.outcome == "infeasible" and "every stage is within 0.1% of the bound" in res.status, res.status
+    assert np.linalg.norm(res.thrust_N, axis=1).max() <= s.u_max_N * (1 + 1e-12)
+    assert res.constraint_violation > 1e-4  # it does miss the target
+    _check_replay(res)
+
+
+@pytest.mark.parametrize("bad", [dict(penalty_ratio=-0.1), dict(penalty_max=0.0), dict(bound_step=1.0),
+                                 dict(gauss_newton_return=-1.0), dict(second_order_correction=-1),
+                                 dict(second_order_correction=1.5)])
+def test_convergence_options_are_validated(bad):
+    name = next(iter(bad))
+    with pytest.raises(ValueError, match=name):
+        DDPOptions(**bad)
