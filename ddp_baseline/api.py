@@ -291,20 +291,26 @@ def solve(
     Statuses (``DDPResult.status``; :attr:`DDPResult.outcome` gives the class):
 
     * ``"converged"``: every sub-problem met ``tol_constraint`` (exactly this string).
-    * ``"infeasible: <evidence>"`` (:data:`INFEASIBLE_PREFIX`): with a thrust bound the solve
-      failed and the bound-relaxed problem (``u_max_N=None``) converged at a cost above
-      ``u_max_N^2 tof_s``, the most any control within the bound can spend, so no control
-      within the bound reaches the target (certain as far as the relaxed optimum is the
-      global one). The evidence gives that cost, the RMS thrust and the relaxed optimum's
-      max ``|u|`` (a bound that does reach the target), then ``"bounded solve: <failure>"``.
-      When the relaxed optimum lies within the bound, it is the bounded optimum and is
-      returned as ``"converged"``.
+    * ``"infeasible: <evidence>"`` (:data:`INFEASIBLE_PREFIX`). With a thrust bound (and
+      ``certify_infeasible``) the bound-relaxed problem (``u_max_N=None``) is solved first.
+      If its optimum costs more than ``u_max_N^2 tof_s``, the most any control within the
+      bound can spend, no control within the bound reaches the target (certain as far as
+      the relaxed optimum is the global one): the evidence gives that cost, the RMS thrust
+      and the relaxed optimum's max ``|u|`` (a bound that does reach the target), then
+      ``"bounded solve not needed"`` (or ``"bounded solve: <failure>"`` when the relaxed
+      problem was solved after a failed bounded solve). Otherwise a continuation on the
+      bound runs from the relaxed optimum (see :func:`_decide_bound`); when one of its
+      steps ends with every stage on the bound and the violation stalled, the evidence is
+      ``"at a bound of B N every stage is within 0.1% of the bound ..."`` with the
+      smallest bound solved (a local certificate). When the relaxed optimum lies within the
+      bound, it is the bounded optimum and is returned as ``"converged"``.
     * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
       ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
       ``regularisation_limit``, ``derivatives_not_finite``, ``initial_guess_not_finite`` or
       ``numerical_error: ...``; each fallback strategy adds ``"; <strategy>: <reason>"``
-      (``global``, ``gauss-newton``), each further first guess ``"; <name> guess: ..."``;
-      suffixes ``" (n non-physical trial steps rejected)"``,
+      (``global``, ``gauss-newton``), each further first guess ``"; <name> guess: ..."``,
+      a failed continuation on the bound ``"; from the bound-relaxed optimum by continuation
+      on the bound: ..."``; suffixes ``" (n non-physical trial steps rejected)"``,
       ``" (rendezvous not attempted)"`` and, with a bound, what the relaxed problem showed.
 
     Raises:
@@ -358,8 +364,6 @@ def solve(
             if continued:
                 history += failure.history
                 iterations += failure.iterations
-                statuses.append(f"from the bound-relaxed optimum by continuation on the bound: "
-                                f"{failure.status}")
     unusable = []
     for j, (name, thrust) in enumerate(guesses):
         u_init = thrust / force
@@ -376,18 +380,18 @@ def solve(
         attempt = _solve_from(problem, u_init, target, rendezvous, opts, user_callback, t0)
         history += attempt.history
         iterations += attempt.iterations
-        statuses.append(f"{name} guess: {attempt.status}" if statuses else attempt.status)
+        statuses.append(f"{name} guess: {attempt.status}" if statuses or continued else attempt.status)
         if attempt.converged or not opts.fallback:
             break
         if relaxed is None and scenario.u_max_N is not None and opts.certify_infeasible:
             # before another first guess: is the target within the bound's reach at all?
-            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, None, None,
+            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
                             first_guess, **dict(options, certify_infeasible=False))
             if relaxed.converged and (_rms_thrust_N(relaxed) > scenario.u_max_N
                                       or _peak_thrust_N(relaxed) <= scenario.u_max_N):
                 break  # infeasible, or the relaxed optimum is the bounded one
-    if continued and attempt is not None and not attempt.converged:
-        statuses = statuses[1:] + statuses[:1]  # the bound continuation's account goes last
+    if continued:
+        statuses.append(f"from the bound-relaxed optimum by continuation on the bound: {failure.status}")
     if attempt is None:
         raise ValueError(
             f"every first guess leaves the physical orbits ({'; '.join(unusable)}); pass "
@@ -510,8 +514,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         final = bound == u_max
         res = None
         if OrbitModel(prob).unphysical(prob.rollout(start)) is None:
-            tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
-            res = _run(prob, start, b, quick, phase, tol, user_callback, t0, scale)
+            res = _run(prob, start, b, quick, phase, final, user_callback, t0, scale)
             history += res.history
             iterations += res.iterations
             if res.converged:
@@ -606,12 +609,15 @@ class _Attempt:
     history: list[IterationRecord]
 
 
-def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, tol: float,
+def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, final: bool,
          user_callback, t0: float, scale: float) -> CoreResult:
-    """One sub-problem by :func:`solve_robust`; never raises on numerical failure."""
+    """One sub-problem by :func:`solve_robust`, to the final tolerances or (``final=False``)
+    those of an intermediate one; never raises on numerical failure."""
+    tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
+    tol_cost = opts.tol_cost if final else max(opts.continuation_tol_cost, opts.tol_cost)
     try:
         return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
-                            cost_scale=scale, tol_constraint=tol)
+                            cost_scale=scale, tol_constraint=tol, tol_cost=tol_cost)
     except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
         raise err.original
     except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
@@ -629,10 +635,10 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
 
-    def run(prob: Problem, u, b, phase: str, tol: float) -> CoreResult:
-        return _run(prob, u, b, opts, phase, tol, user_callback, t0, scale)
+    def run(prob: Problem, u, b, phase: str, final: bool) -> CoreResult:
+        return _run(prob, u, b, opts, phase, final, user_callback, t0, scale)
 
-    res = run(problem, u_init, None, "slow", opts.tol_constraint)
+    res = run(problem, u_init, None, "slow", not rendezvous)
     if not _finite(res):
         raise ValueError(
             f"the first guess gives a non-finite trajectory ({res.status}); "
@@ -653,9 +659,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
             tgt = target.copy()
             tgt[5] = fj
             prob = problem.with_target(tgt, ALL)
-            final = j == len(steps)
-            tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
-            res_j = run(prob, last_good[1].controls, b, f"rendezvous {j}/{len(steps)}", tol)
+            res_j = run(prob, last_good[1].controls, b, f"rendezvous {j}/{len(steps)}", j == len(steps))
             history += res_j.history
             iterations += res_j.iterations
             if not res_j.converged:

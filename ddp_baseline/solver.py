@@ -84,7 +84,11 @@ class DDPOptions:
         eig_floor: Per-stage eigenvalue floor of ``Quu`` (relative to ``2 w``) applied before
             the global ``mu``; 0 disables it.
         continuation_step_rad: Largest change of the fast-angle target per continuation step.
-        continuation_tol: Constraint tolerance of intermediate continuation steps.
+        continuation_tol: Constraint tolerance of intermediate sub-problems (the slow stage
+            before a rendezvous, intermediate continuation steps in the fast angle and in the
+            thrust bound).
+        continuation_tol_cost: Relative cost-change tolerance of the same intermediate
+            sub-problems (their optima only start the next one, which optimises on).
         gauss_newton_switch_mu: When the full second-order sweep needs a regularisation
             ``mu >= gauss_newton_switch_mu`` (relative to ``2 w``: the dynamics curvature then
             outweighs the control cost), the rest of the sub-problem uses Gauss-Newton sweeps
@@ -120,6 +124,7 @@ class DDPOptions:
     eig_floor: float = 1e-3
     continuation_step_rad: float = 1.0
     continuation_tol: float = 1e-6
+    continuation_tol_cost: float = 1e-4
     gauss_newton_switch_mu: float = 1.0
     gauss_newton_return: float = 0.01
     second_order_correction: int = 3
@@ -150,6 +155,7 @@ class DDPOptions:
                 raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}), got {value!r}")
 
         for name in ("tol_constraint", "tol_cost", "mu_min", "continuation_step_rad", "continuation_tol",
+                     "continuation_tol_cost",
                      "merit_factor"):
             number(name, 0.0)
         if self.gauss_newton_switch_mu != math.inf:
@@ -447,6 +453,7 @@ def solve_problem(
     cost_scale: float = 1.0,
     t_start: float | None = None,
     tol_constraint: float | None = None,
+    tol_cost: float | None = None,
 ) -> CoreResult:
     """Solves one terminal-constrained problem by DDP from ``controls``.
 
@@ -460,6 +467,7 @@ def solve_problem(
         cost_scale: ``cost_N2s = J * cost_scale`` (for the records).
         t_start: Reference time for ``wall_s``.
         tol_constraint: Overrides ``options.tol_constraint``.
+        tol_cost: Overrides ``options.tol_cost``.
 
     Returns:
         A :class:`CoreResult`; never raises on numerical failure (the last accepted iterate
@@ -467,6 +475,7 @@ def solve_problem(
     """
     t0 = time.perf_counter() if t_start is None else t_start
     tol_c = options.tol_constraint if tol_constraint is None else tol_constraint
+    tol_j = options.tol_cost if tol_cost is None else tol_cost
     us = np.array(controls, dtype=float)
     n, nu = us.shape
     xs = model.rollout(us)
@@ -529,7 +538,7 @@ def solve_problem(
                 checked = True
                 viol = float(np.max(np.abs(psi), initial=0.0))
                 predicted = abs(dV) + abs(float(Vb @ db))
-                if viol <= tol_c and predicted <= options.tol_cost * max(1.0, abs(J)):
+                if viol <= tol_c and predicted <= tol_j * max(1.0, abs(J)):
                     converged, status, stop = True, "converged", True
                     # this sweep is about the solution itself: its gains are the ones to keep
                     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
@@ -615,7 +624,7 @@ def solve_problem(
             mu[True] = options.mu_init
             switched_at = None
         if accepted > 0.0:
-            if rec.violation <= tol_c and abs(dJ) <= options.tol_cost * max(1.0, abs(J)):
+            if rec.violation <= tol_c and abs(dJ) <= tol_j * max(1.0, abs(J)):
                 converged, status = True, "converged"
                 break
         elif all(mu[kind] > options.mu_max for _, kind in sweeps):
@@ -651,7 +660,8 @@ def solve_robust(model, controls: np.ndarray, multipliers: np.ndarray | None = N
                  **kwargs: Any) -> CoreResult:
     """:func:`solve_problem` with the fallback strategies of :func:`fallback_strategies`.
 
-    ``kwargs`` (``callback``, ``cost_scale``, ``tol_constraint``) go to :func:`solve_problem`.
+    ``kwargs`` (``callback``, ``cost_scale``, ``tol_constraint``, ``tol_cost``) go to
+    :func:`solve_problem`.
 
     Each strategy starts from the last accepted iterate (controls and multipliers) of the
     one before and has its own ``max_iterations``; its records carry the phase label

@@ -51,26 +51,42 @@ def test_penalty_and_correction_restore_fast_convergence():
     the Newton step, so the same optimum is reached in a fraction of the iterations."""
     s = _suite_case(734)
     assert s.u_max_N is None
-    fast = ddp_baseline.solve(s, "mee")
-    plain = ddp_baseline.solve(s, "mee", penalty_ratio=0.0, second_order_correction=0, fallback=False)
+    # the slow stage alone: solved to the final tolerances
+    fast = ddp_baseline.solve(s, "mee", rendezvous=False)
+    plain = ddp_baseline.solve(s, "mee", rendezvous=False, penalty_ratio=0.0, second_order_correction=0,
+                               fallback=False)
     assert fast.converged and plain.converged, (fast.status, plain.status)
     assert fast.cost_N2s == pytest.approx(plain.cost_N2s, rel=1e-8)
-    slow_fast = sum(r.phase == "slow" for r in fast.history)
-    slow_plain = sum(r.phase == "slow" for r in plain.history)
-    assert slow_fast <= 8 and slow_plain >= 40, (slow_fast, slow_plain)
+    assert fast.iterations <= 8 and plain.iterations >= 40, (fast.iterations, plain.iterations)
     _check_replay(fast)
 
 
+def test_intermediate_stages_stop_at_the_looser_tolerances():
+    """Before a rendezvous the slow stage only starts the next sub-problem: it stops at
+    ``continuation_tol`` / ``continuation_tol_cost``; the final sub-problem meets the final
+    tolerances, at the same optimum as with tight intermediate ones."""
+    s = _suite_case(734)
+    loose = ddp_baseline.solve(s, "mee")
+    tight = ddp_baseline.solve(s, "mee", continuation_tol=1e-9, continuation_tol_cost=1e-9)
+    assert loose.converged and tight.converged, (loose.status, tight.status)
+    assert loose.constraint_violation <= 1e-9
+    assert loose.cost_N2s == pytest.approx(tight.cost_N2s, rel=1e-8)
+    n_slow = lambda r: sum(h.phase == "slow" for h in r.history)  # noqa: E731
+    assert n_slow(loose) < n_slow(tight)
+
+
 def test_second_order_correction_accepts_full_steps():
-    """A bounded 13-revolution suite transfer whose full steps the L1 merit rejects (the
-    violation grows quadratically along the curved constraints: the Maratos effect); the
-    correction re-aims the multiplier feed-forward at the step's terminal residual."""
-    s = _suite_case(144)
-    with_soc = ddp_baseline.solve(s, "mee")
-    without = ddp_baseline.solve(s, "mee", second_order_correction=0, max_iterations=40, fallback=False)
-    assert with_soc.converged, with_soc.status
-    assert with_soc.iterations <= 40
-    assert not without.converged or without.iterations > 2 * with_soc.iterations, without.status
+    """An unbounded 21-revolution suite transfer (slow stage) whose full steps the L1 merit
+    rejects near the solution (the violation grows quadratically along the curved
+    constraints: the Maratos effect); the correction re-aims the multiplier feed-forward at
+    the step's terminal residual."""
+    s = _suite_case(386)
+    assert s.u_max_N is None
+    with_soc = ddp_baseline.solve(s, "mee", rendezvous=False)
+    without = ddp_baseline.solve(s, "mee", rendezvous=False, second_order_correction=0, max_iterations=60,
+                                 fallback=False)
+    assert with_soc.converged and with_soc.iterations <= 20, (with_soc.status, with_soc.iterations)
+    assert not without.converged and "max_iterations" in without.status
     _check_replay(with_soc)
 
 
@@ -136,6 +152,7 @@ def test_saturated_bound_is_certified_infeasible():
 
 @pytest.mark.parametrize("bad", [dict(penalty_ratio=-0.1), dict(penalty_max=0.0), dict(bound_step=1.0),
                                  dict(gauss_newton_return=-1.0), dict(second_order_correction=-1),
+                                 dict(continuation_tol_cost=0.0),
                                  dict(second_order_correction=1.5)])
 def test_convergence_options_are_validated(bad):
     name = next(iter(bad))
