@@ -511,6 +511,11 @@ def _percentiles(values: Iterable[float]) -> dict[str, float | None]:
 
 def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     counts = {k: sum(c["outcome"] == k for c in cases) for k in OUTCOMES}
+    certificates: dict[str, int] = {}
+    for c in cases:
+        if c["outcome"] == "infeasible":
+            kind = _infeasible_kind(c["status"])
+            certificates[kind] = certificates.get(kind, 0) + 1
     conv = [c for c in cases if c["outcome"] == "converged"]
     return {
         "n": len(cases),
@@ -536,6 +541,17 @@ def _failure_kind(status: str) -> str:
     return tail.strip().split(" ")[0].split(":")[0] or status
 
 
+def _infeasible_kind(status: str) -> str:
+    """The certificate of an infeasible status: ``"energy"`` (the bound-relaxed optimum's RMS
+    thrust over the bound: sound as far as that optimum is global), ``"saturation"`` (every
+    stage on the bound with the violation stalled: a local certificate) or ``"other"``."""
+    if "the bound-relaxed optimum costs" in status:
+        return "energy"
+    if "every stage is within" in status:
+        return "saturation"
+    return "other"
+
+
 def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts and percentiles, overall and by group; replay check of the converged cases."""
     groups = {
@@ -553,6 +569,11 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
         if c["outcome"] == "failed":
             kind = _failure_kind(c["status"])
             failures[kind] = failures.get(kind, 0) + 1
+    certificates: dict[str, int] = {}
+    for c in cases:
+        if c["outcome"] == "infeasible":
+            kind = _infeasible_kind(c["status"])
+            certificates[kind] = certificates.get(kind, 0) + 1
     conv = [c for c in cases if c["outcome"] == "converged"]
     replay_bad = [c["index"] for c in conv if not (
         c.get("replay_completed") and c.get("replay_max_abs_dx") is not None
@@ -560,6 +581,7 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
         and math.isclose(c["replay_cost_N2s"], c["cost_N2s"], rel_tol=1e-9))]
     return {"groups": {k: _group(v) for k, v in groups.items()},
             "failures": dict(sorted(failures.items(), key=lambda kv: -kv[1])),
+            "infeasible_certificates": dict(sorted(certificates.items(), key=lambda kv: -kv[1])),
             "replay_mismatch": replay_bad}
 
 
@@ -597,6 +619,9 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
             f"| {_fmt(wc['p50'])} / {_fmt(wc['p90'])} / {_fmt(wc['p100'])} |")
     lines += ["", "| failure | cases |", "|---|---:|"]
     lines += [f"| {k} | {v} |" for k, v in summary["failures"].items()] or ["| (none) | 0 |"]
+    lines += ["", "| infeasible: certificate | cases |", "|---|---:|"]
+    lines += ([f"| {k} | {v} |" for k, v in summary.get("infeasible_certificates", {}).items()]
+              or ["| (none) | 0 |"])
     bad = summary["replay_mismatch"]
     lines += ["", f"Replay through `orbit_env.propagate`: "
               f"{'every converged control reproduces its cost and states' if not bad else f'mismatch in cases {bad}'}."]

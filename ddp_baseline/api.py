@@ -351,19 +351,23 @@ def solve(
     statuses = []
     attempt = relaxed = None
     continued = False
-    if scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None:
+    relaxed_first = scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None
+    if relaxed_first:
         # the bound-relaxed problem first: it decides most bounded problems outright (its
         # optimum within the bound, or an RMS thrust over it) and warm-starts the rest
         relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
                         first_guess, **dict(options, certify_infeasible=False))
-        if relaxed.converged:
-            decided, failure = _decide_bound(scenario, relaxed, opts, user_callback, t0)
-            if decided is not None:
-                return decided
-            continued = failure is not None
-            if continued:
-                history += failure.history
-                iterations += failure.iterations
+        decided, failure = (_decide_bound(scenario, relaxed, opts, user_callback, t0) if relaxed.converged
+                            else (None, None))
+        if decided is not None:
+            return decided
+        # undecided: the relaxed solve's work, and the continuation's, are this solve's
+        history += relaxed.history
+        iterations += relaxed.iterations
+        continued = failure is not None
+        if continued:
+            history += failure.history
+            iterations += failure.iterations
     unusable = []
     for j, (name, thrust) in enumerate(guesses):
         u_init = thrust / force
@@ -404,7 +408,7 @@ def solve(
             relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
                             first_guess, **dict(options, certify_infeasible=False))
         result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0,
-                              retry=not continued)
+                              retry=not continued, callback=callback, relaxed_counted=relaxed_first)
     return result
 
 
@@ -549,14 +553,20 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
 
 
 def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvous: bool,
-                 first_guess: str, options: dict[str, Any], t0: float, retry: bool = True) -> DDPResult:
+                 first_guess: str, options: dict[str, Any], t0: float, retry: bool = True,
+                 callback: Callable[[IterationRecord], None] | None = None,
+                 relaxed_counted: bool = False) -> DDPResult:
     """After a failed bounded solve ``result``: tell an unreachable target from a solver
     failure with ``relaxed``, the solve of the bound-relaxed problem (see :func:`solve`,
     *Statuses*); ``retry``: when the energy argument does not decide, solve the bounded
-    problem once more from the relaxed optimum scaled into the bound."""
+    problem once more from the relaxed optimum scaled into the bound (``callback`` sees its
+    iterations). The relaxed solve's iterations and records join the result's unless
+    ``relaxed_counted`` (they are already in it)."""
     scenario = result.scenario
     u_max = float(scenario.u_max_N)
-    # the relaxed problem is another problem: its iterations are not the result's
+    if not relaxed_counted:  # the relaxed solve is part of this solve's work
+        result = replace(result, iterations=result.iterations + relaxed.iterations,
+                         history=result.history + relaxed.history)
     if not relaxed.converged:
         result.status += f" (bound-relaxed problem not solved either: {relaxed.status})"
         result.wall_s = time.perf_counter() - t0
@@ -564,8 +574,8 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
     peak = _peak_thrust_N(relaxed)
     rms = _rms_thrust_N(relaxed)
     if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
-        return replace(relaxed, scenario=scenario, iterations=result.iterations + relaxed.iterations,
-                       history=result.history + relaxed.history, wall_s=time.perf_counter() - t0)
+        return replace(relaxed, scenario=scenario, iterations=result.iterations, history=result.history,
+                       wall_s=time.perf_counter() - t0)
     if rms > u_max:
         # every control within the bound costs at most u_max^2 tof < the relaxed minimum
         result.status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve: {result.status}"
@@ -581,7 +591,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
         result.wall_s = time.perf_counter() - t0
         return result
     try:
-        again = solve(scenario, elements, rendezvous, None, start, first_guess,
+        again = solve(scenario, elements, rendezvous, callback, start, first_guess,
                       **dict(options, certify_infeasible=False, fallback=False))
     except ValueError as exc:  # the scaled optimum leaves the physical orbits
         result.status += f" ({evidence}; scaled into the bound it is unusable: {exc})"

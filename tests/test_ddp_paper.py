@@ -182,7 +182,9 @@ def test_rendezvous_failure_keeps_a_usable_iterate(slow):
     assert not res.converged
     assert res.status.startswith("rendezvous 1/1: max_iterations"), res.status
     assert res.constrained == (0, 1, 2, 3, 4, 5) and res.multipliers.shape == (6,)
-    assert sum(r.phase == "slow" for r in res.history) <= 1
+    # the bounded solve's records come first (then those of the bound-relaxed check)
+    first_rendezvous = next(k for k, r in enumerate(res.history) if r.phase.startswith("rendezvous"))
+    assert sum(r.phase == "slow" for r in res.history[:first_rendezvous]) <= 1
     _check_replay(res)
 
 

@@ -90,6 +90,18 @@ def test_outcome_classes(status, outcome):
     assert suite.outcome_of(status) == outcome
 
 
+def test_infeasible_statuses_are_classified_by_certificate():
+    energy = ddp_baseline.solve(Scenario.paper(u_max_N=0.05, nominal_thrust_N=(0.05, 0.0, 0.0)), "mee")
+    assert suite._infeasible_kind(energy.status) == "energy", energy.status
+    assert suite._infeasible_kind("infeasible: at a bound of 1.3 N every stage is within 0.1% of the "
+                                  "bound and max|psi| stalls at 0.0016") == "saturation"
+    assert suite._infeasible_kind("infeasible") == "other"
+    summary = suite.summarize([{"index": 0, "revolutions": 10.0, "bounded": True, "equatorial_initial": False,
+                                "circular_initial": False, "outcome": "infeasible", "status": energy.status,
+                                "iterations": 3, "iteration_0": False, "wall_s": 1.0, "cpu_s": 1.0}])
+    assert summary["infeasible_certificates"] == {"energy": 1}
+
+
 def test_slice_counts_add_up(slice_run):
     out, summary, results = slice_run
     cases = results["cases"]
