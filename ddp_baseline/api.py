@@ -462,9 +462,10 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     """The bounded problem of ``scenario`` decided from ``relaxed``, its converged
     bound-relaxed optimum: ``(result, None)`` when decided (the relaxed optimum within the
     bound: converged; an RMS thrust over the bound: infeasible; the continuation on the
-    bound converged), else ``(None, account)`` of the failed continuation, or ``(None,
-    None)`` when not even tried (the relaxed optimum scaled into the bound leaves the
-    physical orbits).
+    bound converged, or ended saturated: infeasible), else ``(None, account)`` of the failed
+    continuation, or ``(None, None)`` when the energy certificate holds but the relaxed
+    optimum scaled into the bound leaves the physical orbits (:func:`solve` then runs the
+    bounded solves and applies the certificate to their result).
 
     The continuation solves the full problem (all constrained elements, the relaxed
     optimum's revolution count) for decreasing bounds from the relaxed optimum's peak
