@@ -88,6 +88,7 @@ import pathlib
 import platform
 import sys
 import time
+from collections import Counter
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
@@ -511,11 +512,6 @@ def _percentiles(values: Iterable[float]) -> dict[str, float | None]:
 
 def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     counts = {k: sum(c["outcome"] == k for c in cases) for k in OUTCOMES}
-    certificates: dict[str, int] = {}
-    for c in cases:
-        if c["outcome"] == "infeasible":
-            kind = _infeasible_kind(c["status"])
-            certificates[kind] = certificates.get(kind, 0) + 1
     conv = [c for c in cases if c["outcome"] == "converged"]
     return {
         "n": len(cases),
@@ -564,24 +560,16 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for lo, hi in REVOLUTION_BINS:
         name = f"{lo:g}-{hi:g} rev" if math.isfinite(hi) else f">= {lo:g} rev"
         groups[name] = [c for c in cases if lo <= c["revolutions"] < hi]
-    failures: dict[str, int] = {}
-    for c in cases:
-        if c["outcome"] == "failed":
-            kind = _failure_kind(c["status"])
-            failures[kind] = failures.get(kind, 0) + 1
-    certificates: dict[str, int] = {}
-    for c in cases:
-        if c["outcome"] == "infeasible":
-            kind = _infeasible_kind(c["status"])
-            certificates[kind] = certificates.get(kind, 0) + 1
+    failures = Counter(_failure_kind(c["status"]) for c in cases if c["outcome"] == "failed")
+    certificates = Counter(_infeasible_kind(c["status"]) for c in cases if c["outcome"] == "infeasible")
     conv = [c for c in cases if c["outcome"] == "converged"]
     replay_bad = [c["index"] for c in conv if not (
         c.get("replay_completed") and c.get("replay_max_abs_dx") is not None
         and c["replay_max_abs_dx"] <= REPLAY_TOL
         and math.isclose(c["replay_cost_N2s"], c["cost_N2s"], rel_tol=1e-9))]
     return {"groups": {k: _group(v) for k, v in groups.items()},
-            "failures": dict(sorted(failures.items(), key=lambda kv: -kv[1])),
-            "infeasible_certificates": dict(sorted(certificates.items(), key=lambda kv: -kv[1])),
+            "failures": dict(failures.most_common()),
+            "infeasible_certificates": dict(certificates.most_common()),
             "replay_mismatch": replay_bad}
 
 

@@ -350,13 +350,16 @@ def solve(
     iterations = 0
     statuses = []
     attempt = relaxed = None
+    def solve_relaxed() -> DDPResult:
+        return solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None, first_guess,
+                     **dict(options, certify_infeasible=False))
+
     continued = False
     relaxed_first = scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None
     if relaxed_first:
         # the bound-relaxed problem first: it decides most bounded problems outright (its
         # optimum within the bound, or an RMS thrust over it) and warm-starts the rest
-        relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
-                        first_guess, **dict(options, certify_infeasible=False))
+        relaxed = solve_relaxed()
         decided, failure = (_decide_bound(scenario, relaxed, opts, user_callback, t0) if relaxed.converged
                             else (None, None))
         if decided is not None:
@@ -389,8 +392,7 @@ def solve(
             break
         if relaxed is None and scenario.u_max_N is not None and opts.certify_infeasible:
             # before another first guess: is the target within the bound's reach at all?
-            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
-                            first_guess, **dict(options, certify_infeasible=False))
+            relaxed = solve_relaxed()
             if relaxed.converged and (_rms_thrust_N(relaxed) > scenario.u_max_N
                                       or _peak_thrust_N(relaxed) <= scenario.u_max_N):
                 break  # infeasible, or the relaxed optimum is the bounded one
@@ -405,8 +407,7 @@ def solve(
                           attempt.converged, status, iterations, attempt.revolutions, history, t0)
     if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
         if relaxed is None:
-            relaxed = solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None,
-                            first_guess, **dict(options, certify_infeasible=False))
+            relaxed = solve_relaxed()
         result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0,
                               retry=not continued, callback=callback, relaxed_counted=relaxed_first)
     return result
@@ -496,9 +497,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         xs = problem.rollout(u)
         if OrbitModel(problem).unphysical(xs) is not None:
             return None, None
-        n, nc = len(u), len(problem.idx)
-        res = CoreResult(u, xs, b, np.zeros((n, 3)), np.zeros((n, 3, 7)), np.zeros((n, 3, nc)),
-                         problem.cost(u), problem.constraint(xs[-1]), False, "", 0, [])
+        res = _unsolved(problem, u, b, "", xs)
         status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve not needed"
         return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res, False,
                             status, relaxed.iterations, relaxed.revolutions, records, t0), None
@@ -632,12 +631,17 @@ def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, p
     except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
         raise err.original
     except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
-        xs = prob.rollout(u)
-        nc = len(prob.idx)
-        return CoreResult(u, xs, np.zeros(nc) if b is None else b,
-                          np.zeros((len(u), 3)), np.zeros((len(u), 3, 7)),
-                          np.zeros((len(u), 3, nc)), prob.cost(u), prob.constraint(xs[-1]),
-                          False, f"numerical_error: {exc}", 0, [])
+        return _unsolved(prob, u, b, f"numerical_error: {exc}")
+
+
+def _unsolved(prob: Problem, u: np.ndarray, b: np.ndarray | None, status: str,
+              xs: np.ndarray | None = None) -> CoreResult:
+    """An unconverged :class:`CoreResult` of controls ``u`` (their rollout ``xs``) without
+    gains."""
+    xs = prob.rollout(u) if xs is None else xs
+    n, nc = len(u), len(prob.idx)
+    return CoreResult(u, xs, np.zeros(nc) if b is None else b, np.zeros((n, 3)), np.zeros((n, 3, 7)),
+                      np.zeros((n, 3, nc)), prob.cost(u), prob.constraint(xs[-1]), False, status, 0, [])
 
 
 def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,

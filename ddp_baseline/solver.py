@@ -30,8 +30,11 @@ failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted ste
 ``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``); an accepted step
 shorter than ``short_step`` raises it like a rejected one. A backward sweep whose ``Q``
 blocks are not finite counts as a failed factorisation (a larger ``mu``, never an
-exception). Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` the
-sub-problem goes on with Gauss-Newton sweeps only. ``mu > mu_max`` stops the run (status
+exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penalty_cap`), and
+``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th rejected iteration in a row (whose
+derivatives are reused: the trajectory is unchanged). Once the full second-order sweep needs
+``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
+``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
 ``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
 the fallback strategies.
 
@@ -95,6 +98,19 @@ class DDPOptions:
             only (``inf``: never). Far from the optimum the second-order terms make the
             fixed-multiplier Lagrangian indefinite and the regularised steps crawl; the
             Gauss-Newton model stays convex and reaches the same optimum.
+        gauss_newton_return: After the Gauss-Newton switch, the full second-order sweep is used
+            again (from ``mu_init``) once ``max |psi|`` has fallen to this fraction of its value
+            at the switch (0: never).
+        second_order_correction: Second-order corrections per iteration: a rejected full step
+            is tried again with the multiplier feed-forward that cancels its terminal residual
+            (``db + (-Vbb)^-1 psi_trial``), repeated while the residual halves (0: none).
+        penalty_ratio: Adaptive terminal penalty: when a sweep fails, ``c`` (added to
+            ``terminal_penalty``) climbs by decades from ``|b|_inf`` before ``mu`` is raised,
+            up to ``penalty_ratio |b|_inf / |psi|_inf`` (:func:`penalty_cap`); relaxed tenfold
+            after each full step (0: off).
+        penalty_max: Upper bound of the adaptive penalty (a larger one ill-conditions the sweep).
+        bound_step: Largest ratio between successive thrust bounds of the continuation on the
+            bound from the bound-relaxed optimum (:func:`ddp_baseline.api.solve`), > 1.
         short_step: An accepted step shorter than this (``eps < short_step``) raises the
             regularisation of its sweep like a rejected one (the quadratic model was trusted
             too far); ``0`` disables it.
@@ -400,10 +416,12 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
     A sweep that fails (``Quu`` not positive definite, or ``Q`` not finite) is first retried
-    with the adaptive terminal penalty raised to its cap (:func:`penalty_cap`), then with a
-    larger ``mu``.
+    with the adaptive terminal penalty raised by decades (from ``|b|_inf``) up to its cap
+    (:func:`penalty_cap`), then with a larger ``mu``. Also returns ``-Vbb`` (for the
+    second-order correction).
 
-    Returns ``(mu, penalty, n_active, dV, Vb, db)`` or ``None`` when ``mu`` exceeds ``mu_max``.
+    Returns ``(mu, penalty, n_active, dV, Vb, db, -Vbb)`` or ``None`` when ``mu`` exceeds
+    ``mu_max``.
     """
     nc = psi.shape[0]
     cap = penalty_cap(options, b, psi)
@@ -497,7 +515,7 @@ def solve_problem(
     hess_scale = 2.0 * model.weight
     # one regularisation per sweep kind: full second order (True) and Gauss-Newton (False)
     mu = {True: options.mu_init, False: 0.0}
-    penalty = 0.0  # the adaptive terminal penalty (see penalty_cap), non-decreasing below its cap
+    penalty = 0.0  # the adaptive terminal penalty (see penalty_cap)
     sigma = max(1e-12, options.merit_factor * float(np.max(np.abs(b), initial=0.0)))
     status = "max_iterations"
     converged = False
@@ -594,7 +612,8 @@ def solve_problem(
                     mu[kind] = 0.0
                 penalty *= options.mu_decrease  # relaxed like mu: no more than needed
             elif not got:  # this sweep's step was rejected: more regularisation, faster each time
-                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase ** (1 + (chosen is None) * rejected))
+                growth = options.mu_increase ** (1 + (rejected if chosen is None else 0))
+                mu[kind] = max(options.mu_min, mu[kind] * growth)
             elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
                 # a short step: the quadratic model is trusted too far, damp it
                 mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
