@@ -540,7 +540,8 @@ def _failure_kind(status: str) -> str:
 def _infeasible_kind(status: str) -> str:
     """The certificate of an infeasible status: ``"energy"`` (the bound-relaxed optimum's RMS
     thrust over the bound: sound as far as that optimum is global), ``"saturation"`` (every
-    stage on the bound with the violation stalled: a local certificate) or ``"other"``."""
+    stage on the bound at a first-order stationary point of the violation: a local
+    certificate) or ``"other"``."""
     if "the bound-relaxed optimum costs" in status:
         return "energy"
     if "every stage is within" in status:

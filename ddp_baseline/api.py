@@ -41,6 +41,8 @@ from .model import Problem
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
 from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
+from .saturation import SATURATION_TOL, STATIONARITY_TOL, saturated, violation_stationarity
+from .sweeps import FORWARD_OK
 
 ELEMENT_NAMES = {
     "kepler": ("a", "e", "i", "raan", "argp", "nu"),
@@ -300,9 +302,10 @@ def solve(
       ``"bounded solve not needed"`` (or ``"bounded solve: <failure>"`` when the relaxed
       problem was solved after a failed bounded solve). Otherwise a continuation on the
       bound runs from the relaxed optimum (see :func:`_decide_bound`); when one of its
-      steps ends with every stage on the bound and the violation stalled, the evidence is
-      ``"at a bound of B N every stage is within 0.1% of the bound ..."`` with the
-      smallest bound solved (a local certificate). When the relaxed optimum lies within the
+      steps ends with every stage on the bound at a first-order stationary point of the
+      violation (:func:`violation_stationarity`), the evidence is ``"at a bound of B N
+      every stage is within 0.1% of the bound and max|psi| = V is first-order stationary
+      over the thrust balls ..."`` with the smallest bound solved (a local certificate). When the relaxed optimum lies within the
       bound, it is the bounded optimum and is returned as ``"converged"``.
     * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
       ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
@@ -440,13 +443,24 @@ def _infeasible_status(relaxed: DDPResult, u_max: float, tof_s: float) -> str:
 
 #: The bound continuation gives up when a step would shrink the bound by less than this ratio.
 MIN_BOUND_RATIO = 1.05
-#: A control within this fraction of the bound counts as on it (:func:`_saturated`).
-SATURATION_TOL = 1e-3
 
 
-def _saturated(controls: np.ndarray, u_max: float) -> bool:
-    """Whether every stage's control is on the bound ``u_max`` (same units), to 0.1 %."""
-    return bool(np.all(np.linalg.norm(controls, axis=1) >= u_max * (1.0 - SATURATION_TOL)))
+def _bounded_start(prob: Problem, states: np.ndarray, controls: np.ndarray,
+                   gains: np.ndarray | None) -> np.ndarray | None:
+    """The start of a bound-continuation step: the last solution ``(states, controls)``
+    flown under the smaller bound ``prob.u_max`` with its neighbouring-optimal feedback
+    ``gains`` (``None``: open loop), each control scaled into the bound. The feedback makes
+    the unsaturated stages take up the thrust the bound cuts, so the start stays near the
+    target instead of drifting over the remaining revolutions; ``None`` when the start leaves
+    the physical orbits."""
+    model = OrbitModel(prob)
+    if gains is not None:
+        n, nc = controls.shape[0], len(prob.idx)
+        code, xs, us = model.forward(states, controls, np.zeros_like(controls), gains,
+                                     np.zeros((n, 3, nc)), np.zeros(nc), 0.0)
+        return us if code == FORWARD_OK else None
+    start = _into_bound(controls, prob.u_max)
+    return start if model.unphysical(prob.rollout(start)) is None else None
 
 
 @dataclass
@@ -463,7 +477,8 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     """The bounded problem of ``scenario`` decided from ``relaxed``, its converged
     bound-relaxed optimum: ``(result, None)`` when decided (the relaxed optimum within the
     bound: converged; an RMS thrust over the bound: infeasible; the continuation on the
-    bound converged, or ended saturated: infeasible), else ``(None, account)`` of the failed
+    bound converged, or ended saturated at a stationary point of the violation:
+    infeasible), else ``(None, account)`` of the failed
     continuation, or ``(None, None)`` when the energy certificate holds but the relaxed
     optimum scaled into the bound leaves the physical orbits (:func:`solve` then runs the
     bounded solves and applies the certificate to their result).
@@ -474,9 +489,11 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     solved from that solution scaled into it, with its multipliers (intermediate bounds to
     ``continuation_tol``, no fallback strategies). A failed step is retried with the square
     root of its ratio, down to :data:`MIN_BOUND_RATIO`; a solved one lets the ratio grow
-    back (squared). A failed step whose every stage is on its bound ends it as infeasible
-    (a larger bound does not reach the target near this control, so neither does
-    ``u_max_N``).
+    back (squared). Each step starts from the last solution flown closed loop under the new
+    bound (:func:`_bounded_start`), and after a failure from it scaled into the bound open
+    loop. A failed step whose every stage is on its bound at a first-order stationary point
+    of the violation (:func:`violation_stationarity`) ends it as infeasible (a larger bound
+    does not reach the target near this control, so neither does ``u_max_N``).
     """
     u_max = float(scenario.u_max_N)
     peak = _peak_thrust_N(relaxed)
@@ -490,6 +507,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     scale = problem.cost_scale_N2s
     u = relaxed.thrust_N / force
     b = relaxed.multipliers / scale
+    xs_last, gains = relaxed.states, relaxed.feedback_neighbouring
     if _rms_thrust_N(relaxed) > u_max:
         # certain without a bounded solve; the control returned is the relaxed optimum
         # scaled into the bound (it misses the target)
@@ -514,29 +532,42 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         steps += 1
         phase = f"bound {steps} ({bound:.4g} N)"
         prob = replace(problem, u_max=bound / force)
-        start = _into_bound(u * force, bound) / force
         final = bound == u_max
-        res = None
-        if OrbitModel(prob).unphysical(prob.rollout(start)) is None:
-            res = _run(prob, start, b, quick, phase, final, user_callback, t0, scale)
+        res, kkt = None, math.inf
+        # from the closed-loop start, then (failed, not certified) from the open-loop one
+        for start_gains in ((gains, None) if gains is not None else (None,)):
+            start = _bounded_start(prob, xs_last, u, start_gains)
+            if start is None:
+                continue
+            label = phase if start_gains is not None or gains is None else f"{phase} open loop"
+            res = _run(prob, start, b, quick, label, final, user_callback, t0, scale)
             history += res.history
             iterations += res.iterations
+            kkt = (violation_stationarity(prob, res.states, res.controls)
+                   if not res.converged and saturated(res.controls, prob.u_max) else math.inf)
+            if res.converged or kkt <= STATIONARITY_TOL:
+                break  # solved, or certified: the other start would not tell more
+        if res is not None:
             if res.converged:
                 if final:
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, prob, res,
                                         True, "converged", relaxed.iterations + iterations,
                                         relaxed.revolutions, records + history, t0), None
-                u, b, solved = res.controls, res.multipliers, bound
+                u, b, xs_last, solved = res.controls, res.multipliers, res.states, bound
+                gains = (None if res.vxb_stage is None else
+                         neighbouring_feedback(res.beta, res.gamma, res.vxb_stage, res.vbb_stage))
                 ratio = min(opts.bound_step, ratio * ratio)
                 continue
-            if _saturated(res.controls, prob.u_max):
-                # every stage at the bound and still short of the target: outside the reach
-                # of this bound near this control, hence of the smaller u_max too
+            if kkt <= STATIONARITY_TOL:
+                # every stage at the bound, and no feasible first-order move reduces the
+                # violation: outside the reach of this bound near this control, hence of the
+                # smaller u_max too
                 status = (f"{INFEASIBLE_PREFIX}at a bound of {bound:.4g} N every stage is within "
-                          f"{SATURATION_TOL:.1%} of the bound and max|psi| stalls at "
-                          f"{float(np.max(np.abs(res.constraint))):.3g} ({res.status}): the target is "
-                          f"outside that bound's reach near this control; the continuation from the "
-                          f"bound-relaxed optimum (max |u| = {peak:.4g} N, RMS "
+                          f"{SATURATION_TOL:.1%} of the bound and max|psi| = "
+                          f"{float(np.max(np.abs(res.constraint))):.3g} is first-order stationary over "
+                          f"the thrust balls (measure {kkt:.1e} <= {STATIONARITY_TOL:g}; {res.status}): "
+                          f"the target is outside that bound's reach near this control; the continuation "
+                          f"from the bound-relaxed optimum (max |u| = {peak:.4g} N, RMS "
                           f"{_rms_thrust_N(relaxed):.4g} N) solved down to a bound of {solved:.4g} N")
                 res.controls = _into_bound(res.controls * force, u_max) / force
                 res.states = problem.rollout(res.controls)
@@ -544,9 +575,11 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         False, status, relaxed.iterations + iterations,
                                         relaxed.revolutions, records + history, t0), None
-        # a failed step: a shorter one from the last bound solved
-        ratio = math.sqrt(ratio)
-        if ratio < MIN_BOUND_RATIO:
+        # a failed step: a shorter one from the last bound solved (the square root of the
+        # ratio tried, which may be below the nominal one at the last step to u_max)
+        tried = solved / bound
+        ratio = math.sqrt(tried)
+        if tried < MIN_BOUND_RATIO:
             why = "the start leaves the physical orbits" if res is None else res.status
             return None, _Account(f"{phase}: {why} (solved down to a bound of {solved:.4g} N)",
                                   iterations, history)

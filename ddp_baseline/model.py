@@ -84,7 +84,14 @@ def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H):
 @njit(cache=True)
 def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second, xn, Fz, Fzz):
     """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
-    ``Fzz (7, 10, 10)`` (the latter only if ``second``)."""
+    ``Fzz (7, 10, 10)`` (the latter only if ``second``).
+
+    The sensitivities of an RK point ``y`` w.r.t. ``z = (x_k, u_k)`` are ``W = [Y; 0 I]``
+    (the control is constant over the stage), so ``W' H W`` is formed from ``Y`` alone; the
+    mass row's Hessian lives in the control block and its Jacobian has no state part, so it
+    adds ``H_6`` as it is; the symmetric second-order sensitivities are carried as their
+    upper triangle (``j <= l``) and mirrored once at the end.
+    """
     h = dt / n_sub
     F = np.empty(NX)
     J = np.empty((NX, NZ))
@@ -95,7 +102,6 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
     kp = np.zeros(NX)
     Kp = np.zeros((NX, NZ))
     KKp = np.zeros((NX, NZ, NZ))
-    W = np.zeros((NZ, NZ))
     T = np.empty((NZ, NZ))
     s = x.copy()
     S = np.zeros((NX, NZ))
@@ -104,13 +110,15 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
     SS = np.zeros((NX, NZ, NZ))
     kst = np.empty((4, NX))
     Sacc = np.empty((NX, NZ))
-    SSacc = np.empty((NX, NZ, NZ))
-    for i in range(NU):
-        W[NX + i, NX + i] = 1.0
+    SSacc = np.zeros((NX, NZ, NZ))
+    m = NX - 1  # the mass row
     for _ in range(n_sub):
         Sacc[:, :] = S
         if second:
-            SSacc[:, :, :] = SS
+            for i in range(NX):
+                for j in range(NZ):
+                    for l in range(j, NZ):
+                        SSacc[i, j, l] = SS[i, j, l]
         for st in range(4):
             c = _RK_C[st] * h
             for i in range(NX):
@@ -121,7 +129,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
             if second:
                 for i in range(NX):
                     for j in range(NZ):
-                        for l in range(NZ):
+                        for l in range(j, NZ):
                             YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
             rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
             # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
@@ -138,26 +146,30 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
                         acc += J[i, j]
                     Kp[i, j] = acc
             if second:
-                for q in range(NX):
-                    for j in range(NZ):
-                        W[q, j] = Y[q, j]
-                for i in range(NX):
-                    # T = H_i W
+                for i in range(m):
+                    # T = H_i W, W = [Y; 0 I]
                     for a in range(NZ):
-                        for j in range(NZ):
+                        for l in range(NZ):
                             acc = 0.0
-                            for b in range(NZ):
-                                acc += H[i, a, b] * W[b, j]
-                            T[a, j] = acc
+                            for b in range(NX):
+                                acc += H[i, a, b] * Y[b, l]
+                            if l >= NX:
+                                acc += H[i, a, l]
+                            T[a, l] = acc
+                    # KK_i = W' T + J_x,i YY (upper triangle)
                     for j in range(NZ):
                         for l in range(j, NZ):
                             acc = 0.0
-                            for a in range(NZ):
-                                acc += W[a, j] * T[a, l]
+                            for a in range(NX):
+                                acc += Y[a, j] * T[a, l]
+                            if j >= NX:
+                                acc += T[j, l]
                             for q in range(NX):
                                 acc += J[i, q] * YY[q, j, l]
                             KKp[i, j, l] = acc
-                            KKp[i, l, j] = acc
+                for j in range(NZ):
+                    for l in range(j, NZ):
+                        KKp[m, j, l] = H[m, j, l]
             wgt = _RK_W[st] * h
             for i in range(NX):
                 for j in range(NZ):
@@ -165,13 +177,16 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
             if second:
                 for i in range(NX):
                     for j in range(NZ):
-                        for l in range(NZ):
+                        for l in range(j, NZ):
                             SSacc[i, j, l] += wgt * KKp[i, j, l]
         for i in range(NX):
             s[i] += h / 6.0 * (kst[0, i] + 2.0 * kst[1, i] + 2.0 * kst[2, i] + kst[3, i])
         S[:, :] = Sacc
         if second:
-            SS[:, :, :] = SSacc
+            for i in range(NX):
+                for j in range(NZ):
+                    for l in range(j, NZ):
+                        SS[i, j, l] = SSacc[i, j, l]
         kp[:] = 0.0
         Kp[:, :] = 0.0
         if second:
@@ -179,7 +194,11 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
     xn[:] = s
     Fz[:, :] = S
     if second:
-        Fzz[:, :, :] = SS
+        for i in range(NX):
+            for j in range(NZ):
+                for l in range(j, NZ):
+                    Fzz[i, j, l] = SS[i, j, l]
+                    Fzz[i, l, j] = SS[i, j, l]
 
 
 @njit(cache=True, parallel=True)

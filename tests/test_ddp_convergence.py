@@ -15,6 +15,9 @@ import pytest
 from orbit_env import Scenario, propagate
 
 import ddp_baseline
+from ddp_baseline.api import SLOW, _bounded_start, _into_bound, initial_state, target_state
+from ddp_baseline.model import Problem
+from ddp_baseline.saturation import violation_gradient, violation_stationarity
 from ddp_baseline.solver import DDPOptions, LinearModel, penalty_cap, solve_problem
 from ddp_baseline.sweeps import FORWARD_NOT_FINITE
 
@@ -135,6 +138,49 @@ def test_bound_continuation_reaches_the_bounded_optimum():
     _check_replay(res)
 
 
+def test_bound_step_starts_closed_loop_near_the_target():
+    """A bound-continuation step starts from the last solution flown under the smaller bound
+    with its neighbouring-optimal feedback: on the paper case cut from the relaxed optimum's
+    1.22 N peak to 1 N, that start misses the target by far less than the relaxed optimum
+    scaled into the bound (open loop), and stays within the bound."""
+    s = Scenario.paper(u_max_N=1.0)
+    relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
+    prob = Problem.from_scenario(s, "mee", relaxed.constrained, np.append(relaxed.target_state, 0.0),
+                                 initial_state(s, "mee"))
+    u = relaxed.thrust_N / prob.stage_map.reference.force_N
+    closed = _bounded_start(prob, relaxed.states, u, relaxed.feedback_neighbouring)
+    opened = _bounded_start(prob, relaxed.states, u, None)
+    np.testing.assert_array_equal(opened, _into_bound(u, prob.u_max))
+    assert np.linalg.norm(closed, axis=1).max() <= prob.u_max * (1 + 1e-12)
+    miss = [np.abs(prob.constraint(prob.rollout(c)[-1])).max() for c in (closed, opened)]
+    assert miss[0] < 0.1 * miss[1], miss
+
+
+def test_violation_gradient_matches_finite_differences():
+    """The adjoint gradient of |psi|^2 / 2 w.r.t. the controls equals central differences
+    (to their accuracy) at a random control, and a thrust at the bound everywhere but
+    pointed anywhere is far from stationary for the violation."""
+    s = Scenario.paper(n_stages=60, tof_s=6 * 3600.0)
+    prob = Problem.from_scenario(s, "mee", SLOW, np.append(target_state(s, "mee"), 0.0),
+                                 initial_state(s, "mee"))
+    force = prob.stage_map.reference.force_N
+    u = (np.array([0.6, 0.0, 0.0]) + 0.2 * np.random.default_rng(0).standard_normal((60, 3))) / force
+    grad = violation_gradient(prob, prob.rollout(u), u)
+
+    def half_square(v):
+        return 0.5 * float(np.sum(prob.constraint(prob.rollout(v)[-1]) ** 2))
+
+    h = 1e-6 * float(np.abs(u).max())
+    for k, i in [(0, 0), (17, 1), (42, 2), (59, 0)]:
+        up, um = u.copy(), u.copy()
+        up[k, i] += h
+        um[k, i] -= h
+        assert grad[k, i] == pytest.approx((half_square(up) - half_square(um)) / (2 * h), rel=1e-5)
+    on_bound = u / np.linalg.norm(u, axis=1)[:, None] * (1.5 / force)
+    measure = violation_stationarity(prob, prob.rollout(on_bound), on_bound)
+    assert 0.1 < measure <= 1.0
+
+
 def test_saturated_bound_is_certified_infeasible():
     """A 10-revolution suite transfer whose relaxed optimum's RMS thrust (1.325 N) is under
     the bound (1.343 N), so the energy argument does not decide; the continuation ends with
@@ -145,6 +191,7 @@ def test_saturated_bound_is_certified_infeasible():
     assert relaxed.converged
     assert math.sqrt(relaxed.cost_N2s / s.tof_s) < s.u_max_N  # not the energy certificate
     assert res.outcome == "infeasible" and "every stage is within 0.1% of the bound" in res.status, res.status
+    assert "is first-order stationary over the thrust balls" in res.status
     assert np.linalg.norm(res.thrust_N, axis=1).max() <= s.u_max_N * (1 + 1e-12)
     assert res.constraint_violation > 1e-4  # it does miss the target
     _check_replay(res)
