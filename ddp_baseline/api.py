@@ -655,9 +655,13 @@ class _Attempt:
 def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, final: bool,
          user_callback, t0: float, scale: float) -> CoreResult:
     """One sub-problem by :func:`solve_robust`, to the final tolerances or (``final=False``)
-    those of an intermediate one; never raises on numerical failure."""
+    those of an intermediate one, which is not solved again after a heavily damped
+    convergence (``converged_mu``: its optimum only starts the next sub-problem); never
+    raises on numerical failure."""
     tol = opts.tol_constraint if final else max(opts.continuation_tol, opts.tol_constraint)
     tol_cost = opts.tol_cost if final else max(opts.continuation_tol_cost, opts.tol_cost)
+    if not final:
+        opts = replace(opts, converged_mu=math.inf)
     try:
         return solve_robust(OrbitModel(prob), u, b, opts, phase, t0, callback=user_callback,
                             cost_scale=scale, tol_constraint=tol, tol_cost=tol_cost)

@@ -40,7 +40,9 @@ the fallback strategies.
 
 Convergence: ``max |psi| <= tol_constraint`` *and* either the accepted step changed the cost
 by ``<= tol_cost * max(1, |J|)`` or the predicted change of the quadratic model is below
-``tol_cost`` (status ``"converged"``).
+``tol_cost`` (status ``"converged"``). Both are small under heavy damping too: a solve that
+converges with its last sweep at ``mu > converged_mu`` is solved again from its result
+with a fresh regularisation (:func:`solve_problem`).
 """
 
 from __future__ import annotations
@@ -58,6 +60,11 @@ from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
 from .sweeps import BACKWARD_OK, FORWARD_OK, backward_sweep, forward_pass
+
+
+#: Regularisation restarts per sub-problem after heavily damped converged steps
+#: (:attr:`DDPOptions.converged_mu`).
+REGULARISATION_RESTARTS = 2
 
 
 @dataclass(frozen=True)
@@ -114,6 +121,14 @@ class DDPOptions:
         short_step: An accepted step shorter than this (``eps < short_step``) raises the
             regularisation of its sweep like a rejected one (the quadratic model was trusted
             too far); ``0`` disables it.
+        converged_mu: A sub-problem that converges with its last sweep regularised by
+            ``mu > converged_mu`` (relative to ``2 w``), whose small last change says more
+            about the damping than about optimality, is solved again from its result with a
+            fresh regularisation (``mu``, the penalty and the Gauss-Newton switch as at the
+            start), at most :data:`REGULARISATION_RESTARTS` times; the lower-cost converged
+            result is kept (``inf``: off). See :func:`solve_problem`. :func:`ddp_baseline.solve`
+            applies it to the last sub-problem of each solve (the intermediate ones only
+            start the next).
         fallback: A sub-problem that ends unconverged (any reason but an unusable first
             guess) is solved again from its last accepted iterate and multipliers by the
             next strategy of :func:`fallback_strategies` (the global variant, then
@@ -148,6 +163,7 @@ class DDPOptions:
     penalty_max: float = 1e12
     bound_step: float = 1.5
     short_step: float = 0.25
+    converged_mu: float = 1e-2
     fallback: bool = True
     certify_infeasible: bool = True
 
@@ -176,6 +192,8 @@ class DDPOptions:
             number(name, 0.0)
         if self.gauss_newton_switch_mu != math.inf:
             number("gauss_newton_switch_mu", 0.0)
+        if self.converged_mu != math.inf:
+            number("converged_mu", 0.0, open_low=False)
         number("penalty_max", 0.0)
         number("bound_step", 1.0)
         for name in ("mu_init", "terminal_penalty", "eig_floor", "penalty_ratio", "gauss_newton_return"):
@@ -489,9 +507,36 @@ def solve_problem(
 
     Returns:
         A :class:`CoreResult`; never raises on numerical failure (the last accepted iterate
-        is returned with a status).
+        is returned with a status). A solve that converges with its last sweep regularised
+        by ``mu > options.converged_mu`` is solved again from its result with a fresh
+        regularisation (up to :data:`REGULARISATION_RESTARTS` times): the lower-cost
+        converged result is returned, iterations and records covering all of them.
     """
     t0 = time.perf_counter() if t_start is None else t_start
+    args = (options, callback, phase, cost_scale, t0, tol_constraint, tol_cost)
+    res, final_mu = _solve_once(model, controls, multipliers, *args)
+    iterations, history = res.iterations, res.history
+    for _ in range(REGULARISATION_RESTARTS):
+        if not (res.converged and final_mu > options.converged_mu):
+            break
+        # a small change under heavy damping says little about optimality: the damping may
+        # have kept the iteration from the remaining (long) steps
+        again, final_mu = _solve_once(model, res.controls, res.multipliers, *args)
+        iterations += again.iterations
+        history = history + again.history
+        if not (again.converged and again.cost <= res.cost):
+            break
+        res = again
+    res.iterations, res.history = iterations, history
+    return res
+
+
+def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, options: DDPOptions,
+                callback, phase: str, cost_scale: float, t0: float, tol_constraint: float | None,
+                tol_cost: float | None) -> tuple[CoreResult, float]:
+    """One solve of :func:`solve_problem` (its arguments; ``t0`` the reference time), without
+    the restarts: the result and the regularisation ``mu`` of the sweep that ended it
+    converged (0 otherwise)."""
     tol_c = options.tol_constraint if tol_constraint is None else tol_constraint
     tol_j = options.tol_cost if tol_cost is None else tol_cost
     us = np.array(controls, dtype=float)
@@ -509,7 +554,7 @@ def solve_problem(
     history: list[IterationRecord] = []
     if not _finite(xs):
         return CoreResult(us, xs, b, alpha, beta, gamma, math.nan, np.full(nc, math.nan), False,
-                          "initial_guess_not_finite", 0, history)
+                          "initial_guess_not_finite", 0, history), 0.0
     J = model.cost(us)
     psi = model.constraint(xs[-1])
     hess_scale = 2.0 * model.weight
@@ -524,6 +569,7 @@ def solve_problem(
     switched_at = None  # max|psi| when the Gauss-Newton switch was made
     cached = None  # (fz, fzz, with second order) of the current trajectory
     rejected = 0
+    final_mu = 0.0  # the regularisation of the sweep that ended the solve converged
     unphysical = getattr(model, "unphysical", None)  # models without a physical domain: None
     n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
@@ -558,6 +604,7 @@ def solve_problem(
                 predicted = abs(dV) + abs(float(Vb @ db))
                 if viol <= tol_c and predicted <= tol_j * max(1.0, abs(J)):
                     converged, status, stop = True, "converged", True
+                    final_mu = mu[second]
                     # this sweep is about the solution itself: its gains are the ones to keep
                     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
                     it -= 1
@@ -587,7 +634,7 @@ def solve_problem(
                     trials.insert(0, (1.0, db_t + _multiplier_step(negVbb, psi_t)))
                 if accept:
                     candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
-                                           second=second, glob=glob, n_active=n_active,
+                                           second=second, glob=glob, n_active=n_active, mu=mu[second],
                                            gains=(alpha.copy(), beta.copy(), gamma.copy(),
                                                   vxb_stage.copy(), vbb_stage.copy())))
                     break
@@ -645,6 +692,7 @@ def solve_problem(
         if accepted > 0.0:
             if rec.violation <= tol_c and abs(dJ) <= tol_j * max(1.0, abs(J)):
                 converged, status = True, "converged"
+                final_mu = chosen["mu"]
                 break
         elif all(mu[kind] > options.mu_max for _, kind in sweeps):
             status = "line_search_failed"
@@ -653,7 +701,7 @@ def solve_problem(
     if not converged and n_unphysical:
         status += f" ({n_unphysical} non-physical trial steps rejected)"
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
-                      status, it, history, vxb_stage, vbb_stage)
+                      status, it, history, vxb_stage, vbb_stage), final_mu
 
 
 def fallback_strategies(options: DDPOptions) -> list[tuple[str, DDPOptions]]:

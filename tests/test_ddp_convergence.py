@@ -18,7 +18,7 @@ import ddp_baseline
 from ddp_baseline.api import SLOW, _bounded_start, _into_bound, initial_state, target_state
 from ddp_baseline.model import Problem
 from ddp_baseline.saturation import violation_gradient, violation_stationarity
-from ddp_baseline.solver import DDPOptions, LinearModel, penalty_cap, solve_problem
+from ddp_baseline.solver import DDPOptions, LinearModel, OrbitModel, penalty_cap, solve_problem
 from ddp_baseline.sweeps import FORWARD_NOT_FINITE
 
 _ROOT = str(pathlib.Path(__file__).resolve().parents[1])
@@ -123,6 +123,25 @@ def test_rejected_iterations_reuse_derivatives_and_raise_mu_faster():
     assert res.iterations <= 6
 
 
+def test_heavily_damped_convergence_is_solved_again():
+    """Suite case 943 (44 revolutions, 1.3 N bound): its last bound step converges under a
+    Gauss-Newton regularisation of mu ~ 1e4, 0.09 % above the optimum of that problem; with
+    ``converged_mu`` the sub-problem is solved again from there with a fresh
+    regularisation and ends at the optimum, which a further fresh solve does not improve."""
+    s = _suite_case(943)
+    damped = ddp_baseline.solve(s, "mee", converged_mu=math.inf)
+    res = ddp_baseline.solve(s, "mee")
+    assert damped.converged and res.converged and res.revolutions == damped.revolutions
+    assert res.cost_N2s < damped.cost_N2s * (1 - 5e-4)
+    prob = Problem.from_scenario(s, "mee", res.constrained, np.append(res.target_state, 0.0),
+                                 initial_state(s, "mee"))
+    force = prob.stage_map.reference.force_N
+    again = solve_problem(OrbitModel(prob), res.thrust_N / force, res.multipliers / prob.cost_scale_N2s)
+    assert again.converged
+    assert again.cost * prob.cost_scale_N2s == pytest.approx(res.cost_N2s, rel=1e-9)
+    _check_replay(res)
+
+
 # --------------------------------------------------------------------- bounded problems
 def test_bound_continuation_reaches_the_bounded_optimum():
     """u_max = 1 N lies between the relaxed optimum's RMS (0.75 N) and peak (1.22 N): the
@@ -198,7 +217,7 @@ def test_saturated_bound_is_certified_infeasible():
 
 
 @pytest.mark.parametrize("bad", [dict(penalty_ratio=-0.1), dict(penalty_max=0.0), dict(bound_step=1.0),
-                                 dict(gauss_newton_return=-1.0), dict(second_order_correction=-1),
+                                 dict(gauss_newton_return=-1.0), dict(second_order_correction=-1), dict(converged_mu=-1.0),
                                  dict(continuation_tol_cost=0.0),
                                  dict(second_order_correction=1.5)])
 def test_convergence_options_are_validated(bad):

@@ -112,7 +112,7 @@ SolveFn = Callable[..., DDPResult]
 #: reference sets solved before keep their keys instead of being solved again.
 KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible",
                      "gauss_newton_return", "second_order_correction", "penalty_ratio", "penalty_max",
-                     "bound_step", "continuation_tol_cost")
+                     "bound_step", "continuation_tol_cost", "converged_mu")
 
 def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated): every option,
