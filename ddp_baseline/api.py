@@ -303,10 +303,11 @@ def solve(
       problem was solved after a failed bounded solve). Otherwise a continuation on the
       bound runs from the relaxed optimum (see :func:`_decide_bound`); when one of its
       steps ends with every stage on the bound at a first-order stationary point of the
-      violation (:func:`violation_stationarity`), the evidence is ``"at a bound of B N
-      every stage is within 0.1% of the bound and max|psi| = V is first-order stationary
-      over the thrust balls ..."`` with the smallest bound solved (a local certificate). When the relaxed optimum lies within the
-      bound, it is the bounded optimum and is returned as ``"converged"``.
+      violation (:func:`~ddp_baseline.saturation.violation_stationarity`), the evidence is
+      ``"at a bound of B N every stage is within 0.1% of the bound and max|psi| = V is
+      first-order stationary over the thrust balls ..."`` with the smallest bound solved
+      (a local certificate). When the relaxed optimum lies within the bound, it is the
+      bounded optimum and is returned as ``"converged"``.
     * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
       ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
       ``regularisation_limit``, ``derivatives_not_finite``, ``initial_guess_not_finite`` or
@@ -492,8 +493,9 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     back (squared). Each step starts from the last solution flown closed loop under the new
     bound (:func:`_bounded_start`), and after a failure from it scaled into the bound open
     loop. A failed step whose every stage is on its bound at a first-order stationary point
-    of the violation (:func:`violation_stationarity`) ends it as infeasible (a larger bound
-    does not reach the target near this control, so neither does ``u_max_N``).
+    of the violation (:func:`~ddp_baseline.saturation.violation_stationarity`) ends it as
+    infeasible (a larger bound does not reach the target near this control, so neither
+    does ``u_max_N``).
     """
     u_max = float(scenario.u_max_N)
     peak = _peak_thrust_N(relaxed)

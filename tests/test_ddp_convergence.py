@@ -217,8 +217,8 @@ def test_saturated_bound_is_certified_infeasible():
 
 
 @pytest.mark.parametrize("bad", [dict(penalty_ratio=-0.1), dict(penalty_max=0.0), dict(bound_step=1.0),
-                                 dict(gauss_newton_return=-1.0), dict(second_order_correction=-1), dict(converged_mu=-1.0),
-                                 dict(continuation_tol_cost=0.0),
+                                 dict(gauss_newton_return=-1.0), dict(second_order_correction=-1),
+                                 dict(converged_mu=-1.0), dict(continuation_tol_cost=0.0),
                                  dict(second_order_correction=1.5)])
 def test_convergence_options_are_validated(bad):
     name = next(iter(bad))
