@@ -537,11 +537,11 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         final = bound == u_max
         res, kkt = None, math.inf
         # from the closed-loop start, then (failed, not certified) from the open-loop one
-        for start_gains in ((gains, None) if gains is not None else (None,)):
+        starts = [(gains, phase), (None, f"{phase} open loop")] if gains is not None else [(None, phase)]
+        for start_gains, label in starts:
             start = _bounded_start(prob, xs_last, u, start_gains)
             if start is None:
                 continue
-            label = phase if start_gains is not None or gains is None else f"{phase} open loop"
             res = _run(prob, start, b, quick, label, final, user_callback, t0, scale)
             history += res.history
             iterations += res.iterations

@@ -115,10 +115,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
     for _ in range(n_sub):
         Sacc[:, :] = S
         if second:
-            for i in range(NX):
-                for j in range(NZ):
-                    for l in range(j, NZ):
-                        SSacc[i, j, l] = SS[i, j, l]
+            SSacc[:, :, :] = SS
         for st in range(4):
             c = _RK_C[st] * h
             for i in range(NX):
@@ -183,10 +180,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
             s[i] += h / 6.0 * (kst[0, i] + 2.0 * kst[1, i] + 2.0 * kst[2, i] + kst[3, i])
         S[:, :] = Sacc
         if second:
-            for i in range(NX):
-                for j in range(NZ):
-                    for l in range(j, NZ):
-                        SS[i, j, l] = SSacc[i, j, l]
+            SS[:, :, :] = SSacc
         kp[:] = 0.0
         Kp[:, :] = 0.0
         if second:
