@@ -455,13 +455,15 @@ def _bounded_start(prob: Problem, states: np.ndarray, controls: np.ndarray,
     target instead of drifting over the remaining revolutions; ``None`` when the start leaves
     the physical orbits."""
     model = OrbitModel(prob)
-    if gains is not None:
+    if gains is None:
+        start = _into_bound(controls, prob.u_max)
+        xs, ok = prob.rollout(start), True
+    else:
         n, nc = controls.shape[0], len(prob.idx)
-        code, xs, us = model.forward(states, controls, np.zeros_like(controls), gains,
-                                     np.zeros((n, 3, nc)), np.zeros(nc), 0.0)
-        return us if code == FORWARD_OK else None
-    start = _into_bound(controls, prob.u_max)
-    return start if model.unphysical(prob.rollout(start)) is None else None
+        code, xs, start = model.forward(states, controls, np.zeros_like(controls), gains,
+                                        np.zeros((n, 3, nc)), np.zeros(nc), 0.0)
+        ok = code == FORWARD_OK
+    return start if ok and model.unphysical(xs) is None else None
 
 
 @dataclass
