@@ -539,13 +539,17 @@ def _failure_kind(status: str) -> str:
 
 def _infeasible_kind(status: str) -> str:
     """The certificate of an infeasible status: ``"energy"`` (the bound-relaxed optimum's RMS
-    thrust over the bound: sound as far as that optimum is global), ``"saturation"`` (every
-    stage on the bound at a first-order stationary point of the violation: a local
-    certificate) or ``"other"``."""
+    thrust over the bound: sound as far as that optimum is global), ``"saturation"`` (a
+    bound-continuation step ended with every stage on the bound at a first-order stationary
+    point of the violation: a local certificate), ``"restoration"`` (the violation minimised
+    with every stage on ``u_max_N`` stopped at such a point: a local certificate) or
+    ``"other"``."""
     if "the bound-relaxed optimum costs" in status:
         return "energy"
     if "every stage is within" in status:
         return "saturation"
+    if "the smallest violation found with every stage on the bound" in status:
+        return "restoration"
     return "other"
 
 

@@ -41,7 +41,8 @@ from .model import Problem
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
 from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
-from .saturation import SATURATION_TOL, STATIONARITY_TOL, saturated, violation_stationarity
+from .saturation import (SATURATION_TOL, STATIONARITY_TOL, restore_on_sphere, saturated,
+                         violation_stationarity)
 from .sweeps import FORWARD_OK
 
 ELEMENT_NAMES = {
@@ -306,7 +307,13 @@ def solve(
       violation (:func:`~ddp_baseline.saturation.violation_stationarity`), the evidence is
       ``"at a bound of B N every stage is within 0.1% of the bound and max|psi| = V is
       first-order stationary over the thrust balls ..."`` with the smallest bound solved
-      (a local certificate). When the relaxed optimum lies within the bound, it is the
+      (a local certificate). Before the continuation when the relaxed optimum's RMS thrust
+      is at least :data:`RESTORE_FIRST` of the bound, else after its first failed step, the
+      violation is minimised with every stage on ``u_max_N``
+      (:func:`~ddp_baseline.saturation.restore_on_sphere`); when that stops at a first-order
+      stationary point the evidence is ``"at u_max_N = B N the smallest violation found with
+      every stage on the bound, max|psi| = V, is first-order stationary over the thrust balls
+      ..."`` (also local). When the relaxed optimum lies within the bound, it is the
       bounded optimum and is returned as ``"converged"``.
     * Anything else is a failure: ``"<phase>: <reason>"`` with phase ``slow`` or
       ``rendezvous j/n`` and reason ``max_iterations``, ``line_search_failed``,
@@ -497,7 +504,12 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     loop. A failed step whose every stage is on its bound at a first-order stationary point
     of the violation (:func:`~ddp_baseline.saturation.violation_stationarity`) ends it as
     infeasible (a larger bound does not reach the target near this control, so neither
-    does ``u_max_N``).
+    does ``u_max_N``). The violation minimised with every stage on ``u_max_N``
+    (:func:`_restore`: before the continuation from the relaxed optimum scaled into the
+    bound when its RMS thrust is at least :data:`RESTORE_FIRST` of the bound, else once from
+    the first failed step's iterate) ends it as infeasible when it stops stationary; when
+    it reaches the target instead, that control starts the last step once more after it
+    fails.
     """
     u_max = float(scenario.u_max_N)
     peak = _peak_thrust_N(relaxed)
@@ -529,6 +541,18 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     ratio = opts.bound_step
     solved = peak  # the smallest bound solved so far (the relaxed optimum's peak)
     quick = replace(opts, fallback=False)  # a failed step is retried shorter, not harder
+    restored = _rms_thrust_N(relaxed) >= RESTORE_FIRST * u_max
+    spheres = None  # a control with every stage on the bound that reaches the target
+    if restored:
+        # near the energy bound: the target may well be out of reach; the violation minimised
+        # on the spheres says so before any bounded solve
+        spheres, evidence = _restore(problem, _into_bound(relaxed.thrust_N, u_max) / force, opts)
+        if evidence is not None:
+            status = (f"{INFEASIBLE_PREFIX}{evidence}, near the bound-relaxed optimum (max |u| = "
+                      f"{peak:.4g} N, RMS {_rms_thrust_N(relaxed):.4g} N) scaled into the bound")
+            return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, evidence.res,
+                                False, status, relaxed.iterations, relaxed.revolutions, records, t0), None
+    tried_spheres = False
     while True:
         bound = solved / ratio
         if bound <= u_max * (1.0 + 1e-9):
@@ -579,6 +603,29 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         False, status, relaxed.iterations + iterations,
                                         relaxed.revolutions, records + history, t0), None
+            if not restored:
+                # the first failed step: is the target within u_max_N's reach at all?
+                restored = True
+                spheres, evidence = _restore(problem, res.controls, opts)
+                if evidence is not None:
+                    status = (f"{INFEASIBLE_PREFIX}{evidence}; the continuation from the bound-relaxed "
+                              f"optimum (max |u| = {peak:.4g} N, RMS {_rms_thrust_N(relaxed):.4g} N) solved "
+                              f"down to a bound of {solved:.4g} N ({phase}: {res.status})")
+                    return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem,
+                                        evidence.res, False, status, relaxed.iterations + iterations,
+                                        relaxed.revolutions, records + history, t0), None
+            if final and spheres is not None and not tried_spheres:
+                # the last step failed from the last solution: once more from the control
+                # on the spheres that reaches the target
+                tried_spheres = True
+                res = _run(problem, spheres, b, quick, f"{phase} from the spheres", True, user_callback,
+                           t0, scale)
+                history += res.history
+                iterations += res.iterations
+                if res.converged:
+                    return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
+                                        True, "converged", relaxed.iterations + iterations,
+                                        relaxed.revolutions, records + history, t0), None
         # a failed step: a shorter one from the last bound solved (the square root of the
         # ratio tried, which may be below the nominal one at the last step to u_max)
         tried = solved / bound
@@ -587,6 +634,47 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
             why = "the start leaves the physical orbits" if res is None else res.status
             return None, _Account(f"{phase}: {why} (solved down to a bound of {solved:.4g} N)",
                                   iterations, history)
+
+
+#: The violation on the spheres is minimised before the continuation on the bound when the
+#: bound-relaxed optimum's RMS thrust is at least this fraction of ``u_max_N`` (else after
+#: its first failed step).
+RESTORE_FIRST = 0.85
+
+
+@dataclass
+class _Evidence:
+    """A stationary smallest violation on the spheres of ``u_max_N`` (:func:`_restore`)."""
+
+    u_max: float
+    violation: float
+    measure: float
+    res: CoreResult
+
+    def __str__(self) -> str:
+        return (f"at u_max_N = {self.u_max:.4g} N the smallest violation found with every stage on the "
+                f"bound, max|psi| = {self.violation:.3g}, is first-order stationary over the thrust balls "
+                f"(measure {self.measure:.1e} <= {STATIONARITY_TOL:g}): the target is outside the "
+                f"bound's reach near this control")
+
+
+def _restore(problem: Problem, controls: np.ndarray, opts: DDPOptions) -> tuple[np.ndarray | None,
+                                                                                 _Evidence | None]:
+    """The violation of ``problem`` minimised with every stage on its bound
+    (:func:`~ddp_baseline.saturation.restore_on_sphere`) from ``controls`` (adimensional):
+    ``(control, None)`` when it reaches the target (``tol_constraint``), ``(None, evidence)``
+    when it stops at a first-order stationary violation (the target is out of reach), else
+    ``(None, None)``; trajectories off the physical orbits give ``(None, None)``."""
+    u, xs, measure = restore_on_sphere(problem, controls, tol_violation=opts.tol_constraint)
+    if OrbitModel(problem).unphysical(xs) is not None:
+        return None, None
+    violation = float(np.max(np.abs(problem.constraint(xs[-1]))))
+    if violation <= opts.tol_constraint:
+        return u, None
+    if measure <= STATIONARITY_TOL:
+        force = problem.stage_map.reference.force_N
+        return None, _Evidence(problem.u_max * force, violation, measure, _unsolved(problem, u, None, "", xs))
+    return None, None
 
 
 def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvous: bool,

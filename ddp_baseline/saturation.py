@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from orbit_env.propagate import first_unphysical
+
 from .model import NX, Problem, stage_derivatives
 
 #: A control within this fraction of the bound counts as on it (:func:`saturated`).
@@ -59,7 +61,11 @@ def violation_stationarity(prob: Problem, states: np.ndarray, controls: np.ndarr
     would follow), over the largest gradient. 0 at a KKT point (each stage's gradient points
     straight inward, its descent outward, out of the ball: a violation that no feasible
     first-order move reduces), at most 1; ``inf`` for a zero gradient."""
-    grad = violation_gradient(prob, states, controls)
+    return _stationarity(violation_gradient(prob, states, controls), controls)
+
+
+def _stationarity(grad: np.ndarray, controls: np.ndarray) -> float:
+    """:func:`violation_stationarity` from the violation gradient ``grad (N, 3)``."""
     radial_dir = controls / np.linalg.norm(controls, axis=1)[:, None]
     radial = np.sum(grad * radial_dir, axis=1)  # > 0: a smaller thrust reduces the violation
     tangential = np.linalg.norm(grad - radial[:, None] * radial_dir, axis=1)
@@ -67,3 +73,85 @@ def violation_stationarity(prob: Problem, states: np.ndarray, controls: np.ndarr
     if not scale > 0.0:
         return math.inf
     return float(max(np.max(tangential), np.max(radial, initial=0.0), 0.0) / scale)
+
+
+#: Iterations of :func:`restore_on_sphere`.
+RESTORATION_ITERATIONS = 60
+#: The curvature of stage ``k`` in :func:`restore_on_sphere` is at least this fraction of
+#: ``|g_k| / u_max``: a stage whose descent is tangential (no outward part, so no sphere
+#: curvature in the model) would otherwise take an unbounded step (measured on four suite
+#: cases: 15-83 iterations to a stationary point, against 25-115 without it).
+TANGENTIAL_CURVATURE = 0.3
+
+
+def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int = RESTORATION_ITERATIONS,
+                      tol_violation: float = 0.0,
+                      tol_stationarity: float = 0.1 * STATIONARITY_TOL) -> tuple[np.ndarray, np.ndarray, float]:
+    """Minimises the violation ``|psi|^2 / 2`` with every stage on the bound sphere
+    ``|u_k| = u_max`` of ``prob``, from ``controls (N, 3)`` (moved radially onto the sphere).
+
+    A target out of the bound's reach leaves a violation whose minimum over the thrust balls
+    has every stage on the sphere (its gradient is non-zero at every stage, and the descent
+    leaves the ball), which is what :func:`violation_stationarity` then certifies. Each
+    iteration is a Newton step on the spheres with the Gauss-Newton model of the violation:
+    on stage ``k``'s tangent plane the Hessian is ``P_k J_k J_k' P_k`` plus the spheres'
+    curvature ``max(r_k, c |g_k|) / u_max`` (``r_k`` the outward part of the descent ``-g_k =
+    -J_k psi``, ``c`` = :data:`TANGENTIAL_CURVATURE`)
+    and a Levenberg-Marquardt term, solved for all stages at once through the ``nc x nc``
+    matrix of Woodbury's identity; the step is retracted onto the spheres, and the damping
+    raised until the violation decreases.
+
+    Stops after ``max_iterations``, when no damping decreases the violation, when
+    ``max |psi| <= tol_violation`` (the target is within reach on the spheres) or when the
+    stationarity measure is at most ``tol_stationarity``. Returns ``(controls, states,
+    stationarity)`` of the last iterate (``stationarity`` per :func:`violation_stationarity`).
+    """
+    u_max = prob.u_max
+    if not math.isfinite(u_max):
+        raise ValueError("restore_on_sphere needs a problem with a finite thrust bound u_max")
+    norms = np.linalg.norm(controls, axis=1, keepdims=True)
+    fallback = np.zeros_like(controls)
+    fallback[:, 0] = u_max  # a stage without thrust: tangential
+    u = np.where(norms > 0.0, controls * (u_max / np.maximum(norms, 1e-300)), fallback)
+    xs = prob.rollout(u)
+    psi = prob.constraint(xs[-1])
+    f = 0.5 * float(psi @ psi)
+    nc = len(psi)
+    damping = 1e-2  # Levenberg-Marquardt term added to the curvature, relative to its scale
+    for it in range(max_iterations + 1):
+        jac = constraint_control_jacobian(prob, xs, u)  # (N, 3, nc)
+        grad = jac @ psi
+        measure = _stationarity(grad, u)
+        if (measure <= tol_stationarity or float(np.max(np.abs(psi))) <= tol_violation
+                or it == max_iterations):
+            break
+        unit = u / u_max
+        outward = -np.sum(grad * unit, axis=1)  # the descent's outward part
+        jt = jac - unit[:, :, None] * np.einsum("ki,kic->kc", unit, jac)[:, None, :]
+        gnorm = np.linalg.norm(grad, axis=1)
+        scale = max(float(np.max(gnorm)), 1e-300) / u_max
+        better = False
+        while damping < 1e6:
+            curvature = np.maximum(outward, TANGENTIAL_CURVATURE * gnorm) / u_max + damping * scale
+            s = np.eye(nc) + np.einsum("kic,kid->cd", jt, jt / curvature[:, None, None])
+            du = -(jt @ np.linalg.solve(s, psi)) / curvature[:, None]
+            trial = u + du
+            trial *= u_max / np.linalg.norm(trial, axis=1, keepdims=True)
+            xs_t = prob.rollout(trial)
+            if _physical(prob, xs_t):
+                psi_t = prob.constraint(xs_t[-1])
+                f_t = 0.5 * float(psi_t @ psi_t)
+                if f_t < f:
+                    u, xs, psi, f, better = trial, xs_t, psi_t, f_t, True
+                    damping = max(damping / 4.0, 1e-6)
+                    break
+            damping *= 4.0
+        if not better:
+            break
+    return u, xs, measure
+
+
+def _physical(prob: Problem, states: np.ndarray) -> bool:
+    """Whether ``states`` stay on physical orbits (:func:`orbit_env.propagate.first_unphysical`)."""
+    sm = prob.stage_map
+    return first_unphysical(states, sm.elements, sm.reference.radius_earth)[0] == len(states)

@@ -59,7 +59,7 @@ from orbit_env.elements import is_real
 from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
-from .sweeps import BACKWARD_OK, FORWARD_OK, backward_sweep, forward_pass
+from .sweeps import BACKWARD_OK, FORWARD_OK, ON_SPHERE_TOL, backward_sweep, forward_pass
 
 
 #: Regularisation restarts per sub-problem after heavily damped converged steps
@@ -247,7 +247,8 @@ class IterationRecord:
         n_active: Stages with the thrust bound active in the backward sweep.
         wall_s: Time since the solve started [s].
         sweep: The (last tried) backward sweep: ``"local"``, ``"global"``, ``"local-gn"``
-            (Gauss-Newton fallback) or ``"global-gn"``.
+            (Gauss-Newton fallback) or ``"global-gn"``; ``"-held"`` appended for a sweep
+            that held stages on the thrust-bound sphere (:func:`_backward`).
     """
 
     phase: str
@@ -393,26 +394,32 @@ def _finite(*arrays) -> bool:
     return all(np.all(np.isfinite(a)) for a in arrays)
 
 
-def _sweep_sequence(options: DDPOptions, gauss_newton: bool = False) -> tuple[tuple[bool, bool], ...]:
-    """The backward sweeps tried in one iteration, in order, as ``(global, second_order)``.
+def _sweep_sequence(options: DDPOptions, gauss_newton: bool = False,
+                    bounded: bool = False) -> tuple[tuple[bool, bool, bool], ...]:
+    """The backward sweeps tried in one iteration, in order, as ``(global, second_order,
+    hold)``.
 
     The configured sweep first; if the line search rejects its step, the simpler sweeps
     follow (global -> local; full second order -> Gauss-Newton when
     ``gauss_newton_fallback``) before the regularisation is raised. ``gauss_newton``: the
-    Gauss-Newton sweeps only (after the switch of ``gauss_newton_switch_mu``).
+    Gauss-Newton sweeps only (after the switch of ``gauss_newton_switch_mu``). ``bounded``
+    (a finite thrust bound): each local sweep is followed by the same sweep holding on the
+    bound sphere the stages that its multiplier step pushes out (:func:`_backward`).
     """
     second = options.second_order and not gauss_newton
     seq = []
     if options.variant == "global":
-        seq.append((True, second))
-    seq.append((False, second))
-    if second and options.gauss_newton_fallback:
-        seq.append((False, False))
+        seq.append((True, second, False))
+    kinds = [second] + ([False] if second and options.gauss_newton_fallback else [])
+    for kind in kinds:
+        seq.append((False, kind, False))
+        if bounded:
+            seq.append((False, kind, True))
     return tuple(seq)
 
 
-def _sweep_name(glob: bool, second: bool) -> str:
-    return ("global" if glob else "local") + ("" if second else "-gn")
+def _sweep_name(glob: bool, second: bool, hold: bool = False) -> str:
+    return ("global" if glob else "local") + ("" if second else "-gn") + ("-held" if hold else "")
 
 
 def penalty_cap(options: DDPOptions, b: np.ndarray, psi: np.ndarray) -> float:
@@ -430,30 +437,53 @@ def penalty_cap(options: DDPOptions, b: np.ndarray, psi: np.ndarray) -> float:
 
 
 def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
-              alpha, beta, gamma, value0, vxb_stage, vbb_stage):
+              alpha, beta, gamma, value0, vxb_stage, vbb_stage, hold=False):
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
     A sweep that fails (``Quu`` not positive definite, or ``Q`` not finite) is first retried
     with the adaptive terminal penalty raised by decades (from ``|b|_inf``) up to its cap
-    (:func:`penalty_cap`), then with a larger ``mu``. Also returns ``-Vbb`` (for the
-    second-order correction).
+    (:func:`penalty_cap`), then with a larger ``mu``. With ``hold``, when the multiplier
+    step would push stages on the bound sphere outward (:func:`pinned_stages`), the sweep is
+    repeated with them held on the sphere (at most :data:`PIN_SWEEPS` times, while the set
+    grows); a held sweep with no such stage returns ``"same"`` (it would repeat the plain
+    one). Also returns ``-Vbb`` (for the second-order correction).
 
-    Returns ``(mu, penalty, n_active, dV, Vb, db, -Vbb)`` or ``None`` when ``mu`` exceeds
-    ``mu_max``.
+    Returns ``(mu, penalty, n_active, dV, Vb, db, -Vbb)``, ``"same"``, or ``None`` when
+    ``mu`` exceeds ``mu_max``.
     """
     nc = psi.shape[0]
     cap = penalty_cap(options, b, psi)
     penalty = min(penalty, cap)
+    pinned = np.zeros(len(us), dtype=np.bool_)
+    db_hold = np.zeros(psi.shape[0])
+    passes = 0
     while True:
         c = options.terminal_penalty + penalty
         code, _, n_active = backward_sweep(
-            fz, fzz, second, us, model.weight, model.u_max,
+            fz, fzz, second, us, model.weight, model.u_max, pinned, db_hold,
             jac_psi.T @ (b + c * psi), c * (jac_psi.T @ jac_psi), np.ascontiguousarray(jac_psi.T),
             psi, mu * hess_scale, options.eig_floor * hess_scale,
             alpha, beta, gamma, value0, vxb_stage, vbb_stage, *model.global_args(glob, xs),
         )
         if code == BACKWARD_OK and _finite(alpha, beta, gamma, value0):
-            break
+            dV = value0[0] + value0[1]
+            Vb = value0[2:2 + nc].copy()
+            Vbb = value0[2 + nc:].reshape(nc, nc)
+            negVbb = -0.5 * (Vbb + Vbb.T)
+            db = _multiplier_step(negVbb, Vb)
+            more = (pinned_stages(us, alpha, gamma, db, model.u_max) & ~pinned if hold
+                    else np.zeros(len(us), dtype=np.bool_))
+            passes += 1
+            if hold and passes == 1 and not more.any():
+                return "same"
+            if passes > PIN_SWEEPS or not more.any():
+                return mu, penalty, n_active, dV, Vb, db, negVbb
+            # the multiplier step pushes stages out through the bound that the feed-forward
+            # alone keeps inside: sweep again with them held on the sphere (the new multiplier
+            # step may push out more)
+            pinned |= more
+            db_hold = db
+            continue
         if penalty < cap:
             # climb by decades from |b|_inf: too large a penalty ill-conditions the sweep
             penalty = min(cap, max(float(np.max(np.abs(b))), options.mu_increase * penalty))
@@ -461,11 +491,25 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
         mu = max(options.mu_min, mu * options.mu_increase)
         if mu > options.mu_max:
             return None
-    dV = value0[0] + value0[1]
-    Vb = value0[2:2 + nc].copy()
-    Vbb = value0[2 + nc:].reshape(nc, nc)
-    negVbb = -0.5 * (Vbb + Vbb.T)
-    return mu, penalty, n_active, dV, Vb, _multiplier_step(negVbb, Vb), negVbb
+
+
+#: At most this many sweeps more per iteration hold stages on the bound sphere (:func:`_backward`).
+PIN_SWEEPS = 4
+
+
+def pinned_stages(us: np.ndarray, alpha: np.ndarray, gamma: np.ndarray, db: np.ndarray,
+                  u_max: float) -> np.ndarray:
+    """``(N,)`` bool: the stages whose nominal control ``us (N, nu)`` is on the bound sphere
+    ``|u| = u_max`` (within :data:`~ddp_baseline.sweeps.ON_SPHERE_TOL`) and whose full step
+    ``alpha + gamma db`` (feed-forward ``(N, nu)`` plus the multiplier step, gains ``(N, nu,
+    nc)``) leaves the ball. The feed-forward decides a stage's activity in the sweep, but the
+    multiplier step is known only after it: these stages are held on the sphere in a second
+    sweep, so the step's predicted effect on the constraints is not clipped away."""
+    if not math.isfinite(u_max):
+        return np.zeros(len(us), dtype=np.bool_)
+    on = np.linalg.norm(us, axis=1) >= u_max * (1.0 - ON_SPHERE_TOL)
+    step = us + alpha + np.einsum("kij,j->ki", gamma, db)
+    return on & (np.linalg.norm(step, axis=1) > u_max)
 
 
 def _multiplier_step(negVbb: np.ndarray, residual: np.ndarray) -> np.ndarray:
@@ -565,7 +609,8 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
     status = "max_iterations"
     converged = False
     it = 0
-    sweeps = _sweep_sequence(options)
+    bounded = math.isfinite(model.u_max)
+    sweeps = _sweep_sequence(options, bounded=bounded)
     switched_at = None  # max|psi| when the Gauss-Newton switch was made
     cached = None  # (fz, fzz, with second order) of the current trajectory
     rejected = 0
@@ -574,7 +619,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
     n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
-        need_second = any(second for _, second in sweeps)
+        need_second = any(second for _, second, _ in sweeps)
         if cached is None or (need_second and not cached[2]):
             # after a rejected iteration the trajectory is unchanged: so are its derivatives
             fz, fzz = model.derivatives(xs, us, need_second)
@@ -587,14 +632,16 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
         tried = []
         stop = False
         checked = False
-        for glob, second in sweeps:
+        for glob, second, hold in sweeps:
             if mu[second] > options.mu_max:
                 continue  # this sweep kind has been given up in this problem
             swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second], penalty,
                               hess_scale, glob, second, alpha, beta, gamma, value0,
-                              vxb_stage, vbb_stage)
+                              vxb_stage, vbb_stage, hold)
             if swept is None:
                 mu[second] = math.inf
+                continue
+            if isinstance(swept, str):  # "same": the held sweep would repeat the plain one
                 continue
             mu[second], penalty, n_active, dV, Vb, db, negVbb = swept
             tried.append(second)
@@ -634,7 +681,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                     trials.insert(0, (1.0, db_t + _multiplier_step(negVbb, psi_t)))
                 if accept:
                     candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
-                                           second=second, glob=glob, n_active=n_active, mu=mu[second],
+                                           second=second, glob=glob, hold=hold, n_active=n_active, mu=mu[second],
                                            gains=(alpha.copy(), beta.copy(), gamma.copy(),
                                                   vxb_stage.copy(), vbb_stage.copy())))
                     break
@@ -665,7 +712,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                 # a short step: the quadratic model is trusted too far, damp it
                 mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
         if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
-            sweeps = _sweep_sequence(options, gauss_newton=True)
+            sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))
         rejected = 0 if chosen is not None else rejected + 1  # iterations in a row without a step
         accepted = 0.0
@@ -676,17 +723,17 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
             xs, us, J, psi = chosen["xs"], chosen["us"], chosen["J"], chosen["psi"]
             b = b + accepted * chosen["db"]
             gains = chosen["gains"]
-            glob, second, n_active = chosen["glob"], chosen["second"], chosen["n_active"]
+            glob, second, hold, n_active = chosen["glob"], chosen["second"], chosen["hold"], chosen["n_active"]
         rec = IterationRecord(phase, it, J, J * cost_scale, float(np.max(np.abs(psi), initial=0.0)),
                               accepted, mu[second], int(n_active), time.perf_counter() - t0,
-                              _sweep_name(glob, second))
+                              _sweep_name(glob, second, hold))
         history.append(rec)
         if callback is not None:
             callback(rec)
         if switched_at is not None and rec.violation <= options.gauss_newton_return * switched_at:
             # near enough to the solution for the full second-order sweep again (Gauss-Newton
             # converges only linearly there)
-            sweeps = _sweep_sequence(options)
+            sweeps = _sweep_sequence(options, bounded=bounded)
             mu[True] = options.mu_init
             switched_at = None
         if accepted > 0.0:
@@ -694,7 +741,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                 converged, status = True, "converged"
                 final_mu = chosen["mu"]
                 break
-        elif all(mu[kind] > options.mu_max for _, kind in sweeps):
+        elif all(mu[kind] > options.mu_max for _, kind, _ in sweeps):
             status = "line_search_failed"
             break
     alpha, beta, gamma, vxb_stage, vbb_stage = gains

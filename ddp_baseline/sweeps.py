@@ -14,8 +14,18 @@ regularised).
 Control bound ``|u_bar + du| <= u_max``: where the unconstrained step leaves the ball the
 feed-forward solves the stage QP on the ball exactly (trust-region form:
 ``(Quu + 2 lam I) (u_bar + alpha) = Quu u_bar - Qu`` with ``lam >= 0`` found by bisection so
-that ``|u_bar + alpha| = u_max``), the gains use ``Quu + 2 lam I`` and are projected on the
-tangent plane of the sphere, and the value update uses the Lagrangian's ``Quu + 2 lam I``.
+that ``|u_bar + alpha| = u_max``), the gains use ``Quu + 2 lam I`` projected on the tangent
+plane of the sphere at ``u_bar + alpha`` (:func:`_project_gains`), and the value update uses
+the Lagrangian's ``Quu + 2 lam I``.
+
+A *held* sweep (``pinned`` stages given; the solver tries one after a rejected step) also
+holds on the sphere the pinned stages whose nominal control is on it: their feed-forward and
+gains are the stage QP's restricted to the tangent plane at ``u_bar`` (with the sphere's
+curvature ``2 lam`` from the gradient ``Qu + Qub db_hold``), every stage whose nominal
+control is on the sphere gets its gains along the sphere at ``u_bar`` (not at a ball step's
+end point), and the restriction is the stage QP's own (``M``-oblique) projection. Without it
+the multiplier step pushes such stages outward at every step length of the line search, the
+forward pass clips that to first order, and the predicted constraint step is lost.
 """
 
 from __future__ import annotations
@@ -239,30 +249,63 @@ def _shifted_solve(M, lam, g, Mt, Lc, v):
     return vn
 
 
+#: Relative distance below the bound at which a nominal control counts as on it.
+ON_SPHERE_TOL = 1e-9
+
+
 @njit(cache=True)
-def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
-    """The stage QP on the ball ``|u + du| <= u_max`` (its unconstrained step leaves the ball).
+def _on_sphere(u, u_max):
+    """Whether the nominal control ``u (nu,)`` lies on the bound sphere (within
+    :data:`ON_SPHERE_TOL`)."""
+    s = 0.0
+    for i in range(u.shape[0]):
+        s += u[i] * u[i]
+    return math.sqrt(s) >= u_max * (1.0 - ON_SPHERE_TOL)
 
-    Finds ``lam >= 0`` by bisection with ``v = (M + 2 lam I)^-1 (M u - Qu)``, ``|v| = u_max``,
-    sets ``sol[:, 0] = v - u`` and the gain columns of ``sol`` to ``(M + 2 lam I)^-1 rhs``
-    projected on the tangent plane of the sphere at ``v``.
 
-    Args:
-        M: ``(nu, nu)`` regularised ``Quu``.
-        Qu: ``(nu,)``.
-        u: ``(nu,)`` nominal control of the stage.
-        u_max: Control-norm bound.
-        rhs: ``(nu, 1 + nx + nc)`` ``-[Qu Qux Qub]`` (see :func:`_solve_gains`).
-        sol: Output ``(nu, 1 + nx + nc)``: ``[alpha beta gamma]`` on the ball.
-        g, v: Workspaces ``(nu, 1)``: ``M u - Qu`` and ``v`` on return.
-        Mt, Lc: Workspaces ``(nu, nu)``.
+@njit(cache=True)
+def _project_gains(sol, w, Lc, z, first, oblique):
+    """Restricts the columns ``sol[:, first:]`` of ``sol = -M^-1 rhs`` to the tangent plane
+    of the sphere at ``w (nu, 1)``: the stage QP's solution with ``w' du = 0`` added,
+    ``sol_c - M^-1 w (w' sol_c) / (w' M^-1 w)`` (``M = Lc Lc'``; workspace ``z (nu, 1)``;
+    ``first``: 1 for the gains only, 0 for the feed-forward too). Returns False (``sol``
+    untouched) when ``w' M^-1 w`` is not positive and finite.
 
-    Returns:
-        ``lam``.
+    ``oblique``: the ``M``-oblique projection, the minimiser of the stage's quadratic model
+    on the plane, so the value update and the multiplier step it feeds are the model's own
+    (held sweeps); else the Euclidean one, ``M^-1 w`` replaced by ``w`` (plain sweeps, as the
+    solver has always projected the ball step's gains).
     """
+    nu = w.shape[0]
+    if oblique:
+        _chol_solve(Lc, w, z)
+    else:
+        for i in range(nu):
+            z[i, 0] = w[i, 0]
+    wz = 0.0
+    for i in range(nu):
+        wz += w[i, 0] * z[i, 0]
+    if not (wz > 0.0 and math.isfinite(wz)):
+        return False  # M not a usable positive definite matrix
+    for c in range(first, sol.shape[1]):
+        dot = 0.0
+        for i in range(nu):
+            dot += w[i, 0] * sol[i, c]
+        for i in range(nu):
+            sol[i, c] -= z[i, 0] * dot / wz
+    return True
+
+
+@njit(cache=True)
+def _ball_multiplier(M, grad, u, u_max, g, v, Mt, Lc):
+    """``lam >= 0`` of the stage QP ``min 1/2 du' M du + grad' du`` on the ball ``|u + du| <=
+    u_max``: by bisection, ``v = (M + 2 lam I)^-1 (M u - grad)`` with ``|v| = u_max`` (``lam``
+    ~ 0 when the unconstrained step stays inside). ``M`` ``(nu, nu)`` regularised ``Quu``;
+    ``grad``, ``u`` ``(nu,)``; leaves ``M u - grad`` in ``g``, ``v`` in ``v`` (``(nu, 1)``) and
+    the factor of ``M + 2 lam I`` in ``Lc`` (``Mt``, ``Lc`` workspaces ``(nu, nu)``)."""
     nu = M.shape[0]
     for i in range(nu):
-        s = -Qu[i]
+        s = -grad[i]
         for j in range(nu):
             s += M[i, j] * u[j]
         g[i, 0] = s
@@ -280,22 +323,41 @@ def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
         if hi - lo <= 1e-15 * hi:
             break
     lam = hi
-    vn = math.sqrt(_shifted_solve(M, lam, g, Mt, Lc, v))
-    _chol_solve(Lc, rhs, sol)
-    for i in range(nu):
-        sol[i, 0] = v[i, 0] - u[i]
-    # project the gains on the tangent plane of the sphere at v
-    for c in range(1, sol.shape[1]):
-        dot = 0.0
-        for i in range(nu):
-            dot += v[i, 0] * sol[i, c]
-        for i in range(nu):
-            sol[i, c] -= v[i, 0] * dot / (vn * vn)
+    _shifted_solve(M, lam, g, Mt, Lc, v)  # leaves the factor of M + 2 lam I in Lc
     return lam
 
 
 @njit(cache=True)
-def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
+def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
+    """The stage QP on the ball ``|u + du| <= u_max`` (its unconstrained step leaves the ball).
+
+    Finds ``lam`` (:func:`_ball_multiplier`), sets ``sol[:, 0] = v - u`` and the gain columns
+    of ``sol`` to ``(M + 2 lam I)^-1 rhs`` (the caller restricts them to the sphere,
+    :func:`_project_gains`); ``Lc`` holds the factor of ``M + 2 lam I`` on return.
+
+    Args:
+        M: ``(nu, nu)`` regularised ``Quu``.
+        Qu: ``(nu,)``.
+        u: ``(nu,)`` nominal control of the stage.
+        u_max: Control-norm bound.
+        rhs: ``(nu, 1 + nx + nc)`` ``-[Qu Qux Qub]`` (see :func:`_solve_gains`).
+        sol: Output ``(nu, 1 + nx + nc)``: ``[alpha beta gamma]`` on the ball.
+        g, v: Workspaces ``(nu, 1)``: ``M u - Qu`` and ``v`` on return.
+        Mt, Lc: Workspaces ``(nu, nu)``.
+
+    Returns:
+        ``lam``.
+    """
+    nu = M.shape[0]
+    lam = _ball_multiplier(M, Qu, u, u_max, g, v, Mt, Lc)
+    _chol_solve(Lc, rhs, sol)
+    for i in range(nu):
+        sol[i, 0] = v[i, 0] - u[i]
+    return lam
+
+
+@njit(cache=True)
+def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                    glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
     """The backward sweep over all stages (sequential, in numba).
@@ -307,6 +369,11 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
         ubar: ``(N, nu)`` nominal controls.
         weight: Running cost ``weight |u|^2``.
         u_max: Control-norm bound (``inf``: none).
+        pinned: ``(N,)`` bool: the stages to hold on the sphere (where their nominal
+            control is on it); any set makes this a held sweep (module doc;
+            :func:`ddp_baseline.solver.pinned_stages` decides which).
+        db_hold: ``(nc,)`` the multiplier step that holds them (from the sweep before): their
+            bound multiplier is the ball QP's with the gradient ``Qu + Qub db_hold``.
         vx_n: ``(nx,)`` terminal ``Vx = dpsi/dx' (b + c psi)``.
         vxx_n: ``(nx, nx)`` terminal ``Vxx = c dpsi/dx' dpsi/dx`` (``c`` the augmented-Lagrangian
             penalty; 0 for the paper's plain multiplier form).
@@ -355,6 +422,11 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
     sol = np.empty((nu, 1 + nx + nc))
     g = np.empty((nu, 1))
     v = np.empty((nu, 1))
+    z = np.empty((nu, 1))
+    geff = np.empty(nu)
+    holding = False  # a held sweep (some stage pinned): stages on the sphere move along it
+    for k in range(n):
+        holding = holding or pinned[k]
     dV1 = 0.0
     dV2 = 0.0
     n_active = 0
@@ -371,13 +443,41 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, vx_n, vxx_n, vxb_n, psi
         for i in range(nu):
             unorm += (ubar[k, i] + sol[i, 0]) ** 2
         unorm = math.sqrt(unorm)
+        if not math.isfinite(unorm):
+            return BACKWARD_NOT_PD, k, n_active  # an overflowing step: more regularisation
         active = unorm > u_max
+        on_sphere = _on_sphere(ubar[k], u_max)
         lam = 0.0
         if active:
-            n_active += 1
             lam = _ball_step(M, Qu, ubar[k], u_max, rhs, sol, g, v, Mt, Lc)
+        held = holding and on_sphere and pinned[k] and not active
+        if held:
+            # the bound holds this stage only through the multiplier step: its multiplier
+            # (the sphere's curvature in the stage model) is the ball QP's with the gradient
+            # that step gives, Qu + Qub db; the feed-forward minimises the Lagrangian model
+            for i in range(nu):
+                s = Qu[i]
+                for j in range(nc):
+                    s += Qub[i, j] * db_hold[j]
+                geff[i] = s
+            lam = _ball_multiplier(M, geff, ubar[k], u_max, g, v, Mt, Lc)
+            for i in range(nu):
+                rhs[i, 0] = -(Qu[i] + 2.0 * lam * ubar[k, i])
+            _chol_solve(Lc, rhs, sol)
+        if holding and on_sphere:
+            # moves along the sphere at the nominal control itself: gains tangent at the end
+            # point of a ball step would push outward at every shorter step of the line
+            # search, where the forward pass clips them to first order
+            for i in range(nu):
+                v[i, 0] = ubar[k, i]
+        if active or held:
+            n_active += 1
+            active = True
+            # a held stage's feed-forward stays on the sphere too (first column included)
+            if not _project_gains(sol, v, Lc, z, 0 if held else 1, holding):
+                return BACKWARD_NOT_PD, k, n_active
         dV0 = 0.0
-        if glob and unorm <= u_max:
+        if glob and not active:
             for i in range(nu):
                 ustar[i] = ubar[k, i] + sol[i, 0]
             _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass,

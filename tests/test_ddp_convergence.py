@@ -6,6 +6,7 @@ saturation certificate)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 import pathlib
 import sys
 
@@ -123,26 +124,87 @@ def test_rejected_iterations_reuse_derivatives_and_raise_mu_faster():
     assert res.iterations <= 6
 
 
-def test_heavily_damped_convergence_is_solved_again():
-    """Suite case 943 (44 revolutions, 1.3 N bound): its last bound step converges under a
-    Gauss-Newton regularisation of mu ~ 1e4, 0.09 % above the optimum of that problem; with
-    ``converged_mu`` the sub-problem is solved again from there with a fresh
-    regularisation and ends at the optimum, which a further fresh solve does not improve."""
-    s = _suite_case(943)
-    damped = ddp_baseline.solve(s, "mee", converged_mu=math.inf)
-    res = ddp_baseline.solve(s, "mee")
-    assert damped.converged and res.converged and res.revolutions == damped.revolutions
-    assert res.cost_N2s < damped.cost_N2s * (1 - 5e-4)
-    prob = Problem.from_scenario(s, "mee", res.constrained, np.append(res.target_state, 0.0),
-                                 initial_state(s, "mee"))
-    force = prob.stage_map.reference.force_N
-    again = solve_problem(OrbitModel(prob), res.thrust_N / force, res.multipliers / prob.cost_scale_N2s)
-    assert again.converged
-    assert again.cost * prob.cost_scale_N2s == pytest.approx(res.cost_N2s, rel=1e-9)
-    _check_replay(res)
+def _lq_model() -> LinearModel:
+    """A 10-stage LQ problem (three of seven states steered to a target)."""
+    B = np.zeros((7, 3))
+    B[0, 0] = B[1, 1] = B[2, 2] = 0.1
+    target = np.zeros(7)
+    target[:3] = (1.0, -0.5, 0.3)
+    return LinearModel(np.eye(7) + 0.01 * np.eye(7, k=1), B, np.zeros(7), target, (0, 1, 2), 10)
+
+
+@pytest.mark.parametrize("second_cost, kept", [(1.5, 1), (2.5, 0)])
+def test_heavily_damped_convergence_is_solved_again(monkeypatch, second_cost, kept):
+    """A sub-problem that converges with its last sweep at ``mu > converged_mu`` is solved
+    again from its result (controls and multipliers); the lower-cost converged result is
+    kept, iterations and records covering both; with ``converged_mu = inf`` it is not."""
+    import ddp_baseline.solver as solver_module
+
+    model = _lq_model()
+    template = solve_problem(model, np.zeros((10, 3)))
+    rec = template.history[0]
+    outcomes = [(replace(template, cost=2.0, iterations=7, history=[rec]), 1e4),
+                (replace(template, cost=second_cost, iterations=3, history=[rec, rec]), 0.0)]
+    starts = []
+
+    def stub(model_, controls, multipliers, options, *args):
+        starts.append((controls, multipliers))
+        return outcomes[len(starts) - 1]
+
+    monkeypatch.setattr(solver_module, "_solve_once", stub)
+    once = solve_problem(model, np.zeros((10, 3)), options=DDPOptions(converged_mu=math.inf))
+    assert len(starts) == 1 and once.cost == 2.0
+    starts.clear()
+    res = solve_problem(model, np.zeros((10, 3)))
+    assert len(starts) == 2 and starts[1][0] is outcomes[0][0].controls
+    assert starts[1][1] is outcomes[0][0].multipliers
+    assert res.cost == (second_cost, 2.0)[1 - kept]
+    assert res.iterations == 10 and len(res.history) == 3
 
 
 # --------------------------------------------------------------------- bounded problems
+def _bounded_lq(u_max: float) -> LinearModel:
+    B = np.zeros((7, 3))
+    B[0, 0] = B[1, 1] = B[2, 2] = 0.1
+    B[3, 0] = B[4, 1] = 0.05
+    target = np.zeros(7)
+    target[:5] = (1.0, -0.5, 0.3, 0.2, 0.1)
+    A = np.eye(7) + 0.05 * np.eye(7, k=1) - 0.03 * np.eye(7, k=-2)
+    return LinearModel(A, B, np.zeros(7), target, (0, 1, 2, 3, 4), 30, u_max=u_max)
+
+
+@pytest.mark.parametrize("pin_sweeps", [4, 0])
+def test_stages_on_the_bound_keep_the_predicted_constraint_step(monkeypatch, pin_sweeps):
+    """From the bound-relaxed optimum scaled into a bound of 0.7 times its peak, with half its
+    multipliers, stages on the sphere have an inward feed-forward while the multiplier step
+    pushes them outward. Held on the sphere (a second sweep), the forward pass delivers the
+    predicted Newton step of the constraints to first order, ``dpsi/deps = -psi``; without
+    the second sweep it clips that step away."""
+    import ddp_baseline.solver as solver_module
+
+    monkeypatch.setattr(solver_module, "PIN_SWEEPS", pin_sweeps)
+    relaxed = solve_problem(_bounded_lq(math.inf), np.zeros((30, 3)))
+    norms = np.linalg.norm(relaxed.controls, axis=1)
+    model = _bounded_lq(0.7 * norms.max())
+    us = relaxed.controls * np.minimum(1.0, model.u_max / norms)[:, None]
+    xs = model.rollout(us)
+    psi = model.constraint(xs[-1])
+    jac = model.constraint_jacobian()
+    fz, fzz = model.derivatives(xs, us, True)
+    n, nc = us.shape[0], len(psi)
+    gains = (np.zeros((n, 3)), np.zeros((n, 3, 7)), np.zeros((n, 3, nc)), np.empty(2 + nc + nc * nc),
+             np.zeros((n, 7, nc)), np.zeros((n, nc, nc)))
+    swept = solver_module._backward(model, fz, fzz, DDPOptions(), us, xs, 0.5 * relaxed.multipliers, jac,
+                                    psi, 0.0, 0.0, 2 * model.weight, False, True, *gains, hold=True)
+    db = swept[5]
+    h = 1e-6
+    _, xs_h, _ = model.forward(xs, us, gains[0], gains[1], gains[2], db, h)
+    slope = (model.constraint(xs_h[-1]) - psi) / h
+    assert np.any(np.linalg.norm(us, axis=1) >= model.u_max * (1 - 1e-12))
+    matches = np.allclose(slope, -psi, rtol=1e-4, atol=1e-8 * np.abs(psi).max())
+    assert matches == (pin_sweeps > 0), (slope, -psi)
+
+
 def test_bound_continuation_reaches_the_bounded_optimum():
     """u_max = 1 N lies between the relaxed optimum's RMS (0.75 N) and peak (1.22 N): the
     continuation on the bound from the relaxed optimum reaches the optimum the bounded
@@ -200,18 +262,31 @@ def test_violation_gradient_matches_finite_differences():
     assert 0.1 < measure <= 1.0
 
 
-def test_saturated_bound_is_certified_infeasible():
+@pytest.mark.parametrize("order", ["restoration first", "continuation first"])
+def test_saturated_bound_is_certified_infeasible(monkeypatch, order):
     """A 10-revolution suite transfer whose relaxed optimum's RMS thrust (1.325 N) is under
-    the bound (1.343 N), so the energy argument does not decide; the continuation ends with
-    every stage on the bound and the violation stalled."""
+    the bound (1.343 N), so the energy argument does not decide. The violation minimised on
+    the spheres of the bound stops at a first-order stationary point before the continuation
+    (the RMS is over 0.85 u_max); with the restoration put after the continuation's first
+    failed step, the continuation itself ends with every stage on the bound at a stationary
+    violation."""
+    import ddp_baseline.api as api
+
+    if order == "continuation first":
+        monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
     s = _suite_case(371)
     res = ddp_baseline.solve(s, "mee")
     relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
     assert relaxed.converged
     assert math.sqrt(relaxed.cost_N2s / s.tof_s) < s.u_max_N  # not the energy certificate
-    assert res.outcome == "infeasible" and "every stage is within 0.1% of the bound" in res.status, res.status
-    assert "is first-order stationary over the thrust balls" in res.status
-    assert np.linalg.norm(res.thrust_N, axis=1).max() <= s.u_max_N * (1 + 1e-12)
+    assert res.outcome == "infeasible", res.status
+    evidence = ("the smallest violation found with every stage on the bound" if order == "restoration first"
+                else "every stage is within 0.1% of the bound")
+    assert evidence in res.status and "is first-order stationary over the thrust balls" in res.status
+    assert ("continuation" in res.status) == (order != "restoration first")
+    norms = np.linalg.norm(res.thrust_N, axis=1)
+    on = 1e-12 if order == "restoration first" else 1e-3
+    assert s.u_max_N * (1 - on) <= norms.min() <= norms.max() <= s.u_max_N * (1 + 1e-12)
     assert res.constraint_violation > 1e-4  # it does miss the target
     _check_replay(res)
 
@@ -224,3 +299,34 @@ def test_convergence_options_are_validated(bad):
     name = next(iter(bad))
     with pytest.raises(ValueError, match=name):
         DDPOptions(**bad)
+
+
+def test_restoration_on_the_spheres_reaches_a_planted_reachable_target():
+    """A target planted at the end of a control with every stage on the 1 N bound (paper
+    case) is reached from a noisy copy of that control: the violation falls from 2e-2 to
+    the tolerance, every stage staying on the sphere."""
+    from ddp_baseline.result_file import ALL
+    from ddp_baseline.saturation import restore_on_sphere
+
+    s = Scenario.paper(u_max_N=1.0)
+    prob = Problem.from_scenario(s, "mee", ALL, np.append(target_state(s, "mee"), 0.0), initial_state(s, "mee"))
+    k = np.arange(s.n_stages)
+    planted = np.stack([np.cos(0.3 * np.sin(k / 40)), 0.2 * np.sin(k / 25), 0.1 * np.cos(k / 60)], axis=1)
+    planted *= prob.u_max / np.linalg.norm(planted, axis=1, keepdims=True)
+    prob = prob.with_target(prob.rollout(planted)[-1], ALL)
+    start = planted + 0.05 * prob.u_max * np.random.default_rng(3).standard_normal(planted.shape)
+    before = prob.constraint(prob.rollout(start * prob.u_max / np.linalg.norm(start, axis=1, keepdims=True))[-1])
+    u, xs, _ = restore_on_sphere(prob, start, tol_violation=1e-9)
+    assert np.abs(before).max() > 1e-2
+    assert np.abs(prob.constraint(xs[-1])).max() <= 1e-9
+    assert np.allclose(np.linalg.norm(u, axis=1), prob.u_max, rtol=1e-12)
+    np.testing.assert_array_equal(xs, prob.rollout(u))
+
+
+def test_restoration_needs_a_bound():
+    from ddp_baseline.saturation import restore_on_sphere
+
+    s = Scenario.paper(u_max_N=None)
+    prob = Problem.from_scenario(s, "mee", SLOW, np.append(target_state(s, "mee"), 0.0), initial_state(s, "mee"))
+    with pytest.raises(ValueError, match="u_max"):
+        restore_on_sphere(prob, np.ones((s.n_stages, 3)))

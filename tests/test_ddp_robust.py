@@ -60,7 +60,7 @@ def test_non_finite_expansion_is_reported_not_raised():
     nc = jac.shape[0]
     out = (np.zeros((20, 3)), np.zeros((20, 3, 7)), np.zeros((20, 3, nc)), np.empty(2 + nc + nc * nc),
            np.zeros((20, 7, nc)), np.zeros((20, nc, nc)))
-    code, stage, _ = backward_sweep(fz, fzz, True, us, 1.0, math.inf, jac.T @ np.ones(nc),
+    code, stage, _ = backward_sweep(fz, fzz, True, us, 1.0, math.inf, np.zeros(20, bool), np.zeros(nc), jac.T @ np.ones(nc),
                                     np.zeros((7, 7)), np.ascontiguousarray(jac.T), np.ones(nc), 0.0,
                                     1e-3, *out, *model.global_args(False, xs))
     assert code == BACKWARD_NOT_PD and stage <= 5
@@ -275,3 +275,22 @@ def test_hundred_revolution_raise_converges_from_the_default_guess():
     assert res.status == "converged", res.status
     assert res.revolutions == 100 and res.iterations < 30
     _check_replay(res)
+
+
+def test_an_overflowing_bounded_stage_step_is_a_failed_sweep_not_an_exception():
+    """A running cost so small that a stage's unconstrained step overflows (here 1e-300 with
+    no regularisation) is reported as a sweep to regularise more, also with a thrust bound
+    (the ball step and the projection on the sphere would otherwise divide by zero)."""
+    model = LinearModel(np.eye(7), np.vstack([np.eye(3), np.zeros((4, 3))]), np.zeros(7), np.ones(7),
+                        (0, 1, 2), 20)
+    us = np.full((20, 3), 0.5)
+    xs = model.rollout(us)
+    fz, fzz = model.derivatives(xs, us, True)
+    jac = model.constraint_jacobian()
+    nc = jac.shape[0]
+    out = (np.zeros((20, 3)), np.zeros((20, 3, 7)), np.zeros((20, 3, nc)), np.empty(2 + nc + nc * nc),
+           np.zeros((20, 7, nc)), np.zeros((20, nc, nc)))
+    code, stage, _ = backward_sweep(fz, fzz, True, us, 1e-300, 1.0, np.zeros(20, bool), np.zeros(nc), jac.T @ np.full(nc, 1e10),
+                                    np.zeros((7, 7)), np.ascontiguousarray(jac.T), np.ones(nc), 0.0,
+                                    0.0, *out, *model.global_args(False, xs))
+    assert code == BACKWARD_NOT_PD and stage == 19

@@ -95,6 +95,8 @@ def test_infeasible_statuses_are_classified_by_certificate():
     assert suite._infeasible_kind(energy.status) == "energy", energy.status
     assert suite._infeasible_kind("infeasible: at a bound of 1.3 N every stage is within 0.1% of the "
                                   "bound and max|psi| stalls at 0.0016") == "saturation"
+    assert suite._infeasible_kind("infeasible: at u_max_N = 1.343 N the smallest violation found with every "
+                                  "stage on the bound, max|psi| = 0.00156, is first-order stationary") == "restoration"
     assert suite._infeasible_kind("infeasible") == "other"
     summary = suite.summarize([{"index": 0, "revolutions": 10.0, "bounded": True, "equatorial_initial": False,
                                 "circular_initial": False, "outcome": "infeasible", "status": energy.status,
