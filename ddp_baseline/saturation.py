@@ -19,9 +19,8 @@ import math
 
 import numpy as np
 
-from orbit_env.propagate import first_unphysical
-
 from .model import NX, Problem, stage_derivatives
+from .solver import OrbitModel
 
 #: A control within this fraction of the bound counts as on it (:func:`saturated`).
 SATURATION_TOL = 1e-3
@@ -113,6 +112,7 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
     fallback = np.zeros_like(controls)
     fallback[:, 0] = u_max  # a stage without thrust: tangential
     u = np.where(norms > 0.0, controls * (u_max / np.maximum(norms, 1e-300)), fallback)
+    model = OrbitModel(prob)
     xs = prob.rollout(u)
     psi = prob.constraint(xs[-1])
     f = 0.5 * float(psi @ psi)
@@ -138,7 +138,7 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
             trial = u + du
             trial *= u_max / np.linalg.norm(trial, axis=1, keepdims=True)
             xs_t = prob.rollout(trial)
-            if _physical(prob, xs_t):
+            if model.unphysical(xs_t) is None:
                 psi_t = prob.constraint(xs_t[-1])
                 f_t = 0.5 * float(psi_t @ psi_t)
                 if f_t < f:
@@ -150,8 +150,3 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
             break
     return u, xs, measure
 
-
-def _physical(prob: Problem, states: np.ndarray) -> bool:
-    """Whether ``states`` stay on physical orbits (:func:`orbit_env.propagate.first_unphysical`)."""
-    sm = prob.stage_map
-    return first_unphysical(states, sm.elements, sm.reference.radius_earth)[0] == len(states)

@@ -437,25 +437,28 @@ def penalty_cap(options: DDPOptions, b: np.ndarray, psi: np.ndarray) -> float:
 
 
 def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
-              alpha, beta, gamma, value0, vxb_stage, vbb_stage, hold=False):
+              alpha, beta, gamma, value0, vxb_stage, vbb_stage, pinned=None, db_hold=None):
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
     A sweep that fails (``Quu`` not positive definite, or ``Q`` not finite) is first retried
     with the adaptive terminal penalty raised by decades (from ``|b|_inf``) up to its cap
-    (:func:`penalty_cap`), then with a larger ``mu``. With ``hold``, when the multiplier
-    step would push stages on the bound sphere outward (:func:`pinned_stages`), the sweep is
-    repeated with them held on the sphere (at most :data:`PIN_SWEEPS` times, while the set
-    grows); a held sweep with no such stage returns ``"same"`` (it would repeat the plain
-    one). Also returns ``-Vbb`` (for the second-order correction).
+    (:func:`penalty_cap`), then with a larger ``mu``. Also returns ``-Vbb`` (for the
+    second-order correction).
 
-    Returns ``(mu, penalty, n_active, dV, Vb, db, -Vbb)``, ``"same"``, or ``None`` when
-    ``mu`` exceeds ``mu_max``.
+    A *held* sweep (``pinned``, ``(N,)`` bool, the :func:`pinned_stages` of the plain sweep
+    just run, and ``db_hold`` its multiplier step) holds those stages on the bound sphere;
+    while its own multiplier step pushes more stages out, it is repeated with them held too
+    (at most :data:`PIN_SWEEPS` held sweeps).
+
+    Returns ``(mu, penalty, n_active, dV, Vb, db, -Vbb)`` or ``None`` when ``mu`` exceeds
+    ``mu_max``.
     """
     nc = psi.shape[0]
     cap = penalty_cap(options, b, psi)
     penalty = min(penalty, cap)
-    pinned = np.zeros(len(us), dtype=np.bool_)
-    db_hold = np.zeros(psi.shape[0])
+    held = pinned is not None
+    if not held:
+        pinned, db_hold = np.zeros(len(us), dtype=np.bool_), np.zeros(nc)
     passes = 0
     while True:
         c = options.terminal_penalty + penalty
@@ -471,17 +474,12 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
             Vbb = value0[2 + nc:].reshape(nc, nc)
             negVbb = -0.5 * (Vbb + Vbb.T)
             db = _multiplier_step(negVbb, Vb)
-            more = (pinned_stages(us, alpha, gamma, db, model.u_max) & ~pinned if hold
-                    else np.zeros(len(us), dtype=np.bool_))
             passes += 1
-            if hold and passes == 1 and not more.any():
-                return "same"
-            if passes > PIN_SWEEPS or not more.any():
+            more = pinned_stages(us, alpha, gamma, db, model.u_max) & ~pinned if held else None
+            if not held or passes >= PIN_SWEEPS or not more.any():
                 return mu, penalty, n_active, dV, Vb, db, negVbb
-            # the multiplier step pushes stages out through the bound that the feed-forward
-            # alone keeps inside: sweep again with them held on the sphere (the new multiplier
-            # step may push out more)
-            pinned |= more
+            # the new multiplier step pushes more stages out: hold them too
+            pinned = pinned | more
             db_hold = db
             continue
         if penalty < cap:
@@ -493,7 +491,7 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
             return None
 
 
-#: At most this many sweeps more per iteration hold stages on the bound sphere (:func:`_backward`).
+#: At most this many held sweeps per iteration (:func:`_backward`).
 PIN_SWEEPS = 4
 
 
@@ -503,7 +501,7 @@ def pinned_stages(us: np.ndarray, alpha: np.ndarray, gamma: np.ndarray, db: np.n
     ``|u| = u_max`` (within :data:`~ddp_baseline.sweeps.ON_SPHERE_TOL`) and whose full step
     ``alpha + gamma db`` (feed-forward ``(N, nu)`` plus the multiplier step, gains ``(N, nu,
     nc)``) leaves the ball. The feed-forward decides a stage's activity in the sweep, but the
-    multiplier step is known only after it: these stages are held on the sphere in a second
+    multiplier step is known only after it: these stages are held on the sphere in a held
     sweep, so the step's predicted effect on the constraints is not clipped away."""
     if not math.isfinite(u_max):
         return np.zeros(len(us), dtype=np.bool_)
@@ -632,18 +630,28 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
         tried = []
         stop = False
         checked = False
+        plain_db = None  # the multiplier step of the plain sweep just run (gains in alpha, gamma)
         for glob, second, hold in sweeps:
             if mu[second] > options.mu_max:
                 continue  # this sweep kind has been given up in this problem
+            pinned = None
+            if hold:
+                # the plain sweep of this kind just ran: hold what its multiplier step pushes out
+                if plain_db is None:
+                    continue
+                pinned = pinned_stages(us, alpha, gamma, plain_db, model.u_max)
+                if not pinned.any():
+                    continue  # nothing to hold: the held sweep would repeat the plain one
             swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second], penalty,
                               hess_scale, glob, second, alpha, beta, gamma, value0,
-                              vxb_stage, vbb_stage, hold)
+                              vxb_stage, vbb_stage, pinned, plain_db if hold else None)
+            plain_db = None
             if swept is None:
                 mu[second] = math.inf
                 continue
-            if isinstance(swept, str):  # "same": the held sweep would repeat the plain one
-                continue
             mu[second], penalty, n_active, dV, Vb, db, negVbb = swept
+            if not hold and not glob:
+                plain_db = db
             tried.append(second)
             if not checked:
                 checked = True

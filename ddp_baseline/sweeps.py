@@ -450,7 +450,7 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
         lam = 0.0
         if active:
             lam = _ball_step(M, Qu, ubar[k], u_max, rhs, sol, g, v, Mt, Lc)
-        held = holding and on_sphere and pinned[k] and not active
+        held = pinned[k] and on_sphere and not active
         if held:
             # the bound holds this stage only through the multiplier step: its multiplier
             # (the sphere's curvature in the stage model) is the ball QP's with the gradient

@@ -173,16 +173,15 @@ def _bounded_lq(u_max: float) -> LinearModel:
     return LinearModel(A, B, np.zeros(7), target, (0, 1, 2, 3, 4), 30, u_max=u_max)
 
 
-@pytest.mark.parametrize("pin_sweeps", [4, 0])
-def test_stages_on_the_bound_keep_the_predicted_constraint_step(monkeypatch, pin_sweeps):
+@pytest.mark.parametrize("held", [True, False])
+def test_stages_on_the_bound_keep_the_predicted_constraint_step(held):
     """From the bound-relaxed optimum scaled into a bound of 0.7 times its peak, with half its
     multipliers, stages on the sphere have an inward feed-forward while the multiplier step
-    pushes them outward. Held on the sphere (a second sweep), the forward pass delivers the
-    predicted Newton step of the constraints to first order, ``dpsi/deps = -psi``; without
-    the second sweep it clips that step away."""
+    pushes them outward. Held on the sphere (a held sweep after the plain one), the forward
+    pass delivers the predicted Newton step of the constraints to first order, ``dpsi/deps =
+    -psi``; with the plain sweep alone it clips that step away."""
     import ddp_baseline.solver as solver_module
 
-    monkeypatch.setattr(solver_module, "PIN_SWEEPS", pin_sweeps)
     relaxed = solve_problem(_bounded_lq(math.inf), np.zeros((30, 3)))
     norms = np.linalg.norm(relaxed.controls, axis=1)
     model = _bounded_lq(0.7 * norms.max())
@@ -194,15 +193,19 @@ def test_stages_on_the_bound_keep_the_predicted_constraint_step(monkeypatch, pin
     n, nc = us.shape[0], len(psi)
     gains = (np.zeros((n, 3)), np.zeros((n, 3, 7)), np.zeros((n, 3, nc)), np.empty(2 + nc + nc * nc),
              np.zeros((n, 7, nc)), np.zeros((n, nc, nc)))
-    swept = solver_module._backward(model, fz, fzz, DDPOptions(), us, xs, 0.5 * relaxed.multipliers, jac,
-                                    psi, 0.0, 0.0, 2 * model.weight, False, True, *gains, hold=True)
-    db = swept[5]
+    args = (model, fz, fzz, DDPOptions(), us, xs, 0.5 * relaxed.multipliers, jac, psi, 0.0, 0.0,
+            2 * model.weight, False, True, *gains)
+    db = solver_module._backward(*args)[5]
+    if held:
+        pinned = solver_module.pinned_stages(us, gains[0], gains[2], db, model.u_max)
+        assert pinned.any()
+        db = solver_module._backward(*args, pinned, db)[5]
     h = 1e-6
     _, xs_h, _ = model.forward(xs, us, gains[0], gains[1], gains[2], db, h)
     slope = (model.constraint(xs_h[-1]) - psi) / h
     assert np.any(np.linalg.norm(us, axis=1) >= model.u_max * (1 - 1e-12))
     matches = np.allclose(slope, -psi, rtol=1e-4, atol=1e-8 * np.abs(psi).max())
-    assert matches == (pin_sweeps > 0), (slope, -psi)
+    assert matches == held, (slope, -psi)
 
 
 def test_bound_continuation_reaches_the_bounded_optimum():
