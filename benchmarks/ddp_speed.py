@@ -48,7 +48,7 @@ def paper_table(repeat: int, variants=("local", "global")) -> tuple[str, dict]:
             for rdv in (False, True):
                 wall, res = _best(lambda: ddp_baseline.solve(sc, el, rendezvous=rdv, variant=variant),
                                   repeat)
-                replay = propagate(sc, res.thrust_N, elements=el)
+                replay = propagate(res.frame_scenario, res.thrust_N, elements=el)
                 dx = float(np.max(np.abs(replay.states - res.states)))
                 results[(el, variant, rdv)] = res
                 rows.append(

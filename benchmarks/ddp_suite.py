@@ -24,7 +24,8 @@ bound cannot reach the target); everything else is *failed*, with its status kep
 ``max(5 s, 0.2 s * R)``: the project's speed aim of 60 s for 300 revolutions, and ten times
 the paper case's aim of 0.5 s; CPU time, so that a busy shared machine does not cut solves
 short), is stopped with status ``"time_budget"`` and the iterations it completed). Each converged control is replayed through ``orbit_env.propagate``
-and the replay's cost and largest state difference are recorded.
+(on ``DDPResult.frame_scenario``, the frame its states are in) and the replay's cost and
+largest state difference are recorded.
 
 The distribution
 ----------------
@@ -302,7 +303,7 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
                       iteration_0=bool(result.iterations == 0), cost_N2s=float(result.cost_N2s),
                       constraint_violation=float(result.constraint_violation))
         if result.converged:
-            replay = propagate(scenario, result.thrust_N, elements="mee")
+            replay = propagate(result.frame_scenario, result.thrust_N, elements="mee")
             record.update(replay_completed=bool(replay.completed), replay_cost_N2s=float(replay.cost_N2s))
             if replay.completed:
                 record["replay_max_abs_dx"] = float(np.max(np.abs(replay.states - result.states)))

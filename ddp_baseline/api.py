@@ -25,7 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code
-from orbit_env.elements import KeplerianElements, check_bool
+from orbit_env.elements import KeplerianElements, check_bool, half_turn_kepler
 from orbit_env.propagate import (
     check_kepler_regular,
     check_thrust,
@@ -69,7 +69,8 @@ class DDPResult:
         kepler: Osculating Keplerian elements ``(n_stages + 1, 6)`` (``a_km, e, i_deg,
             raan_deg, argp_deg, nu_deg``, angles in [0, 360)) as in orbit_env.propagate.
         mass_kg: Mass ``(n_stages + 1,)`` [kg].
-        states: Adimensional states ``(n_stages + 1, 7)`` in ``elements``.
+        states: Adimensional states ``(n_stages + 1, 7)`` in ``elements``, of the orbit in
+            the frame of :attr:`frame_scenario` (the scenario's own unless ``half_turned``).
         cost_N2s: ``sum |u_k|^2 dt`` [N^2 s].
         multipliers: Lagrange multipliers ``b`` of the constrained elements (adimensional
             elements of ``elements``), in N^2 s per unit element: ``d cost_N2s / d x_f[idx]
@@ -97,6 +98,13 @@ class DDPResult:
         revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
         history: Per-iteration :class:`IterationRecord` s.
         wall_s: Wall time of :func:`solve` [s].
+        half_turned: Whether the solver worked in the half-turned inertial frame
+            (:meth:`orbit_env.Scenario.half_turned`, chosen for retrograde transfers: see
+            :func:`solve`): ``states``, ``target_state``, ``multipliers`` and the gains then
+            belong to :attr:`frame_scenario`, the half-turned scenario, and replay there
+            (``propagate(result.frame_scenario, result.thrust_N)``); ``thrust_N``, the cost,
+            ``kepler`` and ``terminal_error`` are frame-independent or in the scenario's own
+            frame either way.
     """
 
     scenario: Scenario
@@ -125,6 +133,13 @@ class DDPResult:
     feedback_neighbouring: np.ndarray | None = None
     value_vxb: np.ndarray | None = None
     value_vbb: np.ndarray | None = None
+    half_turned: bool = False
+
+    @property
+    def frame_scenario(self) -> Scenario:
+        """The scenario whose inertial frame ``states`` are in: :attr:`scenario`, or its
+        :meth:`~orbit_env.Scenario.half_turned` copy when :attr:`half_turned`."""
+        return self.scenario.half_turned() if self.half_turned else self.scenario
 
     @property
     def final_mass_kg(self) -> float:
@@ -142,6 +157,7 @@ class DDPResult:
         """A JSON-serialisable summary."""
         return {
             "elements": self.elements,
+            "half_turned": self.half_turned,
             "rendezvous": self.rendezvous,
             "converged": self.converged,
             "status": self.status,
@@ -171,6 +187,7 @@ class DDPResult:
             "scenario": self.scenario.to_dict(),
             "options": self.options.to_dict(),
             "elements": self.elements,
+            "half_turned": self.half_turned,
             "rendezvous": self.rendezvous,
             "cost_N2s": self.cost_N2s,
             "constrained": list(self.constrained),
@@ -259,6 +276,7 @@ def solve(
     callback: Callable[[IterationRecord], None] | None = None,
     initial_thrust_N: np.ndarray | None = None,
     first_guess: str = "auto",
+    half_turn: bool | None = None,
     **options: Any,
 ) -> DDPResult:
     """Solves the scenario's minimum-``sum |u|^2 dt`` transfer by DDP.
@@ -282,6 +300,14 @@ def solve(
             (``"nominal"`` and ``"auto"``: the other guess; ``initial_thrust_N``: the
             tangential guess); the status then names each attempt
             (``"...; tangential guess: ..."``).
+        half_turn: Solve the transfer in the inertial frame turned half a revolution about
+            its x axis (:meth:`orbit_env.Scenario.half_turned`): the same dynamics and
+            controls, with retrograde orbits made prograde. The modified equinoctial
+            elements are singular at ``i = 180 deg`` (``h, k`` grow as ``tan(i / 2)``), so
+            near-retrograde transfers are better conditioned there. ``None`` (default): when
+            ``elements == "mee"`` and the mean of the initial and target inclinations exceeds
+            :data:`HALF_TURN_DEG`. The result is the given scenario's, with
+            :attr:`DDPResult.half_turned` set (its states are the half-turned orbit's).
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
@@ -325,7 +351,7 @@ def solve(
       ``" (rendezvous not attempted)"`` and, with a bound, what the relaxed problem showed.
 
     Raises:
-        ValueError: unknown option or element set, a ``rendezvous`` that is not a bool,
+        ValueError: unknown option or element set, a ``rendezvous`` (``half_turn``) that is not a bool (or None),
             Keplerian elements on a singular orbit, a first guess of the wrong shape / over
             ``u_max`` / giving a non-finite or non-physical trajectory.
     """
@@ -341,6 +367,12 @@ def solve(
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
     element_code(elements)
     rendezvous = check_bool("rendezvous", rendezvous)
+    if half_turn is None:
+        half_turn = elements == "mee" and retrograde(scenario)
+    if check_bool("half_turn", half_turn):
+        turned = solve(scenario.half_turned(), elements, rendezvous, callback, initial_thrust_N, first_guess,
+                       False, **options)
+        return _in_own_frame(turned, scenario, t0)
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable or None, got {callback!r}")
     if elements == "kepler":
@@ -363,7 +395,7 @@ def solve(
     attempt = relaxed = None
     def solve_relaxed() -> DDPResult:
         return solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None, first_guess,
-                     **dict(options, certify_infeasible=False))
+                     False, **dict(options, certify_infeasible=False))
 
     continued = False
     relaxed_first = scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None
@@ -422,6 +454,31 @@ def solve(
         result = _check_bound(result, relaxed, elements, rendezvous, first_guess, options, t0,
                               retry=not continued, callback=callback, relaxed_counted=relaxed_first)
     return result
+
+
+#: :func:`solve` works in the half-turned frame (``half_turn=None``, MEE) when the mean of the
+#: initial and target inclinations exceeds this [deg]: there ``tan(i / 2)`` in the MEE's
+#: ``h, k`` is over 11 and grows without bound towards 180 deg, where the half-turned orbit's
+#: is under 0.09 and goes to 0. Measured on the benchmark suite (``benchmarks/RESULTS.md``):
+#: below about 170 deg the frame changes a few outcomes either way and the CPU time not at
+#: all; within a degree of 180 deg it decides them.
+HALF_TURN_DEG = 170.0
+
+
+def retrograde(scenario: Scenario) -> bool:
+    """Whether the mean of the scenario's initial and target inclinations exceeds
+    :data:`HALF_TURN_DEG` (:func:`solve` then works in its half-turned frame)."""
+    return 0.5 * (scenario.initial.i_deg + scenario.target.i_deg) > HALF_TURN_DEG
+
+
+def _in_own_frame(turned: DDPResult, scenario: Scenario, t0: float) -> DDPResult:
+    """The result ``turned`` of ``scenario.half_turned()`` as the result of ``scenario``:
+    the Keplerian elements and terminal error turned back, the states left in the
+    half-turned frame (``half_turned``)."""
+    kep = half_turn_kepler(turned.kepler, degrees=True)
+    return replace(turned, scenario=scenario, kepler=kep, half_turned=True,
+                   terminal_error=terminal_error(kep[-1], scenario.target.as_array()),
+                   wall_s=time.perf_counter() - t0)
 
 
 def _peak_thrust_N(result: DDPResult) -> float:
@@ -716,7 +773,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
         result.wall_s = time.perf_counter() - t0
         return result
     try:
-        again = solve(scenario, elements, rendezvous, callback, start, first_guess,
+        again = solve(scenario, elements, rendezvous, callback, start, first_guess, False,
                       **dict(options, certify_infeasible=False, fallback=False))
     except ValueError as exc:  # the scaled optimum leaves the physical orbits
         result.status += f" ({evidence}; scaled into the bound it is unusable: {exc})"

@@ -8,7 +8,7 @@ wrong; nothing else escapes :func:`read_result_file`.
 Checks, in order: the file is a readable NumPy ``.npz`` archive without pickled data; its
 ``meta`` entry is a JSON object whose ``format`` is :data:`RESULT_FORMAT`; the metadata
 fields have their types (``elements`` ``"mee"``/``"kepler"``, ``rendezvous`` and
-``converged`` bools, ``cost_N2s`` a finite real >= 0, ``constrained`` the slow elements
+``converged`` bools, ``half_turned`` a bool when present, ``cost_N2s`` a finite real >= 0, ``constrained`` the slow elements
 ``0..4`` or all ``0..5``, ...); the scenario and the solver options are valid; the arrays
 present are exactly the expected ones, of floating type, with the shapes the stored
 scenario fixes (``N = n_stages``, ``nc = len(constrained)``) and finite values; the thrust
@@ -108,6 +108,8 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
     out["elements"] = _field(meta, "elements", lambda v: v in ("mee", "kepler"), "'mee' or 'kepler'")
     for name in ("rendezvous", "converged"):
         out[name] = _field(meta, name, lambda v: isinstance(v, bool), "a bool")
+    if "half_turned" in meta:  # absent from files of results solved in their own frame
+        out["half_turned"] = _field(meta, "half_turned", lambda v: isinstance(v, bool), "a bool")
     out["cost_N2s"] = float(_field(meta, "cost_N2s", lambda v: _finite_real(v, 0.0), "a finite number >= 0"))
     out["constraint_violation"] = float(_field(meta, "constraint_violation", lambda v: _finite_real(v, 0.0),
                                                "a finite number >= 0"))

@@ -75,7 +75,7 @@ def _stationarity(grad: np.ndarray, controls: np.ndarray) -> float:
 
 
 #: Iterations of :func:`restore_on_sphere`.
-RESTORATION_ITERATIONS = 60
+RESTORATION_ITERATIONS = 100
 #: The curvature of stage ``k`` in :func:`restore_on_sphere` is at least this fraction of
 #: ``|g_k| / u_max``: a stage whose descent is tangential (no outward part, so no sphere
 #: curvature in the model) would otherwise take an unbounded step (measured on four suite
@@ -85,7 +85,7 @@ TANGENTIAL_CURVATURE = 0.3
 
 def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int = RESTORATION_ITERATIONS,
                       tol_violation: float = 0.0,
-                      tol_stationarity: float = 0.1 * STATIONARITY_TOL) -> tuple[np.ndarray, np.ndarray, float]:
+                      tol_stationarity: float = STATIONARITY_TOL) -> tuple[np.ndarray, np.ndarray, float]:
     """Minimises the violation ``|psi|^2 / 2`` with every stage on the bound sphere
     ``|u_k| = u_max`` of ``prob``, from ``controls (N, 3)`` (moved radially onto the sphere).
 
@@ -96,9 +96,14 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
     on stage ``k``'s tangent plane the Hessian is ``P_k J_k J_k' P_k`` plus the spheres'
     curvature ``max(r_k, c |g_k|) / u_max`` (``r_k`` the outward part of the descent ``-g_k =
     -J_k psi``, ``c`` = :data:`TANGENTIAL_CURVATURE`)
-    and a Levenberg-Marquardt term, solved for all stages at once through the ``nc x nc``
-    matrix of Woodbury's identity; the step is retracted onto the spheres, and the damping
-    raised until the violation decreases.
+    and a Levenberg-Marquardt term ``d max_k |P_k J_k|^2``, solved for all stages at once
+    through the ``nc x nc`` matrix of Woodbury's identity; the step is retracted onto the
+    spheres, and the damping ``d`` raised until the violation decreases. The damping is
+    relative to the Gauss-Newton curvature, not to the gradient, so that it does not vanish
+    with the violation: towards a reachable target the curvature terms go to 0 with ``psi``,
+    and a damping tied to them would leave the stages with the smallest gradients the
+    largest steps (measured on a suite case that reaches its target: 32 iterations against
+    161).
 
     Stops after ``max_iterations``, when no damping decreases the violation, when
     ``max |psi| <= tol_violation`` (the target is within reach on the spheres) or when the
@@ -117,7 +122,7 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
     psi = prob.constraint(xs[-1])
     f = 0.5 * float(psi @ psi)
     nc = len(psi)
-    damping = 1e-2  # Levenberg-Marquardt term added to the curvature, relative to its scale
+    damping = 1e-4  # Levenberg-Marquardt term, relative to the Gauss-Newton curvature
     for it in range(max_iterations + 1):
         jac = constraint_control_jacobian(prob, xs, u)  # (N, 3, nc)
         grad = jac @ psi
@@ -129,7 +134,7 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
         outward = -np.sum(grad * unit, axis=1)  # the descent's outward part
         jt = jac - unit[:, :, None] * np.einsum("ki,kic->kc", unit, jac)[:, None, :]
         gnorm = np.linalg.norm(grad, axis=1)
-        scale = max(float(np.max(gnorm)), 1e-300) / u_max
+        scale = max(float(np.max(np.einsum("kic,kic->k", jt, jt))), 1e-300)
         better = False
         while damping < 1e6:
             curvature = np.maximum(outward, TANGENTIAL_CURVATURE * gnorm) / u_max + damping * scale
@@ -143,7 +148,7 @@ def restore_on_sphere(prob: Problem, controls: np.ndarray, max_iterations: int =
                 f_t = 0.5 * float(psi_t @ psi_t)
                 if f_t < f:
                     u, xs, psi, f, better = trial, xs_t, psi_t, f_t, True
-                    damping = max(damping / 4.0, 1e-6)
+                    damping = max(damping / 4.0, 1e-9)
                     break
             damping *= 4.0
         if not better:

@@ -143,12 +143,39 @@ class KeplerianElements:
         values = np.asarray(values, dtype=float).reshape(6)
         return cls(*(float(v) for v in values))
 
+    def half_turned(self) -> "KeplerianElements":
+        """The same orbit in the inertial frame turned half a revolution about its x axis,
+        ``(x, y, z) -> (x, -y, -z)`` (:func:`half_turn_kepler`): ``i -> 180 - i``,
+        ``raan -> 180 - raan``, ``argp -> argp + 180`` (mod 360); ``a``, ``e``, ``nu``
+        unchanged. Its own inverse. A retrograde orbit becomes a prograde one, where the
+        modified equinoctial elements are well conditioned."""
+        return KeplerianElements.from_array(half_turn_kepler(self.as_array(), degrees=True))
+
     @property
     def perigee_altitude_km(self) -> float:
         """Altitude of the pericentre above the equatorial radius [km]."""
         from .constants import R_EARTH_KM
 
         return self.a_km * (1.0 - self.e) - R_EARTH_KM
+
+
+def half_turn_kepler(kepler: np.ndarray, degrees: bool = False) -> np.ndarray:
+    """Keplerian elements ``(..., 6)`` of the same orbits in the inertial frame turned half a
+    revolution about its x axis, ``(x, y, z) -> (x, -y, -z)``.
+
+    The turn maps the ascending node to the descending one, so ``i -> pi - i``,
+    ``raan -> pi - raan`` and ``argp -> argp + pi`` (the angles wrapped into ``[0, 2 pi)``);
+    ``a``, ``e`` and ``nu`` are unchanged. It is its own inverse. Being a proper rotation
+    that keeps the polar axis (up to sign), it leaves the two-body and J2 accelerations and
+    the local thrust frames (TNH, RTN) unchanged: a transfer and its half-turned copy are
+    the same problem, with the same controls. ``degrees``: angles in degrees (else radians).
+    """
+    out = np.array(kepler, dtype=float, copy=True)
+    half = 180.0 if degrees else math.pi
+    out[..., 2] = half - out[..., 2]
+    out[..., 3] = np.mod(half - out[..., 3], 2.0 * half)
+    out[..., 4] = np.mod(out[..., 4] + half, 2.0 * half)
+    return out
 
 
 # ----------------------------------------------------------------------------------------

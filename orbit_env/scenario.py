@@ -152,6 +152,15 @@ class Scenario:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
+    def half_turned(self) -> "Scenario":
+        """The same transfer in the inertial frame turned half a revolution about its x axis
+        (:meth:`KeplerianElements.half_turned` of both orbits; everything else unchanged).
+        The dynamics (two-body, J2, thrust in the local frame) are the same in both frames,
+        so a control sequence flies both to the same physical trajectory; a retrograde
+        transfer's half-turned copy is prograde, where the modified equinoctial elements are
+        well conditioned. Its own inverse."""
+        return replace(self, initial=self.initial.half_turned(), target=self.target.half_turned())
+
     @property
     def stage_duration_s(self) -> float:
         """Duration of one constant-thrust stage [s]."""

@@ -165,6 +165,10 @@ class DDPPolicy(MemorylessPolicy):
         if mode == "closed_loop" and result.feedback_neighbouring is None:
             raise ValueError("mode 'closed_loop' needs result.feedback_neighbouring (results saved "
                              "before it existed lack it): re-solve, or use mode 'closed_loop_beta'")
+        if mode != "open_loop" and result.half_turned:
+            raise ValueError(f"mode {mode!r} needs a result solved in its scenario's own frame; this one's "
+                             "states and gains are in the half-turned frame (result.half_turned, a retrograde "
+                             "transfer): solve again with half_turn=False, or use mode 'open_loop'")
         gains = result.feedback_neighbouring if mode == "closed_loop" else result.feedback_beta
         beta = np.asarray(gains, dtype=np.float64)
         if states.shape != (n + 1, 7):

@@ -78,8 +78,10 @@ class ExpertBank:
         states = np.zeros((R, n_max + 1, 7))
         gains = np.zeros((R, n_max + 1, 3, 7))
         for j, res in enumerate(results):
-            if res.elements != "mee" or res.feedback_neighbouring is None:
-                raise ValueError("expert results must be MEE solutions with neighbouring-optimal gains")
+            if res.elements != "mee" or res.feedback_neighbouring is None or res.half_turned:
+                raise ValueError("expert results must be MEE solutions in their scenario's own frame "
+                                 "(half_turned False: solve retrograde transfers with half_turn=False) "
+                                 "with neighbouring-optimal gains")
             n = res.scenario.n_stages
             ref = res.scenario.reference
             thrust[j, :n] = res.thrust_N

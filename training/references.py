@@ -71,6 +71,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import functools
 import hashlib
 import json
 import logging
@@ -524,9 +525,12 @@ def _solve_one(solve_fn: SolveFn, scenario: Scenario, elements: str, rendezvous:
 
 
 def _default_solve() -> SolveFn:
+    """:func:`ddp_baseline.solve` in each scenario's own frame (``half_turn=False``): the frame
+    the environment observes, which the experts' and the closed-loop policies' state
+    deviations are taken in."""
     from ddp_baseline import solve
 
-    return solve
+    return functools.partial(solve, half_turn=False)
 
 
 def _plan(scenarios: Sequence[Scenario], elements: str, rendezvous: bool,
@@ -558,7 +562,8 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
             ``"ray"`` (optional dependency; local instance or ``ray_address``).
         progress: Show a tqdm progress bar.
         solve_fn: ``solve_fn(scenario, elements, rendezvous, **ddp_options) -> DDPResult``, a
-            picklable module-level function; default :func:`ddp_baseline.solve`. Workers
+            picklable module-level function; default :func:`ddp_baseline.solve` with
+            ``half_turn=False`` (each scenario's own frame, the one the environment observes). Workers
             import its module (spawned processes get this process's ``sys.path``; Ray
             workers need it installed or shipped, e.g. ``ray.cloudpickle``'s
             ``register_pickle_by_value``).
