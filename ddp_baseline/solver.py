@@ -30,8 +30,10 @@ failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted ste
 ``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``); an accepted step
 shorter than ``short_step`` raises it like a rejected one. A backward sweep whose ``Q``
 blocks are not finite counts as a failed factorisation (a larger ``mu``, never an
-exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penalty_cap`), and
-``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th rejected iteration in a row (whose
+exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penalty_cap`), also
+when the line search rejects a full second-order step (the fixed-multiplier Lagrangian is
+indefinite where that model was trusted: the penalty convexifies it along the constraint
+normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th rejected iteration in a row (whose
 derivatives are reused: the trajectory is unchanged). Once the full second-order sweep needs
 ``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
 ``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
@@ -111,7 +113,8 @@ class DDPOptions:
         second_order_correction: Second-order corrections per iteration: a rejected full step
             is tried again with the multiplier feed-forward that cancels its terminal residual
             (``db + (-Vbb)^-1 psi_trial``), repeated while the residual halves (0: none).
-        penalty_ratio: Adaptive terminal penalty: when a sweep fails, ``c`` (added to
+        penalty_ratio: Adaptive terminal penalty: when a sweep fails, or the line search
+            rejects the step of the full second-order sweep, ``c`` (added to
             ``terminal_penalty``) climbs by decades from ``|b|_inf`` before ``mu`` is raised,
             up to ``penalty_ratio |b|_inf / |psi|_inf`` (:func:`penalty_cap`); relaxed tenfold
             after each full step (0: off).
@@ -706,6 +709,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
             best = min(candidates, key=lambda c: c["J"] + sigma * float(np.sum(np.abs(c["psi"]))))
             if best["J"] + sigma * float(np.sum(np.abs(best["psi"]))) < merit0:
                 chosen = best
+        raise_penalty = False
         for kind in set(tried):
             got = [c for c in candidates if c["second"] == kind]
             if chosen is not None and chosen["second"] == kind and chosen["eps"] == 1.0:
@@ -714,11 +718,20 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                     mu[kind] = 0.0
                 penalty *= options.mu_decrease  # relaxed like mu: no more than needed
             elif not got:  # this sweep's step was rejected: more regularisation, faster each time
+                if kind and penalty < penalty_cap(options, b, psi):
+                    # the second-order model went wrong where the fixed-multiplier Lagrangian
+                    # is indefinite (large multipliers, many stages on the bound): the penalty
+                    # convexifies it along the constraint normals first, which mu does not
+                    raise_penalty = True
+                    continue
                 growth = options.mu_increase ** (1 + (rejected if chosen is None else 0))
                 mu[kind] = max(options.mu_min, mu[kind] * growth)
             elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
                 # a short step: the quadratic model is trusted too far, damp it
                 mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+        if raise_penalty:  # by decades from |b|_inf, as after a failed sweep (_backward)
+            penalty = min(penalty_cap(options, b, psi),
+                          max(float(np.max(np.abs(b), initial=0.0)), options.mu_increase * penalty))
         if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
             sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))

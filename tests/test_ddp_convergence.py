@@ -265,30 +265,32 @@ def test_violation_gradient_matches_finite_differences():
     assert 0.1 < measure <= 1.0
 
 
-@pytest.mark.parametrize("order", ["restoration first", "continuation first"])
+@pytest.mark.parametrize("order", ["restoration first", "restoration after a failed step", "continuation only"])
 def test_saturated_bound_is_certified_infeasible(monkeypatch, order):
     """A 10-revolution suite transfer whose relaxed optimum's RMS thrust (1.325 N) is under
     the bound (1.343 N), so the energy argument does not decide. The violation minimised on
     the spheres of the bound stops at a first-order stationary point before the continuation
-    (the RMS is over 0.85 u_max); with the restoration put after the continuation's first
-    failed step, the continuation itself ends with every stage on the bound at a stationary
-    violation."""
+    (the RMS is over 0.85 u_max), and also from the iterate of the continuation's first
+    failed step when it is put there; with the restoration left out, the continuation itself
+    ends with every stage on the bound at a stationary violation."""
     import ddp_baseline.api as api
 
-    if order == "continuation first":
+    if order != "restoration first":
         monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
+    if order == "continuation only":
+        monkeypatch.setattr(api, "_restore", lambda *args: (None, None))  # it finds nothing
     s = _suite_case(371)
     res = ddp_baseline.solve(s, "mee")
     relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
     assert relaxed.converged
     assert math.sqrt(relaxed.cost_N2s / s.tof_s) < s.u_max_N  # not the energy certificate
     assert res.outcome == "infeasible", res.status
-    evidence = ("the smallest violation found with every stage on the bound" if order == "restoration first"
-                else "every stage is within 0.1% of the bound")
+    evidence = ("every stage is within 0.1% of the bound" if order == "continuation only"
+                else "the smallest violation found with every stage on the bound")
     assert evidence in res.status and "is first-order stationary over the thrust balls" in res.status
     assert ("continuation" in res.status) == (order != "restoration first")
     norms = np.linalg.norm(res.thrust_N, axis=1)
-    on = 1e-12 if order == "restoration first" else 1e-3
+    on = 1e-3 if order == "continuation only" else 1e-12
     assert s.u_max_N * (1 - on) <= norms.min() <= norms.max() <= s.u_max_N * (1 + 1e-12)
     assert res.constraint_violation > 1e-4  # it does miss the target
     _check_replay(res)
