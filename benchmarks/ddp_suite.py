@@ -452,11 +452,15 @@ def _run_locked(n, seed, out, workers, params, progress, solver) -> dict[str, An
 
 
 def _write_outputs(out: pathlib.Path, params: dict[str, Any], cases: list[dict[str, Any]], n: int,
-                   workers: int | None) -> dict[str, Any]:
+                   workers: int | None, run: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Writes the folder's summaries; ``run``: the ``workers``, ``machine``, ``solver_source``
+    and ``date_utc`` of the run that solved the cases (default: this process, now)."""
     summary = summarize(cases)
     meta = {**params, "n": n, "finished": len(cases), "workers": workers, "machine": machine_description(),
             "solver_source": solver_source(params.get("solver", SOLVER)),
             "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    if run:
+        meta.update({k: run[k] for k in RUN_FIELDS if k in run})
     (out / RESULTS_FILE).write_text(json.dumps({"suite": meta, "summary": summary, "cases": cases}, indent=1) + "\n")
     (out / TABLE_FILE).write_text(markdown(summary, meta))
     return summary
@@ -465,7 +469,10 @@ def _write_outputs(out: pathlib.Path, params: dict[str, Any], cases: list[dict[s
 def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
     """Writes ``results.json`` and ``results.md`` of the cases finished so far (of indices
     below ``n``, default all) without solving anything; the folder's ``cases.jsonl`` is only
-    read, so this is safe while a run is still appending to it.
+    read, so this is safe while a run is still appending to it. A finished run's
+    description (solver source, machine, workers, date) is kept from its ``results.json``
+    when that covers every case reported, so a later report does not credit the code of
+    the time of reporting.
 
     Raises:
         ValueError: ``out`` holds no suite, or no finished case.
@@ -477,7 +484,18 @@ def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
     cases = [records[j] for j in sorted(records) if j < limit]
     if not cases:
         raise ValueError(f"{out} holds no finished case")
-    return _write_outputs(out, params, cases, limit, None)
+    run = None
+    try:
+        earlier = json.loads((out / RESULTS_FILE).read_text())["suite"]
+        if earlier.get("finished", 0) >= len(cases):
+            run = earlier
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # no finished run's description: this process describes itself
+    return _write_outputs(out, params, cases, limit, None if run is None else run.get("workers"), run)
+
+
+#: What :func:`report` keeps of a finished run's description.
+RUN_FIELDS = ("workers", "machine", "solver_source", "date_utc")
 
 
 def solver_source(solver: str) -> str:

@@ -28,7 +28,8 @@ Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative 
 running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
 failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted step with
 ``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``); an accepted step
-shorter than ``short_step`` raises it like a rejected one. A backward sweep whose ``Q``
+``eps`` shorter than ``short_step`` raises it by ``max(mu_increase, 1 / eps)`` (at most
+:data:`SHORT_STEP_GROWTH`). A backward sweep whose ``Q``
 blocks are not finite counts as a failed factorisation (a larger ``mu``, never an
 exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penalty_cap`), also
 when the line search rejects a full second-order step (the fixed-multiplier Lagrangian is
@@ -122,8 +123,9 @@ class DDPOptions:
         bound_step: Largest ratio between successive thrust bounds of the continuation on the
             bound from the bound-relaxed optimum (:func:`ddp_baseline.api.solve`), > 1.
         short_step: An accepted step shorter than this (``eps < short_step``) raises the
-            regularisation of its sweep like a rejected one (the quadratic model was trusted
-            too far); ``0`` disables it.
+            regularisation of its sweep by ``max(mu_increase, 1 / eps)``, at most
+            :data:`SHORT_STEP_GROWTH` (the quadratic model was trusted ``1 / eps`` times too
+            far); ``0`` disables it.
         converged_mu: A sub-problem that converges with its last sweep regularised by
             ``mu > converged_mu`` (relative to ``2 w``), whose small last change says more
             about the damping than about optimality, is solved again from its result with a
@@ -494,6 +496,9 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
             return None
 
 
+#: The most an accepted short step raises ``mu`` by (:attr:`DDPOptions.short_step`).
+SHORT_STEP_GROWTH = 1e3
+
 #: At most this many held sweeps per iteration (:func:`_backward`).
 PIN_SWEEPS = 4
 
@@ -727,8 +732,10 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                 growth = options.mu_increase ** (1 + (rejected if chosen is None else 0))
                 mu[kind] = max(options.mu_min, mu[kind] * growth)
             elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
-                # a short step: the quadratic model is trusted too far, damp it
-                mu[kind] = max(options.mu_min, mu[kind] * options.mu_increase)
+                # a short step: the quadratic model is trusted 1 / eps times too far, damp it
+                # as much (a flat mu_increase took ~10 iterations of 1 % steps from mu_min)
+                growth = max(options.mu_increase, min(SHORT_STEP_GROWTH, 1.0 / chosen["eps"]))
+                mu[kind] = max(options.mu_min, mu[kind] * growth)
         if raise_penalty:  # by decades from |b|_inf, as after a failed sweep (_backward)
             penalty = min(penalty_cap(options, b, psi),
                           max(float(np.max(np.abs(b), initial=0.0)), options.mu_increase * penalty))

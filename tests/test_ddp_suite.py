@@ -178,6 +178,26 @@ def test_report_of_a_partial_folder(slice_run, tmp_path):
         suite.report(tmp_path / "nothing")
 
 
+def test_report_keeps_the_description_of_the_run(slice_run, tmp_path):
+    """A report of a finished folder credits the solver that ran it, not the code of the time
+    of reporting; a report with more cases than that run's describes itself."""
+    out, _, _ = slice_run
+    for name in (suite.SUITE_FILE, suite.CASES_FILE):
+        (tmp_path / name).write_text((out / name).read_text())
+    results = json.loads((out / suite.RESULTS_FILE).read_text())
+    results["suite"].update(solver_source="elsewhere at abc1234", date_utc="2000-01-01 00:00", workers=7)
+    (tmp_path / suite.RESULTS_FILE).write_text(json.dumps(results))
+    suite.report(tmp_path)
+    meta = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["suite"]
+    assert (meta["solver_source"], meta["date_utc"], meta["workers"]) == ("elsewhere at abc1234", "2000-01-01 00:00", 7)
+    assert "elsewhere at abc1234" in (tmp_path / suite.TABLE_FILE).read_text()
+    results["suite"]["finished"] = 3  # an earlier, partial report
+    (tmp_path / suite.RESULTS_FILE).write_text(json.dumps(results))
+    suite.report(tmp_path)
+    meta = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["suite"]
+    assert meta["solver_source"] == suite.solver_source(suite.SOLVER) and meta["workers"] is None
+
+
 def test_budget_stops_a_long_solve(tmp_path):
     rec, res = suite.solve_case(0, 1, (10.0, 10.0), budget=(1e-3, 0.0))
     assert res is None and rec["status"] == suite.TIME_BUDGET and rec["outcome"] == "failed"
