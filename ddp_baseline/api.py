@@ -351,8 +351,8 @@ def solve(
       ``" (rendezvous not attempted)"`` and, with a bound, what the relaxed problem showed.
 
     Raises:
-        ValueError: unknown option or element set, a ``rendezvous`` (``half_turn``) that is not a bool (or None),
-            Keplerian elements on a singular orbit, a first guess of the wrong shape / over
+        ValueError: unknown option or element set, a ``rendezvous`` that is not a bool (a
+            ``half_turn`` that is not a bool or None), Keplerian elements on a singular orbit, a first guess of the wrong shape / over
             ``u_max`` / giving a non-finite or non-physical trajectory.
     """
     t0 = time.perf_counter()

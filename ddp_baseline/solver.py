@@ -34,8 +34,8 @@ blocks are not finite counts as a failed factorisation (a larger ``mu``, never a
 exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penalty_cap`), also
 when the line search rejects a full second-order step (the fixed-multiplier Lagrangian is
 indefinite where that model was trusted: the penalty convexifies it along the constraint
-normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th rejected iteration in a row (whose
-derivatives are reused: the trajectory is unchanged). Once the full second-order sweep needs
+normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th
+rejected iteration in a row (whose derivatives are reused: the trajectory is unchanged). Once the full second-order sweep needs
 ``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
 ``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
 ``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
