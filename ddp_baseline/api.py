@@ -459,9 +459,9 @@ def solve(
 #: :func:`solve` works in the half-turned frame (``half_turn=None``, MEE) when the mean of the
 #: initial and target inclinations exceeds this [deg]: there ``tan(i / 2)`` in the MEE's
 #: ``h, k`` is over 11 and grows without bound towards 180 deg, where the half-turned orbit's
-#: is under 0.09 and goes to 0. Measured on the benchmark suite (``benchmarks/RESULTS.md``):
-#: below about 170 deg the frame changes a few outcomes either way and the CPU time not at
-#: all; within a degree of 180 deg it decides them.
+#: is under 0.09 and goes to 0. Measured on the benchmark suite (``docs/DDP_NOTES.md``,
+#: *Retrograde transfers*): below about 170 deg the frame changes a few outcomes either way
+#: and the CPU time not at all; within a degree of 180 deg it decides them.
 HALF_TURN_DEG = 170.0
 
 
