@@ -352,7 +352,8 @@ def solve(
 
     Raises:
         ValueError: unknown option or element set, a ``rendezvous`` that is not a bool (a
-            ``half_turn`` that is not a bool or None), Keplerian elements on a singular orbit, a first guess of the wrong shape / over
+            ``half_turn`` that is not a bool or None), Keplerian elements on a singular
+            orbit, a first guess of the wrong shape / over
             ``u_max`` / giving a non-finite or non-physical trajectory.
     """
     t0 = time.perf_counter()
@@ -371,7 +372,7 @@ def solve(
         half_turn = elements == "mee" and retrograde(scenario)
     if check_bool("half_turn", half_turn):
         turned = solve(scenario.half_turned(), elements, rendezvous, callback, initial_thrust_N, first_guess,
-                       False, **options)
+                       half_turn=False, **options)
         return _in_own_frame(turned, scenario, t0)
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable or None, got {callback!r}")
@@ -395,7 +396,7 @@ def solve(
     attempt = relaxed = None
     def solve_relaxed() -> DDPResult:
         return solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None, first_guess,
-                     False, **dict(options, certify_infeasible=False))
+                     half_turn=False, **dict(options, certify_infeasible=False))
 
     continued = False
     relaxed_first = scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None
@@ -569,7 +570,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     fails.
     """
     u_max = float(scenario.u_max_N)
-    peak = _peak_thrust_N(relaxed)
+    peak, rms = _peak_thrust_N(relaxed), _rms_thrust_N(relaxed)
     records = relaxed.history
     if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
         return replace(relaxed, scenario=scenario, options=opts, wall_s=time.perf_counter() - t0), None
@@ -581,7 +582,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     u = relaxed.thrust_N / force
     b = relaxed.multipliers / scale
     xs_last, gains = relaxed.states, relaxed.feedback_neighbouring
-    if _rms_thrust_N(relaxed) > u_max:
+    if rms > u_max:
         # certain without a bounded solve; the control returned is the relaxed optimum
         # scaled into the bound (it misses the target)
         u = _into_bound(relaxed.thrust_N, u_max) / force
@@ -598,7 +599,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     ratio = opts.bound_step
     solved = peak  # the smallest bound solved so far (the relaxed optimum's peak)
     quick = replace(opts, fallback=False)  # a failed step is retried shorter, not harder
-    restored = _rms_thrust_N(relaxed) >= RESTORE_FIRST * u_max
+    restored = rms >= RESTORE_FIRST * u_max
     spheres = None  # a control with every stage on the bound that reaches the target
     if restored:
         # near the energy bound: the target may well be out of reach; the violation minimised
@@ -606,7 +607,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         spheres, evidence = _restore(problem, _into_bound(relaxed.thrust_N, u_max) / force, opts)
         if evidence is not None:
             status = (f"{INFEASIBLE_PREFIX}{evidence}, near the bound-relaxed optimum (max |u| = "
-                      f"{peak:.4g} N, RMS {_rms_thrust_N(relaxed):.4g} N) scaled into the bound")
+                      f"{peak:.4g} N, RMS {rms:.4g} N) scaled into the bound")
             return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, evidence.res,
                                 False, status, relaxed.iterations, relaxed.revolutions, records, t0), None
     tried_spheres = False
@@ -653,7 +654,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                           f"the thrust balls (measure {kkt:.1e} <= {STATIONARITY_TOL:g}; {res.status}): "
                           f"the target is outside that bound's reach near this control; the continuation "
                           f"from the bound-relaxed optimum (max |u| = {peak:.4g} N, RMS "
-                          f"{_rms_thrust_N(relaxed):.4g} N) solved down to a bound of {solved:.4g} N")
+                          f"{rms:.4g} N) solved down to a bound of {solved:.4g} N")
                 res.controls = _into_bound(res.controls * force, u_max) / force
                 res.states = problem.rollout(res.controls)
                 if OrbitModel(problem).unphysical(res.states) is None:
@@ -666,7 +667,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                 spheres, evidence = _restore(problem, res.controls, opts)
                 if evidence is not None:
                     status = (f"{INFEASIBLE_PREFIX}{evidence}; the continuation from the bound-relaxed "
-                              f"optimum (max |u| = {peak:.4g} N, RMS {_rms_thrust_N(relaxed):.4g} N) solved "
+                              f"optimum (max |u| = {peak:.4g} N, RMS {rms:.4g} N) solved "
                               f"down to a bound of {solved:.4g} N ({phase}: {res.status})")
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem,
                                         evidence.res, False, status, relaxed.iterations + iterations,
@@ -773,7 +774,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
         result.wall_s = time.perf_counter() - t0
         return result
     try:
-        again = solve(scenario, elements, rendezvous, callback, start, first_guess, False,
+        again = solve(scenario, elements, rendezvous, callback, start, first_guess, half_turn=False,
                       **dict(options, certify_infeasible=False, fallback=False))
     except ValueError as exc:  # the scaled optimum leaves the physical orbits
         result.status += f" ({evidence}; scaled into the bound it is unusable: {exc})"

@@ -35,8 +35,8 @@ exception); before ``mu``, the adaptive terminal penalty is raised (:func:`penal
 when the line search rejects a full second-order step (the fixed-multiplier Lagrangian is
 indefinite where that model was trusted: the penalty convexifies it along the constraint
 normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th
-rejected iteration in a row (whose derivatives are reused: the trajectory is unchanged). Once the full second-order sweep needs
-``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
+rejected iteration in a row (whose derivatives are reused: the trajectory is unchanged).
+Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
 ``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
 ``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
 the fallback strategies.
@@ -441,6 +441,13 @@ def penalty_cap(options: DDPOptions, b: np.ndarray, psi: np.ndarray) -> float:
     return options.penalty_ratio * b_inf / psi_inf
 
 
+def _raised_penalty(options: DDPOptions, b: np.ndarray, psi: np.ndarray, penalty: float) -> float:
+    """The adaptive terminal penalty one step up: a decade more, from ``|b|_inf``, at most
+    :func:`penalty_cap` (too large a penalty ill-conditions the sweep)."""
+    return min(penalty_cap(options, b, psi),
+               max(float(np.max(np.abs(b), initial=0.0)), options.mu_increase * penalty))
+
+
 def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
               alpha, beta, gamma, value0, vxb_stage, vbb_stage, pinned=None, db_hold=None):
     """Backward sweep with the regularisation schedule, then the multiplier step.
@@ -488,8 +495,7 @@ def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hes
             db_hold = db
             continue
         if penalty < cap:
-            # climb by decades from |b|_inf: too large a penalty ill-conditions the sweep
-            penalty = min(cap, max(float(np.max(np.abs(b))), options.mu_increase * penalty))
+            penalty = _raised_penalty(options, b, psi, penalty)
             continue
         mu = max(options.mu_min, mu * options.mu_increase)
         if mu > options.mu_max:
@@ -736,9 +742,8 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                 # as much (a flat mu_increase took ~10 iterations of 1 % steps from mu_min)
                 growth = max(options.mu_increase, min(SHORT_STEP_GROWTH, 1.0 / chosen["eps"]))
                 mu[kind] = max(options.mu_min, mu[kind] * growth)
-        if raise_penalty:  # by decades from |b|_inf, as after a failed sweep (_backward)
-            penalty = min(penalty_cap(options, b, psi),
-                          max(float(np.max(np.abs(b), initial=0.0)), options.mu_increase * penalty))
+        if raise_penalty:  # as after a failed sweep (_backward)
+            penalty = _raised_penalty(options, b, psi, penalty)
         if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
             sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))
