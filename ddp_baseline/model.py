@@ -69,16 +69,42 @@ def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H):
             gen.derivs_kepler_tnh(x, u, j2c, F[:6], J[:6], H[:6])
         else:
             gen.derivs_kepler_rtn(x, u, j2c, F[:6], J[:6], H[:6])
-    n = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-    F[6] = -cmass * n
-    J[6, :] = 0.0
+    n = _mass_row_jacobian(u, cmass, F, J)
     H[6, :, :] = 0.0
     if n > U_NORM_FLOOR:
         for i in range(3):
-            J[6, 7 + i] = -cmass * u[i] / n
             for j in range(3):
                 d = 1.0 if i == j else 0.0
                 H[6, 7 + i, 7 + j] = -cmass * (d - u[i] * u[j] / (n * n)) / n
+
+
+@njit(cache=True)
+def rhs_jacobian(x, u, elements, frame, j2c, cmass, F, J):
+    """Continuous RHS ``F (7,)`` and Jacobian ``J (7, 10)`` alone (adimensional): the same
+    values as :func:`rhs_derivatives` without the Hessian's work."""
+    if elements == 1:
+        if frame == 0:
+            gen.jacobian_mee_tnh(x, u, j2c, F[:6], J[:6])
+        else:
+            gen.jacobian_mee_rtn(x, u, j2c, F[:6], J[:6])
+    else:
+        if frame == 0:
+            gen.jacobian_kepler_tnh(x, u, j2c, F[:6], J[:6])
+        else:
+            gen.jacobian_kepler_rtn(x, u, j2c, F[:6], J[:6])
+    _mass_row_jacobian(u, cmass, F, J)
+
+
+@njit(cache=True)
+def _mass_row_jacobian(u, cmass, F, J):
+    """The mass row ``-c |u|`` of ``F`` and ``J``; returns ``|u|``."""
+    n = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    F[6] = -cmass * n
+    J[6, :] = 0.0
+    if n > U_NORM_FLOOR:
+        for i in range(3):
+            J[6, 7 + i] = -cmass * u[i] / n
+    return n
 
 
 @njit(cache=True)
@@ -128,7 +154,10 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
                     for j in range(NZ):
                         for l in range(j, NZ):
                             YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
-            rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
+            if second:
+                rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
+            else:
+                rhs_jacobian(y, u, elements, frame, j2c, cmass, F, J)
             # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
             rhs(y, u, elements, frame, j2c, cmass, kp)
             for i in range(NX):

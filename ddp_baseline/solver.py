@@ -631,7 +631,8 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
     n_unphysical = 0
     gains = (alpha.copy(), beta.copy(), gamma.copy(), vxb_stage.copy(), vbb_stage.copy())
     for it in range(1, options.max_iterations + 1):
-        need_second = any(second for _, second, _ in sweeps)
+        # the second-order derivatives only for a sweep kind not given up (mu > mu_max)
+        need_second = any(second and mu[second] <= options.mu_max for _, second, _ in sweeps)
         if cached is None or (need_second and not cached[2]):
             # after a rejected iteration the trajectory is unchanged: so are its derivatives
             fz, fzz = model.derivatives(xs, us, need_second)

@@ -96,11 +96,22 @@ def _all_finite(a):
 
 
 @njit(cache=True)
-def _regularise(Quu, mu, eig_floor, M):
-    """``M = clamp(Quu) + mu I``; ``clamp`` raises eigenvalues below ``eig_floor`` to it."""
+def _regularise(Quu, mu, eig_floor, M, L):
+    """``M = clamp(Quu) + mu I``; ``clamp`` raises eigenvalues below ``eig_floor`` to it.
+
+    ``L (nu, nu)`` is a workspace: a Cholesky factor of ``Quu - eig_floor I`` proves every
+    eigenvalue above the floor (the common case) without the eigendecomposition.
+    """
     nu = Quu.shape[0]
     done = False
+    above = True
     if eig_floor > 0.0:
+        for i in range(nu):
+            for j in range(nu):
+                M[i, j] = Quu[i, j]
+            M[i, i] -= eig_floor
+        above = _cholesky(M, L)
+    if not above:
         w, V = np.linalg.eigh(Quu)
         if w[0] < eig_floor:
             for i in range(nu):
@@ -216,7 +227,7 @@ def _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
     nc = Qub.shape[1]
     if not (_all_finite(Quu) and _all_finite(Qu) and _all_finite(Qux) and _all_finite(Qub)):
         return False
-    _regularise(Quu, mu, eig_floor, M)
+    _regularise(Quu, mu, eig_floor, M, Lc)
     if not _cholesky(M, Lc):
         return False
     for i in range(nu):
@@ -357,6 +368,71 @@ def _ball_step(M, Qu, u, u_max, rhs, sol, g, v, Mt, Lc):
 
 
 @njit(cache=True)
+def _value_update(a, B, G, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub, Vx, Vb, Vxx, Vxb, Vbb, work):
+    """The value-function recursion (9) of one stage under ``du = a + B dx + G db``, in place.
+
+    Overwrites ``Vx (nx,)``, ``Vxx (nx, nx)`` and ``Vxb (nx, nc)`` with the stage's own (from
+    its ``Q`` blocks, which already hold the next stage's), adds the stage's terms to ``Vb
+    (nc,)`` and ``Vbb (nc, nc)``, and returns ``(a' Qu, 1/2 a' Quu a)``. The form is the one
+    that stays exact for a regularised ``Quu`` (``Quu a`` is not assumed to be ``-Qu``).
+    ``work`` (:func:`_value_workspace`) holds the products, so the sweep allocates nothing
+    per stage (small allocations were half of its time).
+    """
+    Qa, QB, QG, vx1, vx2, vx3, vb1, vb2, vb3, xx1, xx2, xx3, xb1, xb2, xb3, bb1, bb2, bb3 = work
+    nx = Vx.shape[0]
+    nc = Vb.shape[0]
+    np.dot(Quu, a, Qa)
+    np.dot(Quu, B, QB)
+    np.dot(Quu, G, QG)
+    dv1 = np.dot(a, Qu)
+    dv2 = 0.5 * np.dot(a, Qa)
+    np.dot(B.T, Qa, vx1)
+    np.dot(B.T, Qu, vx2)
+    np.dot(Qux.T, a, vx3)
+    np.dot(G.T, Qa, vb1)
+    np.dot(G.T, Qu, vb2)
+    np.dot(Qub.T, a, vb3)
+    np.dot(B.T, QB, xx1)
+    np.dot(B.T, Qux, xx2)
+    np.dot(Qux.T, B, xx3)
+    np.dot(B.T, QG, xb1)
+    np.dot(B.T, Qub, xb2)
+    np.dot(Qux.T, G, xb3)
+    np.dot(G.T, QG, bb1)
+    np.dot(G.T, Qub, bb2)
+    np.dot(Qub.T, G, bb3)
+    for i in range(nx):
+        Vx[i] = Qx[i] + vx1[i] + vx2[i] + vx3[i]
+    for i in range(nc):
+        Vb[i] = Vb[i] + vb1[i] + vb2[i] + vb3[i]
+    for i in range(nx):
+        for j in range(nx):
+            xx1[i, j] = Qxx[i, j] + xx1[i, j] + xx2[i, j] + xx3[i, j]
+    for i in range(nx):
+        for j in range(nx):
+            Vxx[i, j] = 0.5 * (xx1[i, j] + xx1[j, i])
+        for j in range(nc):
+            Vxb[i, j] = Qxb[i, j] + xb1[i, j] + xb2[i, j] + xb3[i, j]
+    for i in range(nc):
+        for j in range(nc):
+            bb1[i, j] = Vbb[i, j] + bb1[i, j] + bb2[i, j] + bb3[i, j]
+    for i in range(nc):
+        for j in range(nc):
+            Vbb[i, j] = 0.5 * (bb1[i, j] + bb1[j, i])
+    return dv1, dv2
+
+
+@njit(cache=True)
+def _value_workspace(nx, nu, nc):
+    """The products :func:`_value_update` writes, in its unpacking order."""
+    return (np.empty(nu), np.empty((nu, nx)), np.empty((nu, nc)),
+            np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nc), np.empty(nc), np.empty(nc),
+            np.empty((nx, nx)), np.empty((nx, nx)), np.empty((nx, nx)),
+            np.empty((nx, nc)), np.empty((nx, nc)), np.empty((nx, nc)),
+            np.empty((nc, nc)), np.empty((nc, nc)), np.empty((nc, nc)))
+
+
+@njit(cache=True)
 def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                    glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
@@ -415,6 +491,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
     fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub = _q_workspace(nx, nu, nc)
     Qu_eff = np.empty(nu)
     Quu_eff = np.empty((nu, nu))
+    a = np.empty(nu)
+    work = _value_workspace(nx, nu, nc)
     M = np.empty((nu, nu))
     Mt = np.empty((nu, nu))
     Lc = np.zeros((nu, nu))
@@ -503,23 +581,16 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
             for i in range(nu):
                 Qu_eff[i] += 2.0 * lam * ubar[k, i]
                 Quu_eff[i, i] += 2.0 * lam
-        a = np.ascontiguousarray(sol[:, 0])
-        B = np.ascontiguousarray(sol[:, 1:1 + nx])
-        G = np.ascontiguousarray(sol[:, 1 + nx:])
-        beta[k] = B
-        gamma[k] = G
-        Qa = Quu_eff @ a
-        QB = Quu_eff @ B
-        QG = Quu_eff @ G
-        dV1 += a @ Qu_eff + dV0
-        dV2 += 0.5 * (a @ Qa)
-        Vx = Qx + B.T @ Qa + B.T @ Qu_eff + Qux.T @ a
-        Vb = Vb + G.T @ Qa + G.T @ Qu_eff + Qub.T @ a
-        Vxx = Qxx + B.T @ QB + B.T @ Qux + Qux.T @ B
-        Vxx = 0.5 * (Vxx + Vxx.T)
-        Vxb = Qxb + B.T @ QG + B.T @ Qub + Qux.T @ G
-        Vbb = Vbb + G.T @ QG + G.T @ Qub + Qub.T @ G
-        Vbb = 0.5 * (Vbb + Vbb.T)
+        for i in range(nu):
+            a[i] = sol[i, 0]
+            for j in range(nx):
+                beta[k, i, j] = sol[i, 1 + j]
+            for j in range(nc):
+                gamma[k, i, j] = sol[i, 1 + nx + j]
+        d1, d2 = _value_update(a, beta[k], gamma[k], Qx, Qu_eff, Qxx, Qux, Quu_eff, Qxb, Qub,
+                               Vx, Vb, Vxx, Vxb, Vbb, work)
+        dV1 += d1 + dV0
+        dV2 += d2
         vxb_stage[k] = Vxb
         vbb_stage[k] = Vbb
     value0[0] = dV1

@@ -10,13 +10,17 @@ and ``rhs_mee`` (thrust/m in TNH or RTN, J2 through its RTN acceleration rotated
 flight-path angle). ``tests/test_ddp_derivatives.py`` checks numerically that the mirror
 equals orbit_env's RHS, so a change there that is not mirrored here fails the tests.
 
-For every (element set, frame) the module holds one numba function
-``derivs_<elements>_<frame>(x, u, j2c, F, J, H)`` that fills, for the six orbital rows
-(the mass row ``-c |u|`` is handled by hand in :mod:`ddp_baseline.model`):
+For every (element set, frame) the module holds two numba functions that fill, for the six
+orbital rows (the mass row ``-c |u|`` is handled by hand in :mod:`ddp_baseline.model`):
 
-* ``F (6,)``: the right-hand side,
-* ``J (6, 10)``: its Jacobian w.r.t. ``z = (x_0..x_6, u_0..u_2)``,
-* ``H (6, 10, 10)``: its Hessian (symmetric; both triangles are written).
+* ``derivs_<elements>_<frame>(x, u, j2c, F, J, H)``: ``F (6,)``, the right-hand side;
+  ``J (6, 10)``, its Jacobian w.r.t. ``z = (x_0..x_6, u_0..u_2)``; ``H (6, 10, 10)``, its
+  Hessian (symmetric; both triangles are written);
+* ``jacobian_<elements>_<frame>(x, u, j2c, F, J)``: ``F`` and ``J`` alone, for the
+  first-order (Gauss-Newton) derivative pass, which would otherwise pay for the Hessian's
+  subexpressions (most of the full function's work) and discard them. It is the full
+  function with the Hessian's outputs and the subexpressions only they use left out, so
+  both give the same ``F`` and ``J`` bit for bit.
 """
 
 from __future__ import annotations
@@ -113,8 +117,11 @@ def rhs_mee_sym(frame: str):
     ]
 
 
-def _emit(name: str, exprs) -> str:
-    t0 = time.time()
+def _expansion(exprs):
+    """The RHS, Jacobian and Hessian of ``exprs`` after one common-subexpression pass:
+    ``(outputs, repl, reduced, hess_pairs)``: the ``(target, expr)`` outputs, the shared
+    subexpressions, the outputs in terms of them, and the ``(i, j, l)``, ``j < l``, Hessian
+    entries to mirror."""
     outputs = []  # (target string, expr)
     for i, fi in enumerate(exprs):
         outputs.append((f"F[{i}]", fi))
@@ -137,23 +144,46 @@ def _emit(name: str, exprs) -> str:
     repl, reduced = sp.cse(
         [e for _, e in outputs], symbols=sp.numbered_symbols("c"), optimizations="basic"
     )
+    return outputs, repl, reduced, hess_pairs
+
+
+def _emit(name: str, expansion, hessian: bool = True) -> str:
+    """The numba function ``name`` of an :func:`_expansion`.
+
+    ``hessian=False`` keeps the ``F`` and ``J`` outputs and only the subexpressions they
+    need: the very same expressions as the full function's, so its values are bit for bit
+    the full function's ``F`` and ``J``.
+    """
+    outputs, repl, reduced, hess_pairs = expansion
+    kept = [(t, e) for (t, _), e in zip(outputs, reduced) if hessian or not t.startswith("H")]
+    if not hessian:
+        needed = set().union(*(e.free_symbols for _, e in kept))
+        used = []
+        for sym, expr in reversed(repl):  # each subexpression uses only earlier ones
+            if sym in needed:
+                used.append((sym, expr))
+                needed |= expr.free_symbols
+        repl = used[::-1]
+        hess_pairs = []
+    what, args = ("RHS, Jacobian and Hessian", "F, J, H") if hessian else ("RHS and Jacobian", "F, J")
     lines = [
         "@njit(cache=True, fastmath=False)",
-        f"def {name}(x, u, j2c, F, J, H):",
-        f'    """Generated: RHS, Jacobian and Hessian of the 6 orbital rows ({name})."""',
+        f"def {name}(x, u, j2c, {args}):",
+        f'    """Generated: {what} of the 6 orbital rows ({name})."""',
         "    x0 = x[0]; x1 = x[1]; x2 = x[2]; x3 = x[3]; x4 = x[4]; x5 = x[5]; x6 = x[6]",
         "    u0 = u[0]; u1 = u[1]; u2 = u[2]",
         "    J[:, :] = 0.0",
-        "    H[:, :, :] = 0.0",
     ]
+    if hessian:
+        lines.append("    H[:, :, :] = 0.0")
     printer = sp.printing.pycode
     for sym, expr in repl:
         lines.append(f"    {sym} = {printer(expr, fully_qualified_modules=True)}")
-    for (target, _), expr in zip(outputs, reduced):
+    for target, expr in kept:
         lines.append(f"    {target} = {printer(expr, fully_qualified_modules=True)}")
     for i, j, l in hess_pairs:
         lines.append(f"    H[{i}, {l}, {j}] = H[{i}, {j}, {l}]")
-    print(f"{name}: {len(outputs)} outputs, {len(repl)} subexpressions, {time.time() - t0:.1f} s")
+    print(f"{name}: {len(kept)} outputs, {len(repl)} subexpressions")
     return "\n".join(lines) + "\n"
 
 
@@ -178,7 +208,11 @@ from numba import njit
     body = []
     for elements, fn in (("kepler", rhs_kepler_sym), ("mee", rhs_mee_sym)):
         for frame in ("tnh", "rtn"):
-            body.append(_emit(f"derivs_{elements}_{frame}", fn(frame)))
+            t0 = time.time()
+            expansion = _expansion(fn(frame))
+            body.append(_emit(f"derivs_{elements}_{frame}", expansion))
+            body.append(_emit(f"jacobian_{elements}_{frame}", expansion, hessian=False))
+            print(f"  {elements}/{frame}: {time.time() - t0:.1f} s")
     out = output_path()
     out.write_text(header + "\n\n".join(body))
     print(f"wrote {out}")
