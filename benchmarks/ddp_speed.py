@@ -86,7 +86,7 @@ def direct_table(results: dict) -> str:
 
 def scaling_table(stages, repeat: int) -> str:
     rows = ["| n_stages | derivatives [ms] | backward sweep [ms] | forward pass [ms] | one iteration [ms] "
-            "| per stage [us] |", "|---|---|---|---|---|---|"]
+            "| per stage [us] | first-order derivatives [ms] |", "|---|---|---|---|---|---|---|"]
     for n in stages:
         sc = Scenario.paper(n_stages=int(n))
         el = "mee"
@@ -105,6 +105,7 @@ def scaling_table(stages, repeat: int) -> str:
         jac = pb.constraint_jacobian()
         b = np.ones(nc)
         t_d, (fz, fzz) = _best(lambda: model.derivatives(xs, u, True), repeat)
+        t_d1, _ = _best(lambda: model.derivatives(xs, u, False), repeat)  # a Gauss-Newton iteration's
         t_b, _ = _best(lambda: backward_sweep(
             fz, fzz, True, u, pb.weight, pb.u_max, np.zeros(n, bool), np.zeros(nc), jac.T @ b, np.zeros((7, 7)),
             np.ascontiguousarray(jac.T), psi, 0.0, 0.0,
@@ -112,7 +113,7 @@ def scaling_table(stages, repeat: int) -> str:
         t_f, _ = _best(lambda: model.forward(xs, u, alpha, beta, gamma, np.zeros(nc), 1.0), repeat)
         total = t_d + t_b + t_f
         rows.append(f"| {n} | {1e3 * t_d:.1f} | {1e3 * t_b:.1f} | {1e3 * t_f:.1f} | {1e3 * total:.1f} "
-                    f"| {1e6 * total / n:.1f} |")
+                    f"| {1e6 * total / n:.1f} | {1e3 * t_d1:.1f} |")
     return "\n".join(rows)
 
 
@@ -134,7 +135,8 @@ def main(argv=None) -> int:
               "stage map)\n")
         print(direct_table(results) + "\n", flush=True)
     if args.stages:
-        print("## One DDP iteration vs n_stages (MEE, full second order, 24 h transfer)\n")
+        print("## One DDP iteration vs n_stages (MEE, full second order, 24 h transfer; the last "
+              "column: the first-order derivatives of a Gauss-Newton iteration)\n")
         print(scaling_table(args.stages, args.repeat) + "\n")
     return 0
 

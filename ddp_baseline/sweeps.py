@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
-from orbit_env.stage_map import rk4_stage
+from orbit_env.stage_map import rk4_stage_work
 
 from .model import _stage_derivatives_one
 
@@ -626,6 +626,7 @@ def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
     nc = db.shape[0]
     xs[0] = x0
     dx = np.empty(nx)
+    work = np.empty((5, nx))  # the stage integrator's scratch, once per pass
     n_proj = 0
     for k in range(n):
         for i in range(nx):
@@ -646,7 +647,7 @@ def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
             f = u_max / math.sqrt(s2)
             for i in range(nu):
                 us[k, i] *= f
-        rk4_stage(xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, xs[k + 1])
+        rk4_stage_work(xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, xs[k + 1], work)
         for i in range(nx):
             if not math.isfinite(xs[k + 1, i]):
                 return FORWARD_NOT_FINITE, k, n_proj
