@@ -10,7 +10,7 @@ from orbit_env import Scenario, StageMap
 from orbit_env.dynamics import element_code, frame_code, state_derivative
 from orbit_env.propagate import propagate
 
-from ddp_baseline.model import NX, NZ, rhs_derivatives, stage_derivatives
+from ddp_baseline.model import NX, NZ, rhs_derivatives, rhs_jacobian, stage_derivatives
 
 VARIANTS = [(e, f) for e in ("mee", "kepler") for f in ("tnh", "rtn")]
 
@@ -44,6 +44,22 @@ def test_symbolic_rhs_mirrors_orbit_env(el, fr, paper_states):
         F, _, _ = _rhs_all(x, u, el, fr, sm)
         ref = state_derivative(x, u, el, fr, sm.j2_coefficient, sm.mass_flow)
         np.testing.assert_allclose(F, ref, rtol=1e-13, atol=1e-15 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("el,fr", VARIANTS)
+def test_jacobian_only_rhs_is_the_full_functions_bit_for_bit(el, fr, paper_states):
+    """The first-order pass's RHS (the Hessian's work left out) gives the very numbers of
+    the full one, also at zero thrust (the mass row's surrogate)."""
+    sm = StageMap.from_scenario(Scenario.paper(), el, fr)
+    rng = np.random.default_rng(4)
+    xs, us = _sample_points(paper_states[el], rng)
+    us[0] = 0.0
+    for x, u in zip(xs, us):
+        F, J, _ = _rhs_all(x, u, el, fr, sm)
+        F1, J1 = np.full(NX, np.nan), np.full((NX, NZ), np.nan)
+        rhs_jacobian(x, u, element_code(el), frame_code(fr), sm.j2_coefficient, sm.mass_flow, F1, J1)
+        np.testing.assert_array_equal(F1, F)
+        np.testing.assert_array_equal(J1, J)
 
 
 def _fd_steps(z):

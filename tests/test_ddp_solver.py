@@ -202,6 +202,32 @@ def test_backward_sweep_is_the_papers_recursion():
     np.testing.assert_allclose(vbb_stage[0], 2 * R, rtol=1e-10, atol=1e-12)  # V_0's Vbb
 
 
+def test_eigenvalue_floor_clamps_only_what_is_below_it():
+    """The per-stage floor: a Quu whose eigenvalues all exceed it is only shifted by mu (the
+    Cholesky test, no eigendecomposition), one with eigenvalues below it has exactly those
+    raised to the floor."""
+    from ddp_baseline.sweeps import _regularise
+
+    rng = np.random.default_rng(3)
+    floor, mu = 0.5, 0.25
+    for w in ([2.0, 3.0, 4.0], [0.6, 1.0, 9.0], [-1.0, 0.2, 5.0], [0.49, 0.51, 1.0], [-3.0, -2.0, -1.0]):
+        V = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+        Quu = V @ np.diag(w) @ V.T
+        Quu = 0.5 * (Quu + Quu.T)
+        M, L = np.empty((3, 3)), np.empty((3, 3))
+        _regularise(Quu, mu, floor, M, L)
+        if min(w) > floor:
+            np.testing.assert_array_equal(M, Quu + mu * np.eye(3))
+        else:
+            expected = V @ np.diag(np.maximum(w, floor)) @ V.T + mu * np.eye(3)
+            np.testing.assert_allclose(M, expected, rtol=0, atol=1e-12)
+            assert np.linalg.eigvalsh(M).min() == pytest.approx(floor + mu, abs=1e-12)
+    M, L = np.empty((3, 3)), np.empty((3, 3))
+    Quu = np.diag([-1.0, 2.0, 3.0])
+    _regularise(Quu, mu, 0.0, M, L)  # no floor: the indefinite matrix is only shifted
+    np.testing.assert_array_equal(M, Quu + mu * np.eye(3))
+
+
 @pytest.mark.parametrize(
     "bad",
     [
