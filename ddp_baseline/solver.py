@@ -37,8 +37,7 @@ indefinite where that model was trusted: the penalty convexifies it along the co
 normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th
 rejected iteration in a row (whose derivatives are reused: the trajectory is unchanged).
 Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
-``max |psi|`` has fallen by ``gauss_newton_return``; after such a return, an iteration whose
-Gauss-Newton step is taken over the full second-order one switches again. ``mu > mu_max`` stops the run (status
+``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
 ``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
 the fallback strategies.
 
@@ -625,7 +624,6 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
     bounded = math.isfinite(model.u_max)
     sweeps = _sweep_sequence(options, bounded=bounded)
     switched_at = None  # max|psi| when the Gauss-Newton switch was made
-    returned = False  # the full second-order sweeps are back after a Gauss-Newton switch
     cached = None  # (fz, fzz, with second order) of the current trajectory
     rejected = 0
     final_mu = 0.0  # the regularisation of the sweep that ended the solve converged
@@ -747,12 +745,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                 mu[kind] = max(options.mu_min, mu[kind] * growth)
         if raise_penalty:  # as after a failed sweep (_backward)
             penalty = _raised_penalty(options, b, psi, penalty)
-        # after a return from Gauss-Newton, an iteration whose Gauss-Newton step beats the
-        # full second-order one says the return was early: switch again (the second-order
-        # pass of such an iteration costs about ten first-order ones, for nothing)
-        early_return = returned and True in tried and chosen is not None and not chosen["second"]
-        if options.second_order and switched_at is None and (
-                mu[True] >= options.gauss_newton_switch_mu or early_return):
+        if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
             sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))
         rejected = 0 if chosen is not None else rejected + 1  # iterations in a row without a step
@@ -777,7 +770,6 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
             sweeps = _sweep_sequence(options, bounded=bounded)
             mu[True] = options.mu_init
             switched_at = None
-            returned = True
         if accepted > 0.0:
             if rec.violation <= tol_c and abs(dJ) <= tol_j * max(1.0, abs(J)):
                 converged, status = True, "converged"
