@@ -9,8 +9,9 @@ Stage map
     first and second derivatives w.r.t. ``z = (x_k, u_k)`` (10 variables): the RK4 recursion
     is differentiated step by step (first- and second-order sensitivities chained through each
     RK stage) using the symbolic RHS derivatives of :mod:`ddp_baseline._generated_rhs`, in
-    one numba kernel parallel over stages. They are the derivatives of the very map the
-    environment steps, exact to round-off.
+    one numba kernel parallel over stages (the first-order pass calls the Jacobian-only RHS
+    functions: the same Jacobians bit for bit, without the Hessian's work). They are the
+    derivatives of the very map the environment steps, exact to round-off.
 
 Mass flow
     ``dm/dt = -c |u|`` is not differentiable at ``u = 0``. For ``|u| > 0`` the exact

@@ -104,26 +104,24 @@ def _regularise(Quu, mu, eig_floor, M, L):
     """
     nu = Quu.shape[0]
     done = False
-    above = True
     if eig_floor > 0.0:
         for i in range(nu):
             for j in range(nu):
                 M[i, j] = Quu[i, j]
             M[i, i] -= eig_floor
-        above = _cholesky(M, L)
-    if not above:
-        w, V = np.linalg.eigh(Quu)
-        if w[0] < eig_floor:
-            for i in range(nu):
-                if w[i] < eig_floor:
-                    w[i] = eig_floor
-            for i in range(nu):
-                for j in range(nu):
-                    s = 0.0
-                    for q in range(nu):
-                        s += V[i, q] * w[q] * V[j, q]
-                    M[i, j] = s
-            done = True
+        if not _cholesky(M, L):  # an eigenvalue at or below the floor
+            w, V = np.linalg.eigh(Quu)
+            if w[0] < eig_floor:
+                for i in range(nu):
+                    if w[i] < eig_floor:
+                        w[i] = eig_floor
+                for i in range(nu):
+                    for j in range(nu):
+                        s = 0.0
+                        for q in range(nu):
+                            s += V[i, q] * w[q] * V[j, q]
+                        M[i, j] = s
+                done = True
     if not done:
         for i in range(nu):
             for j in range(nu):
@@ -376,7 +374,8 @@ def _value_update(a, B, G, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub, Vx, Vb, Vxx, Vxb, Vb
     (nc,)`` and ``Vbb (nc, nc)``, and returns ``(a' Qu, 1/2 a' Quu a)``. The form is the one
     that stays exact for a regularised ``Quu`` (``Quu a`` is not assumed to be ``-Qu``).
     ``work`` (:func:`_value_workspace`) holds the products, so the sweep allocates nothing
-    per stage (small allocations were half of its time).
+    per stage; they are the same BLAS products in the same order as the plain expressions,
+    so the numbers are theirs bit for bit.
     """
     Qa, QB, QG, vx1, vx2, vx3, vb1, vb2, vb3, xx1, xx2, xx3, xb1, xb2, xb3, bb1, bb2, bb3 = work
     nx = Vx.shape[0]
