@@ -25,7 +25,8 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code
-from orbit_env.elements import KeplerianElements, check_bool, half_turn_kepler
+from orbit_env.elements import KeplerianElements, half_turn_kepler
+from orbit_env.validation import check_bool
 from orbit_env.propagate import (
     check_kepler_regular,
     check_thrust,

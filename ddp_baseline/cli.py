@@ -1,7 +1,7 @@
 """The ``orbit-raising paper`` subcommand: solve the paper case by DDP and draw Figs. 4-7.
 
-``orbit_env.cli`` calls :func:`register` with its subparsers; the handler receives the
-parsed :class:`argparse.Namespace` and returns an exit code.
+The application's command line calls :func:`register` with its subparsers; the handler
+receives the parsed :class:`argparse.Namespace` and returns an exit code.
 
 Timing: the first solve in a process compiles the numba kernels (about a minute on a fresh
 install) or loads them from numba's disk cache (seconds). The command therefore solves the
@@ -125,7 +125,7 @@ def run_paper(args: argparse.Namespace) -> int:
     return 0 if result.converged else 1
 
 
-def main(argv=None) -> int:  # pragma: no cover - convenience entry without orbit_env.cli
+def main(argv=None) -> int:  # pragma: no cover - this package's subcommand on its own
     parser = argparse.ArgumentParser(prog="ddp_baseline")
     sub = parser.add_subparsers(dest="command", required=True)
     register(sub)

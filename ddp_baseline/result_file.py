@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from orbit_env.elements import is_real
+from orbit_env.validation import is_real
 from orbit_env.propagate import control_cost_N2s
 from orbit_env.scenario import Scenario
 

@@ -58,7 +58,7 @@ from typing import Any, Callable
 import numpy as np
 
 from orbit_env.dynamics import element_code, frame_code
-from orbit_env.elements import is_real
+from orbit_env.validation import is_real
 from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives

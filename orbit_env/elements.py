@@ -36,47 +36,16 @@ The two differ by a rotation about ``h`` through the flight-path angle ``gamma``
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from .validation import finite_float
+
 TWO_PI = 2.0 * math.pi
 #: The angles of :class:`KeplerianElements` stored modulo 360 deg.
 ANGLE_FIELDS = ("raan_deg", "argp_deg", "nu_deg")
-
-
-def is_real(value: object) -> bool:
-    """Whether ``value`` is a real number: an int or float (Python or NumPy), not a bool or str."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def finite_float(name: str, value: object) -> float:
-    """``float(value)``, or a ``ValueError`` naming ``name`` if it is not a finite real number.
-
-    Strings (``"7000"``) and booleans are refused: a number must be given as a number.
-    """
-    if not is_real(value):
-        raise ValueError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    out = float(value)  # type: ignore[arg-type]
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return out
-
-
-def check_bool(name: str, value: object) -> bool:
-    """``bool(value)``, or a ``ValueError`` naming ``name`` unless it is a bool (Python or NumPy)."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be a bool (True or False), got {value!r}")
-    return bool(value)
-
-
-def check_int(name: str, value: object, minimum: int) -> int:
-    """``int(value)``, or a ``ValueError`` naming ``name`` unless it is an integer >= ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ import numpy as np
 
 from .constants import R_EARTH_KM
 from .dynamics import element_code, frame_code
-from .elements import finite_float, kepler_to_mee, mee_to_kepler
+from .elements import kepler_to_mee, mee_to_kepler
+from .validation import finite_float
 from .scenario import ReferenceQuantities, Scenario
 from .stage_map import StageMap
 

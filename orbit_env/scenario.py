@@ -16,7 +16,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .constants import G0_M_S2, J2, MU_KM3_S2, R_EARTH_KM
-from .elements import KeplerianElements, check_bool, finite_float, is_real
+from .elements import KeplerianElements
+from .validation import check_bool, finite_float, is_real
 
 
 def _check_orbit(name: str, elements: Any) -> KeplerianElements:

@@ -172,7 +172,7 @@ def test_batched_training_refuses_per_env_wrappers(change, reason):
 def test_cli_trains_on_the_batched_env_the_model_dummy_trains(tmp_path):
     import torch
 
-    from orbit_env.cli import main
+    from training.cli import main
     from test_train import tiny
     from training.train import load_agent
 

@@ -1,4 +1,4 @@
-"""The ``orbit-raising simulate`` command (``orbit_env.cli.main``)."""
+"""The ``orbit-raising simulate`` command (``training.cli.main``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from orbit_env import Scenario, propagate
-from orbit_env.cli import main
+from training.cli import main
 from orbit_env.envs import ELEMENT_NAMES
 
 NOMINAL_COST_N2S = 0.6**2 * 86400.0  # 0.6 N for 24 h

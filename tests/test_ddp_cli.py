@@ -78,7 +78,7 @@ def test_timed_solve_reports_the_second_solve(monkeypatch, walls, compile_s):
 
 def test_orbit_raising_main_knows_paper():
     """The project CLI picks the subcommand up through ddp_baseline.cli.register."""
-    from orbit_env import cli
+    from training import cli
 
     args = cli.build_parser().parse_args(["paper", "--no-plots", "--quiet"])
     assert args.handler.__module__ == "ddp_baseline.cli"

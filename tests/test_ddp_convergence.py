@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-import pathlib
-import sys
 
 import numpy as np
 import pytest
@@ -22,10 +20,7 @@ from ddp_baseline.saturation import violation_gradient, violation_stationarity
 from ddp_baseline.solver import DDPOptions, LinearModel, OrbitModel, penalty_cap, solve_problem
 from ddp_baseline.sweeps import FORWARD_NOT_FINITE
 
-_ROOT = str(pathlib.Path(__file__).resolve().parents[1])
-if _ROOT not in sys.path:  # benchmarks/ is not an installed package
-    sys.path.append(_ROOT)
-import benchmarks.ddp_suite as suite  # noqa: E402
+import training.ddp_suite as suite
 
 
 def _check_replay(res):
@@ -265,34 +260,93 @@ def test_violation_gradient_matches_finite_differences():
     assert 0.1 < measure <= 1.0
 
 
-@pytest.mark.parametrize("order", ["restoration first", "restoration after a failed step", "continuation only"])
+#: Relative changes of case 371's bound under which its decision is checked: far below what
+#: any certificate may notice, and large enough to change the solver's path as round-off on
+#: another processor does (the continuation alone certifies at 1e-13 and fails at 1e-11).
+_NUDGES = (1.0, 1.0 + 1e-11, 1.0 - 1e-11)
+
+
+@pytest.mark.parametrize("order", ["restoration first", "restoration after a failed step"])
 def test_saturated_bound_is_certified_infeasible(monkeypatch, order):
     """A 10-revolution suite transfer whose relaxed optimum's RMS thrust (1.325 N) is under
     the bound (1.343 N), so the energy argument does not decide. The violation minimised on
     the spheres of the bound stops at a first-order stationary point before the continuation
     (the RMS is over 0.85 u_max), and also from the iterate of the continuation's first
-    failed step when it is put there; with the restoration left out, the continuation itself
-    ends with every stage on the bound at a stationary violation."""
+    failed step when it is put there. The decision holds at the bound moved by 1e-11 either
+    way (:data:`_NUDGES`): it does not flip with round-off.
+
+    After a failed step the saturated-stall certificate is left out, so that the restoration
+    is what decides: whether the failed step itself stops saturated and stationary (and the
+    stall certificate comes first) depends on where a failed line search stops, which flips
+    with the last bits (:func:`test_saturated_stall_is_certified_infeasible` tests that
+    certificate on a planted step)."""
     import ddp_baseline.api as api
 
     if order != "restoration first":
         monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
-    if order == "continuation only":
-        monkeypatch.setattr(api, "_restore", lambda *args: (None, None))  # it finds nothing
+        monkeypatch.setattr(api, "violation_stationarity", lambda *args: math.inf)
     s = _suite_case(371)
-    res = ddp_baseline.solve(s, "mee")
     relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
     assert relaxed.converged
     assert math.sqrt(relaxed.cost_N2s / s.tof_s) < s.u_max_N  # not the energy certificate
-    assert res.outcome == "infeasible", res.status
-    evidence = ("every stage is within 0.1% of the bound" if order == "continuation only"
-                else "the smallest violation found with every stage on the bound")
-    assert evidence in res.status and "is first-order stationary over the thrust balls" in res.status
-    assert ("continuation" in res.status) == (order != "restoration first")
+    for nudge in _NUDGES:
+        res = ddp_baseline.solve(s.replace(u_max_N=s.u_max_N * nudge), "mee")
+        assert res.outcome == "infeasible", (nudge, res.status)
+        assert "the smallest violation found with every stage on the bound" in res.status, (nudge, res.status)
+        assert "is first-order stationary over the thrust balls" in res.status
+        assert ("continuation" in res.status) == (order != "restoration first"), res.status
+        norms = np.linalg.norm(res.thrust_N, axis=1)
+        u_max = res.scenario.u_max_N
+        assert u_max * (1 - 1e-12) <= norms.min() <= norms.max() <= u_max * (1 + 1e-12)
+        assert res.constraint_violation > 1e-4  # it does miss the target
+        _check_replay(res)
+
+
+@pytest.mark.parametrize("planted", ["on the bound", "inside the bound"])
+def test_saturated_stall_is_certified_infeasible(monkeypatch, planted):
+    """The continuation's own certificate: a failed bound step whose every stage is on the
+    bound at a first-order stationary point of the violation ends it as infeasible; a failed
+    step with stages inside the bound certifies nothing. Which iterate a failed line search
+    stops at is decided by round-off (case 371's continuation alone certifies at its bound,
+    and fails at the bound moved by 1e-11), so the failed step is planted: the continuation
+    goes to ``u_max_N`` in one step (``bound_step``), and that step returns the minimum
+    violation on the spheres (the restoration's control, stationary), or that control
+    shrunk by 1 %. The stationarity is computed by the solver as it would be on a real step."""
+    import ddp_baseline.api as api
+    from ddp_baseline.saturation import restore_on_sphere
+
+    s = _suite_case(371)
+    relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
+    x0, target = initial_state(s, "mee"), np.append(relaxed.target_state, 0.0)
+    problem = Problem.from_scenario(s, "mee", relaxed.constrained, target, x0)
+    force = problem.stage_map.reference.force_N
+    stall, _, measure = restore_on_sphere(problem, _into_bound(relaxed.thrust_N, s.u_max_N) / force,
+                                          tol_violation=1e-9)
+    assert measure <= 0.01  # stationary on the spheres
+    if planted == "inside the bound":
+        stall = 0.99 * stall
+    steps = []
+
+    def failed_step(prob, u, b, opts, phase, final, *args):
+        steps.append((phase, final, prob.u_max * force))
+        return api._unsolved(prob, stall, b, "line_search_failed")
+
+    monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
+    monkeypatch.setattr(api, "_restore", lambda *args: (None, None))  # no restoration certificate
+    monkeypatch.setattr(api, "_run", failed_step)
+    peak = float(np.linalg.norm(relaxed.thrust_N, axis=1).max())
+    res, account = api._decide_bound(s, relaxed, DDPOptions(bound_step=2 * peak / s.u_max_N), None, 0.0)
+    assert steps[0][1] and steps[0][2] == pytest.approx(s.u_max_N, rel=1e-15)  # one step, to u_max_N
+    if planted == "inside the bound":
+        assert res is None and account is not None  # not certified: the continuation failed
+        return
+    assert account is None and res.outcome == "infeasible", res.status
+    assert "every stage is within 0.1% of the bound" in res.status
+    assert "is first-order stationary over the thrust balls" in res.status
+    assert len(steps) == 1  # certified: the open-loop start is not tried
     norms = np.linalg.norm(res.thrust_N, axis=1)
-    on = 1e-3 if order == "continuation only" else 1e-12
-    assert s.u_max_N * (1 - on) <= norms.min() <= norms.max() <= s.u_max_N * (1 + 1e-12)
-    assert res.constraint_violation > 1e-4  # it does miss the target
+    assert s.u_max_N * (1 - 1e-3) <= norms.min() <= norms.max() <= s.u_max_N * (1 + 1e-12)
+    assert res.constraint_violation > 1e-4
     _check_replay(res)
 
 

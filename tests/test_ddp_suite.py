@@ -7,8 +7,6 @@ pass rate is recorded by the suite, not asserted here.
 from __future__ import annotations
 
 import json
-import pathlib
-import sys
 
 import numpy as np
 import pytest
@@ -17,10 +15,7 @@ import ddp_baseline
 from orbit_env import Scenario, propagate
 from orbit_env.constants import R_EARTH_KM
 
-_ROOT = str(pathlib.Path(__file__).resolve().parents[1])
-if _ROOT not in sys.path:  # benchmarks/ is not an installed package
-    sys.path.append(_ROOT)
-import benchmarks.ddp_suite as suite  # noqa: E402
+import training.ddp_suite as suite
 
 SLICE = {"n": 50, "seed": 3, "revolutions": (2.0, 4.0), "budget": None}
 
@@ -215,7 +210,7 @@ def test_bad_arguments_are_refused(tmp_path, kwargs, match):
 
 
 def test_orbit_raising_ddp_suite_command(slice_run, tmp_path, capsys):
-    from orbit_env.cli import main
+    from training.cli import main
 
     out, _, _ = slice_run
     assert main(["ddp-suite", "--report", "--out", str(out)]) in (0, 1)
@@ -242,7 +237,9 @@ def test_another_solver_is_named_and_recorded(tmp_path):
 
 
 def test_a_folder_in_use_is_refused(tmp_path):
-    with suite._exclusive(tmp_path):
+    from training.jobs.files import exclusive_lock
+
+    with exclusive_lock(tmp_path / suite.LOCK_FILE, "held by this test"):
         with pytest.raises(ValueError, match="another run is using"):
             suite.run_suite(1, 0, tmp_path)
 

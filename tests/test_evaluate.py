@@ -279,7 +279,7 @@ def test_cli_bad_input_names_the_field(argv, match, tmp_path, cache):
 
 def test_orbit_raising_main_prints_the_error(tmp_path, capsys):
     pytest.importorskip("training.train")
-    from orbit_env.cli import main
+    from training.cli import main
 
     assert main(["evaluate", "--model", "nominal", "--scenarios", "moon", "--json", str(tmp_path / "x.json")]) == 2
     assert "scenarios must be one of" in capsys.readouterr().err

@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from orbit_env.cli import main
-from orbit_env.interrupt import EXIT_SIGINT, EXIT_SIGTERM, Terminated
+from training.cli import main
+from training.jobs.interrupt import EXIT_SIGINT, EXIT_SIGTERM, Terminated
 from training import evaluate, references, train
 from training.references import ReferenceSet
 
@@ -58,7 +58,7 @@ def _listed_results(root) -> int:
 def test_sigterm_during_references_keeps_the_finished_results(tmp_path):
     out = tmp_path / "refs"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orbit_env.cli", "references", "--scenarios", "random", "--n", "6",
+        [sys.executable, "-m", "training.cli", "references", "--scenarios", "random", "--n", "6",
          "--backend", "serial", "--quiet", "--out", str(out)],
         stderr=subprocess.PIPE, text=True)
     try:

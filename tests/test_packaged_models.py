@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import training.packaged as packaged  # noqa: E402
-from orbit_env import cli  # noqa: E402
+from training import cli  # noqa: E402
 from training import evaluate as ev  # noqa: E402
 from training.config import TrainConfig  # noqa: E402
 from training.train import load_agent, train  # noqa: E402

@@ -22,7 +22,7 @@ import pytest
 from ddp_baseline import DDPOptions, DDPResult, solve
 from orbit_env.scenario import Scenario
 from training import references as refs_mod
-from training.parallel import RAY_INSTALL_HINT, WORKER_DIED
+from training.jobs.parallel import RAY_INSTALL_HINT, WORKER_DIED
 from training.references import (
     FORMAT,
     ReferenceSet,

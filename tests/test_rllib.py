@@ -177,7 +177,7 @@ def test_a_foreign_directory_is_refused(tmp_path):
 
 
 def test_orbit_raising_evaluate_scores_the_checkpoint_against_the_ddp(trained, tmp_path, capsys):
-    from orbit_env.cli import main
+    from training.cli import main
 
     _, _, path = trained
     js = tmp_path / "e.json"

@@ -1,8 +1,9 @@
 """The shipped standalone guidance policy flies held-out transfers with the optimiser unimportable.
 
 It is run in a fresh interpreter in which ``ddp_baseline`` cannot be imported, and must
-reproduce, episode for episode, the evaluation committed in ``training/results/`` (success
-and terminal errors): the figures in ``training/RESULTS.md`` are those of a policy that needs
+reproduce, episode for episode, the evaluation committed in ``training/results/`` (success,
+and terminal errors to :data:`TERMINAL_ERROR_TOL` of the success tolerances, which any
+processor meets): the figures in ``training/RESULTS.md`` are those of a policy that needs
 nothing but the observation.
 """
 
@@ -67,24 +68,52 @@ def test_config_is_a_plain_sb3_model(name, result):
     assert not (MODEL / "vecnormalize.pkl").exists() or config["normalize"]["obs"] is False
 
 
+#: How close a re-flown episode's terminal errors must be to the committed ones, per element,
+#: as a fraction of the element's success tolerance. The episodes are 600 closed-loop steps of
+#: a float32 network, whose last bits differ between processors and BLAS builds (summation
+#: order, SIMD width). Measured on the shipped models: flipping the last float32 bit of every
+#: action at random moves the terminal errors by at most 9e-7 of the tolerance, and the machine
+#: that wrote the evaluations and an AMD EPYC one differ by under 1e-7 of it; scaling every
+#: action by 1 + 1e-5 moves them by 1.5e-5 to 2e-3 of it (the closed loop damps a bias). 1e-5
+#: sits between the two: ten times the worst round-off measured, and under what a change of
+#: the policy's actions in the fifth digit does.
+TERMINAL_ERROR_TOL = 1e-5
+
+
+def _margin(terminal_error: dict, scored: tuple[str, ...]) -> float:
+    """How far an episode's success decision is from flipping: the smallest
+    ``1 - |err_j| / tol_j`` over the scored elements (negative: an element is outside)."""
+    from orbit_env.envs import DEFAULT_SUCCESS_TOLERANCE as TOL
+
+    return min(1.0 - abs(terminal_error[n]) / TOL[n] for n in scored)
+
+
 @pytest.mark.parametrize("name, result", SHIPPED)
 def test_flies_held_out_episodes_without_the_optimiser(name, result):
+    from orbit_env.envs import DEFAULT_SUCCESS_TOLERANCE as TOL
+
     MODEL, RESULT = _paths(name, result)
     committed = _committed(MODEL, RESULT)
+    config = tomllib.loads((MODEL / "config.toml").read_text())
+    names = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
+    scored = names if config["env"].get("rendezvous", True) else names[:5]
     rows = committed["episodes"]
     successes = [r["episode"] for r in rows if r["is_success"]]
     assert successes, "the committed evaluation has no successful episode"
     episodes = sorted({0, 1, successes[0]})
+    by_episode = {r["episode"]: r for r in rows}
+    for j in episodes:
+        # a decision that round-off could flip would make the comparison below meaningless
+        margin = abs(_margin(by_episode[j]["terminal_error"], scored))
+        assert margin > 100 * TERMINAL_ERROR_TOL, (j, margin)
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(MODEL), str(committed["seed"]), json.dumps(episodes)],
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["ddp_importable"] is False
-    by_episode = {r["episode"]: r for r in rows}
     for got in result["episodes"]:
         want = by_episode[got["episode"]]
         assert got["is_success"] == want["is_success"], got
-        names = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "nu_deg")
-        expected = [want["terminal_error"][n] for n in names]
-        assert got["terminal_error"] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+        for n, value in zip(names, got["terminal_error"]):
+            assert abs(value - want["terminal_error"][n]) <= TERMINAL_ERROR_TOL * TOL[n], (got["episode"], n, value)
     assert any(r["is_success"] for r in result["episodes"])

@@ -154,7 +154,7 @@ def test_a_terminated_run_keeps_its_model_and_record(tmp_path):
     run = tmp_path / "run"
     err_path = tmp_path / "stderr.txt"
     with open(err_path, "w") as err_file:  # a file, not a pipe: a full pipe would block the run
-        proc = subprocess.Popen([sys.executable, "-m", "orbit_env.cli", "train", "--config",
+        proc = subprocess.Popen([sys.executable, "-m", "training.cli", "train", "--config",
                                  str(tmp_path / "c.toml"), "--out", str(run), "--no-progress"],
                                 stderr=err_file)
     try:

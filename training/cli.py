@@ -1,17 +1,67 @@
-"""The ``references``, ``train``, ``evaluate`` and ``models`` subcommands of ``orbit-raising``."""
+"""The ``orbit-raising`` command line: the application layer on top of the three packages.
+
+It owns the parser and the error and interrupt handling; each package contributes its
+subcommands through a ``register(subparsers)`` function, and nothing below this module
+knows of it:
+
+* ``simulate`` (:func:`orbit_env.cli.register`);
+* ``paper`` (:func:`ddp_baseline.cli.register`);
+* ``references``, ``train``, ``evaluate``, ``models`` (:func:`register` here) and
+  ``ddp-suite`` (:func:`training.ddp_suite.register`).
+
+The long ones (references, train, evaluate, ddp-suite) set an ``interrupted`` default,
+``args -> str``: the line :func:`main` prints after ``Ctrl-C`` or ``SIGTERM`` (what was kept,
+how to resume).
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Sequence
+
+import ddp_baseline.cli
+import orbit_env.cli
+
+from . import ddp_suite
+from .jobs.interrupt import Terminated, exit_status, sigterm_raises
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="orbit-raising",
+        description="Low-thrust orbit raising: dynamics, Gymnasium environment and DDP optimiser.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    orbit_env.cli.register(sub)
+    ddp_baseline.cli.register(sub)
+    register(sub)
+    ddp_suite.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs one subcommand; returns its exit status (2: bad input; 130 after ``Ctrl-C``,
+    143 after ``SIGTERM``, with one line saying what was kept and how to resume)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        with sigterm_raises():
+            return int(args.handler(args) or 0)
+    except ValueError as exc:  # bad user input: say what and exit non-zero, no traceback
+        print(f"orbit-raising {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, Terminated) as exc:
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted (Ctrl-C)"
+        hint = getattr(args, "interrupted", None)
+        kept = hint(args) if hint is not None else "nothing was kept; run the command again"
+        print(f"orbit-raising {args.command}: {how}; {kept}", file=sys.stderr)
+        return exit_status(exc)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Adds the training subcommands (called by :func:`orbit_env.cli.build_parser`).
-
-    The long ones (references, train, evaluate) get an ``interrupted`` default, ``args ->
-    str``: the line :func:`orbit_env.cli.main` prints after ``Ctrl-C`` or ``SIGTERM`` (what
-    was kept, how to resume).
-    """
+    """Adds the training subcommands: ``references``, ``train``, ``evaluate``, ``models``."""
     from . import evaluate, packaged, references, train
 
     references.register_cli(subparsers).set_defaults(interrupted=_references_kept)
@@ -42,3 +92,7 @@ def _train_kept(args: argparse.Namespace) -> str:
 def _evaluate_kept(args: argparse.Namespace) -> str:
     return (f"kept: the DDP references solved so far, in the cache {args.cache} (no report "
             "written); resume: run the same command again (cached references are reused)")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

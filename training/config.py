@@ -62,7 +62,7 @@ import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from orbit_env.elements import check_int
+from orbit_env.validation import check_int
 from orbit_env.sampler import PRESET_NAMES
 
 CONFIG_VERSION = 1

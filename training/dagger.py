@@ -111,25 +111,6 @@ def _demonstration(result, start: int, scenario_index: int, scenarios: Sequence[
     return obs, bank.thrust_N[0, :n] / bank.u_max_N[0]
 
 
-def perturbed_labels(bank: ExpertBank, scenarios: Sequence[Scenario], options: EpisodeOptions, *,
-                     per_stage: int, scale: float, rng: np.random.Generator,
-                     trust: np.ndarray = DEFAULT_TRUST) -> tuple[np.ndarray, np.ndarray]:
-    """Dense labels around the references: states ``x_ddp[k] + dx`` with their linear labels.
-
-    ``dx`` is uniform in ``scale`` times the trust box (the mass is not perturbed), drawn
-    ``per_stage`` times at every stage of every reference.
-    """
-    R, N = len(bank), int(bank.n_stages.max())
-    which = np.repeat(np.arange(R), N * per_stage)
-    stage = np.tile(np.repeat(np.arange(N), per_stage), R)
-    dx = rng.uniform(-1.0, 1.0, (len(which), 7)) * trust * scale
-    dx[:, 6] = 0.0
-    states = bank.states[which, stage] + dx
-    actions, ok = bank.labels(which, stage, states, trust)
-    obs = observe_states(states[ok], stage[ok], scenarios, which[ok], options)
-    return obs, actions[ok]
-
-
 def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios: Sequence[Scenario],
                    options: EpisodeOptions, *, rendezvous: bool, max_resolves: int, min_resolve_stages: int,
                    workers: int, trust: np.ndarray = DEFAULT_TRUST) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -142,7 +123,7 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
     Returns:
         ``(obs, actions, stats)``: the labelled observations and actions, and counts.
     """
-    from .parallel import Task, run_tasks
+    from .jobs.parallel import Task, run_tasks
 
     R, N = roll.alive.shape
     stage = np.broadcast_to(np.arange(N), (R, N))

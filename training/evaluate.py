@@ -41,7 +41,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from orbit_env.elements import check_int
+from orbit_env.validation import check_int
 from orbit_env.envs import ELEMENT_NAMES, OrbitRaisingEnv
 from orbit_env.scenario import Scenario
 

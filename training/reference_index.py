@@ -15,7 +15,7 @@ import pathlib
 import re
 from typing import Any, Callable
 
-from orbit_env.elements import is_real
+from orbit_env.validation import is_real
 
 #: Fields of an index entry (format 2; format 1 had neither ``size`` nor ``sha256``).
 ENTRY_FIELDS = ("key", "scenario", "elements", "rendezvous", "ddp_options", "status", "converged",

@@ -62,7 +62,7 @@ half-written file (a result saved just before an interrupt may be left unlisted;
 overwritten when its scenario is solved again).
 
 Generation (:func:`generate_references`) runs on spawned worker processes by default
-(:mod:`training.parallel`): a script calling it must guard its entry point with ``if
+(:mod:`training.jobs.parallel`): a script calling it must guard its entry point with ``if
 __name__ == "__main__":``, or every worker dies on start (recorded as ``"worker died"``).
 """
 
@@ -78,7 +78,6 @@ import logging
 import math
 import os
 import pathlib
-import secrets
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Mapping, Sequence
@@ -90,7 +89,8 @@ from ddp_baseline.api import RESULT_FORMAT
 from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
-from .parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
+from .jobs.files import temp_name, waiting_lock, write_json_atomic
+from .jobs.parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
 from .reference_index import CHECKSUM_FIELDS, check_entry, check_file, file_digest, result_file_name
 
 logger = logging.getLogger(__name__)
@@ -208,32 +208,10 @@ def _finite_or_none(value: Any) -> float | None:
 
 
 # ------------------------------------------------------------------------------ file writing
-def _temp_name(path: pathlib.Path, suffix: str) -> pathlib.Path:
-    """A fresh hidden name next to ``path`` (same file system, so ``os.replace`` is atomic).
-    Created with ``open(..., "x")`` rather than ``mkstemp`` so the umask sets the mode."""
-    return path.parent / f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}{suffix}"
-
-
-def write_json_atomic(path: pathlib.Path, obj: Any) -> None:
-    """Writes ``obj`` as JSON to ``path`` so a reader sees the old file or the new one, never half."""
-    text = json.dumps(obj, indent=1, allow_nan=False) + "\n"
-    tmp = _temp_name(path, ".tmp")
-    try:
-        with open(tmp, "x") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> tuple[int, str]:
     """Saves ``result`` at ``path`` atomically; returns the file's ``(size, sha256)``."""
     # DDPResult.save wants a ".npz" name; the ".tmp.npz" suffix marks it as temporary.
-    tmp = _temp_name(path, ".tmp.npz")
+    tmp = temp_name(path, ".tmp.npz")
     try:
         result.save(tmp)
         digest = file_digest(tmp)
@@ -243,22 +221,6 @@ def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> tuple[int, str
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-
-
-@contextlib.contextmanager
-def _locked(root: pathlib.Path) -> Iterator[None]:
-    """Advisory exclusive lock of the index (no-op where ``fcntl`` is missing)."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    with open(root / LOCK_NAME, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _key_of(entry: dict) -> str:
@@ -477,7 +439,7 @@ class ReferenceSet:
 
         ``order``: keys to move to the end, in this order (the others keep theirs).
         """
-        with _locked(self.root):
+        with waiting_lock(self.root / LOCK_NAME):
             entries = _read_index(self.index_path)[0] if self.index_path.exists() else {}
             entries.update(changes)
             if order is not None:

@@ -233,7 +233,7 @@ def run_settings(config: str | TrainConfig, algo: str, vectorize: str, perturbat
 
 def _env_runner_settings(config: Any, settings: RunSettings, num_env_runners: int,
                          num_envs_per_env_runner: int) -> Any:
-    from orbit_env.elements import check_int
+    from orbit_env.validation import check_int
 
     check_int("num_env_runners", num_env_runners, 0)
     check_int("num_envs_per_env_runner", num_envs_per_env_runner, 1)

@@ -12,7 +12,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from orbit_env.elements import check_int
+from orbit_env.validation import check_int
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 

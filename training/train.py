@@ -29,12 +29,12 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs import OrbitRaisingEnv
-from orbit_env.interrupt import sigterm_raises
+from .jobs.interrupt import sigterm_raises
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
 from .config import VEC_ENVS, TrainConfig
-from .references import write_json_atomic
+from .jobs.files import write_json_atomic
 
 RUN_FORMAT = "orbit-raising.run/1"
 CHECKPOINT_PREFIX = "model"

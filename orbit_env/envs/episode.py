@@ -10,7 +10,8 @@ import numpy as np
 
 from ..constants import R_EARTH_KM
 from ..dynamics import element_code
-from ..elements import KeplerianElements, check_bool, finite_float, is_real
+from ..elements import KeplerianElements
+from ..validation import check_bool, finite_float, is_real
 from ..propagate import check_kepler_regular, initial_state, target_state
 from ..scenario import Scenario
 from . import kernels as K

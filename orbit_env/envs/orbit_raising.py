@@ -126,7 +126,7 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``terminal_weight`` (0.1), ``failure_penalty`` (10.0), ``success_tolerance`` (dict of
       per-element overrides), ``min_perigee_altitude_km`` (100), ``max_eccentricity`` (0.95).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
-    * ``observation`` (``"standard"`` default in v0, ``"guidance"`` in v1): the layout.
+    * ``observation`` (``"standard"``, the default, or ``"guidance"``): the layout.
 
     ``orbit_env/OrbitRaisingGuidance-v0`` is this environment with ``observation="guidance"``;
     ``OrbitRaising-v0`` keeps the standard layout.
