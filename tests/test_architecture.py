@@ -81,9 +81,7 @@ _SYS_PATH_EDIT = re.compile(r"sys\.path\s*(\.\s*(append|insert|extend|remove|pop
 
 def test_nothing_edits_sys_path():
     edits = []
-    for path in sorted(ROOT.glob("*/**/*.py")):
-        if ".venv" in path.parts or "build" in path.parts:
-            continue
+    for path in [p for folder in (*LAYERS, "tests", "benchmarks") for p in sorted((ROOT / folder).rglob("*.py"))]:
         for number, line in enumerate(path.read_text().splitlines(), 1):
             if _SYS_PATH_EDIT.search(line) and path != pathlib.Path(__file__):
                 edits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
