@@ -2,7 +2,7 @@
 
 Run by hand (``python benchmarks/train_speed.py``, a few minutes); results go in
 ``benchmarks/RESULTS.md``. Every cell builds the training stack of ``orbit-raising train``
-(:func:`training.train.make_vec_env` + ``VecNormalize``) for one ``vec_env`` and times
+(:func:`training.rl.train.make_vec_env` + ``VecNormalize``) for one ``vec_env`` and times
 ``PPO.learn`` (collection and updates, one torch thread) over whole rollouts:
 
 * ``--counts`` (default 8 64 256 envs) with the same light PPO update for every
@@ -11,7 +11,7 @@ Run by hand (``python benchmarks/train_speed.py``, a few minutes); results go in
   and its update each: ``ppo_scratch`` (all three) and ``ppo_residual`` on the paper case
   (``dummy`` and ``subproc``; ``batched`` cannot run residual configs).
 
-With ``--rllib`` (needs the ``rllib`` extra) also RLlib PPO (:func:`training.rllib.ppo_config`,
+With ``--rllib`` (needs the ``rllib`` extra) also RLlib PPO (:func:`training.rl.rllib.ppo_config`,
 a local Ray instance of 2 CPUs, one remote env runner) at each ``--rllib-counts`` envs per
 runner, native batched env against gymnasium's sync vectorisation in the same run:
 
@@ -44,7 +44,7 @@ def build_venv(config, files):
     """The (normalised) training VecEnv of ``config``; subproc workers forked."""
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    from training.train import make_single_env, make_vec_env, normalize
+    from training.rl.train import make_single_env, make_vec_env, normalize
 
     if config.vec_env == "subproc":
         fns = [functools.partial(make_single_env, config.to_dict(), list(files), i) for i in range(config.n_envs)]
@@ -84,7 +84,7 @@ def rllib_rates(counts: list[int], iterations: int) -> dict[tuple[str, int], tup
     """``(vectorize, envs per runner) -> (sample, iteration)`` env steps/s of RLlib PPO."""
     import ray
 
-    from training.rllib import ppo_config
+    from training.rl.rllib import ppo_config
 
     out: dict[tuple[str, int], tuple[float, float]] = {}
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -139,8 +139,8 @@ def table(title: str, cells: dict[tuple[str, int], float], kinds: list[str], cou
 def main(argv=None) -> int:
     import torch
 
-    from training.config import TrainConfig
-    from training.train import reference_files
+    from training.rl.config import TrainConfig
+    from training.rl.train import reference_files
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--counts", type=int, nargs="+", default=[8, 64, 256])

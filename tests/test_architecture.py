@@ -66,14 +66,14 @@ def test_the_layer_check_sees_imports_and_importlib_strings():
         "import training.cli",
         "from ddp_baseline import solve",
         "import importlib",
-        "importlib.import_module('training.evaluate')",
+        "importlib.import_module('training.evaluation.evaluate')",
         "from . import sibling",
         "for m in ('ddp_baseline.cli', 'training:main'):",
         "    importlib.import_module(m)",
         "'training.cli is named in this docstring, which imports nothing'",
     ])
     assert [m for _, m in _imported(ast.parse(source))] == [
-        "training.cli", "ddp_baseline", "importlib", "training.evaluate", "ddp_baseline.cli", "training"]
+        "training.cli", "ddp_baseline", "importlib", "training.evaluation.evaluate", "ddp_baseline.cli", "training"]
 
 
 #: ``sys.path`` changed in place or replaced (a mention in a docstring is not a change).

@@ -1,4 +1,4 @@
-"""``training.vec_env.BatchedVecEnv`` against SB3's ``DummyVecEnv`` of the single env.
+"""``training.rl.vec_env.BatchedVecEnv`` against SB3's ``DummyVecEnv`` of the single env.
 
 Both are stepped side by side with the same seeds and actions over several episodes
 (early ends, the final time, step limits, sampled scenarios): observations, rewards, dones,
@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 import orbit_env
 from orbit_env import ScenarioSampler
 from test_vector_env import FAST, _actions, assert_same
-from training.vec_env import BatchedVecEnv
+from training.rl.vec_env import BatchedVecEnv
 
 ENV_ID = orbit_env.ENV_ID
 # A second id on the same entry points with registered default kwargs, as further versions
@@ -162,7 +162,7 @@ def test_ppo_trains_the_same_model_on_batched_and_dummy():
     ({"perturbation": "missed-thrust"}, "PerturbationWrapper"),
 ])
 def test_batched_training_refuses_per_env_wrappers(change, reason):
-    from training.config import TrainConfig
+    from training.rl.config import TrainConfig
 
     TrainConfig(vec_env="dummy", **change)  # fine in process
     with pytest.raises(ValueError, match=f"vec_env 'batched'.*{reason}"):
@@ -174,7 +174,7 @@ def test_cli_trains_on_the_batched_env_the_model_dummy_trains(tmp_path):
 
     from training.cli import main
     from test_train import tiny
-    from training.train import load_agent
+    from training.rl.train import load_agent
 
     config = tmp_path / "c.toml"
     config.write_text(tiny(tmp_path, total_timesteps=600, n_envs=3).to_toml())

@@ -11,9 +11,9 @@ import orbit_env
 from ddp_baseline import solve
 from orbit_env.envs import OrbitRaisingEnv
 from orbit_env.envs.guidance import GUIDANCE_SIZE
-from training.dagger import label_rollouts, resolve_remaining, run_dagger, torch_policy
-from training.experts import DEFAULT_TRUST, ExpertBank, adimensional_to_physical, scenario_from_state
-from training.rollout import observe_states, rollout
+from training.imitation.dagger import label_rollouts, resolve_remaining, run_dagger, torch_policy
+from training.experts.bank import DEFAULT_TRUST, ExpertBank, adimensional_to_physical, scenario_from_state
+from training.imitation.rollout import observe_states, rollout
 
 
 @pytest.fixture(scope="module")
@@ -114,7 +114,7 @@ def test_dagger_aggregates_and_resumes(paper_reference, guidance_options, tmp_pa
     import torch as th
     from stable_baselines3 import PPO
 
-    from training.guidance_policy import CostateGuidancePolicy
+    from training.rl.guidance_policy import CostateGuidancePolicy
 
     th.manual_seed(0)
     second = solve(orbit_env.ScenarioSampler().sample(np.random.default_rng(5)))
@@ -153,7 +153,7 @@ def test_correction_fades_out_at_the_end_shrinks_and_survives_save(tmp_path):
 
     import orbit_env
     from orbit_env.envs.guidance import MULTIPLIERS
-    from training.guidance_policy import CostateGuidancePolicy
+    from training.rl.guidance_policy import CostateGuidancePolicy
 
     env = gym.make(orbit_env.GUIDANCE_ENV_ID)
     kwargs = {"net_arch": {"pi": [16], "vf": [16]}, "correction_fade": 0.2}
@@ -181,7 +181,7 @@ def test_correction_fades_out_at_the_end_shrinks_and_survives_save(tmp_path):
 
 @pytest.mark.parametrize("value", [-0.1, 1.5, True, "half"])
 def test_config_refuses_a_bad_correction_shrink(value):
-    from training.config import TrainConfig
+    from training.rl.config import TrainConfig
 
     with pytest.raises(ValueError, match="dagger.correction_shrink must be a number in"):
         TrainConfig(mode="dagger", env={"observation": "guidance"}, normalize={"obs": False, "reward": True},

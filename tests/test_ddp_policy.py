@@ -1,4 +1,4 @@
-"""training.ddp_policy: a DDP solution played open- and closed-loop in the environment."""
+"""training.experts.ddp_policy: a DDP solution played open- and closed-loop in the environment."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import ddp_baseline
 from orbit_env.envs import OrbitRaisingEnv
 from orbit_env.envs.episode import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES
-from training.ddp_policy import DDPPolicy, NominalPolicy, wrapped_difference
-from training.wrappers import Perturbation, PerturbationWrapper
+from training.experts.ddp_policy import DDPPolicy, NominalPolicy, wrapped_difference
+from orbit_env.wrappers import Perturbation, PerturbationWrapper
 
 TOL = np.array([DEFAULT_SUCCESS_TOLERANCE[n] for n in ELEMENT_NAMES])
 

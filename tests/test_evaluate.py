@@ -1,4 +1,4 @@
-"""The scorer (``training/evaluate.py``) and its plots (``training/plots.py``)."""
+"""The scorer (``training/evaluation/evaluate.py``) and its plots (``training/evaluation/plots.py``)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ import pytest
 
 from orbit_env.envs import ELEMENT_NAMES, OrbitRaisingEnv
 from orbit_env.scenario import Scenario
-from training import evaluate as ev
-from training import references
-from training.ddp_policy import DDPPolicy
-from training.plots import episode_plots
+from training.evaluation import evaluate as ev
+from training.references import sets as references
+from training.experts.ddp_policy import DDPPolicy
+from training.evaluation.plots import episode_plots
 
 PAPER = Scenario.paper()
 SMALL = Scenario.paper().replace(n_stages=60)  # DDP converges in ~0.05 s (checked below)
@@ -37,7 +37,7 @@ def _strip_wall(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 class TinyAgent:
-    """The smallest object satisfying :class:`training.evaluate.Agent` around an SB3 model."""
+    """The smallest object satisfying :class:`training.evaluation.evaluate.Agent` around an SB3 model."""
 
     def __init__(self, model: Any, name: str = "ppo-tiny") -> None:
         self.model = model
@@ -187,9 +187,9 @@ def test_tiny_sb3_agent_is_scored_end_to_end(cache, tmp_path):
 
 
 def test_a_trained_run_is_resolved_and_scored(tmp_path, cache):
-    pytest.importorskip("training.train")
-    from training.config import TrainConfig
-    from training.train import train
+    pytest.importorskip("training.rl.train")
+    from training.rl.config import TrainConfig
+    from training.rl.train import train
 
     # The run's paper reference, solved here in-process (no worker pool to spawn).
     references.generate_references([PAPER], tmp_path / "refs" / "paper", backend="serial", progress=False)
@@ -254,7 +254,7 @@ def test_cli_compare_writes_json_markdown_and_plots(cache, tmp_path, capsys):
 
 
 def test_cli_random_scenarios_are_the_held_out_split():
-    from training.scenarios import scenario_set
+    from training.references.scenarios import scenario_set
 
     scenarios, per = ev.scenarios_for("random", 3, 5)
     assert per == 1 and scenarios == scenario_set("random", 3, 5, split="test")
@@ -278,7 +278,7 @@ def test_cli_bad_input_names_the_field(argv, match, tmp_path, cache):
 
 
 def test_orbit_raising_main_prints_the_error(tmp_path, capsys):
-    pytest.importorskip("training.train")
+    pytest.importorskip("training.rl.train")
     from training.cli import main
 
     assert main(["evaluate", "--model", "nominal", "--scenarios", "moon", "--json", str(tmp_path / "x.json")]) == 2

@@ -130,8 +130,8 @@ def test_half_turn_must_be_a_bool_or_none():
 
 
 def test_closed_loop_policies_refuse_a_half_turned_result(turned_result):
-    from training.ddp_policy import DDPPolicy
-    from training.experts import ExpertBank
+    from training.experts.ddp_policy import DDPPolicy
+    from training.experts.bank import ExpertBank
 
     bounded = DDPResult(**{**vars(turned_result), "scenario": turned_result.scenario.replace(u_max_N=5.0)})
     with pytest.raises(ValueError, match="half-turned"):

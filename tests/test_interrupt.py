@@ -13,8 +13,10 @@ import pytest
 
 from training.cli import main
 from training.jobs.interrupt import EXIT_SIGINT, EXIT_SIGTERM, Terminated
-from training import evaluate, references, train
-from training.references import ReferenceSet
+from training.evaluation import evaluate
+from training.references import sets as references
+from training.rl import train
+from training.references.sets import ReferenceSet
 
 
 def _raiser(exc: BaseException):

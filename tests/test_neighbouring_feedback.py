@@ -16,7 +16,7 @@ import pytest
 import ddp_baseline
 from ddp_baseline.api import neighbouring_feedback
 from orbit_env.envs import OrbitRaisingEnv
-from training.ddp_policy import DDPPolicy
+from training.experts.ddp_policy import DDPPolicy
 
 
 def replay(result, mode, start):

@@ -1,4 +1,4 @@
-"""Packaged models by name (training.packaged): listing, resolution, evaluate, load, fine-tune."""
+"""Packaged models by name (training.rl.packaged): listing, resolution, evaluate, load, fine-tune."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import training.packaged as packaged  # noqa: E402
+import training.rl.packaged as packaged  # noqa: E402
 from training import cli  # noqa: E402
-from training import evaluate as ev  # noqa: E402
-from training.config import TrainConfig  # noqa: E402
-from training.train import load_agent, train  # noqa: E402
+from training.evaluation import evaluate as ev  # noqa: E402
+from training.rl.config import TrainConfig  # noqa: E402
+from training.rl.train import load_agent, train  # noqa: E402
 
 FAST_PPO = {"n_steps": 300, "batch_size": 300, "n_epochs": 1, "gamma": 0.999}
 

@@ -12,8 +12,8 @@ import pytest
 
 from ddp_baseline import DDPResult, solve
 from orbit_env.scenario import Scenario
-from training import evaluate as ev
-from training.references import (
+from training.evaluation import evaluate as ev
+from training.references.sets import (
     FORMAT,
     FORMAT_V1,
     ReferenceSet,

@@ -1,4 +1,4 @@
-"""Reference sets (training/references.py): format, resumable parallel generation, failures,
+"""Reference sets (training/references/sets.py): format, resumable parallel generation, failures,
 atomic writes, the on-the-fly cache, the Ray backend and the CLI.
 
 Scenarios are the paper case cut to 40-60 stages: each solves in well under a second once
@@ -21,9 +21,9 @@ import pytest
 
 from ddp_baseline import DDPOptions, DDPResult, solve
 from orbit_env.scenario import Scenario
-from training import references as refs_mod
+from training.references import sets as refs_mod
 from training.jobs.parallel import RAY_INSTALL_HINT, WORKER_DIED
-from training.references import (
+from training.references.sets import (
     FORMAT,
     ReferenceSet,
     generate_references,
@@ -360,7 +360,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def test_cli_runs_and_prints_the_summary(tmp_path, monkeypatch, capsys):
-    import training.scenarios
+    import training.references.scenarios
 
     asked = []
 
@@ -369,7 +369,7 @@ def test_cli_runs_and_prints_the_summary(tmp_path, monkeypatch, capsys):
         asked.append((kind, n, seed, split))
         return [tiny(), not_converging()]
 
-    monkeypatch.setattr(training.scenarios, "scenario_set", small_set)
+    monkeypatch.setattr(training.references.scenarios, "scenario_set", small_set)
     out = tmp_path / "refs"
     args = _parser().parse_args(["references", "--scenarios", "random", "--n", "2", "--seed", "3",
                                  "--split", "test", "--out", str(out), "--backend", "serial",
@@ -404,7 +404,7 @@ def test_cli_default_out_follows_the_options():
 
 
 def test_options_keyed_only_if_set_leave_default_keys_unchanged():
-    from training.references import KEYED_ONLY_IF_SET, canonical_ddp_options
+    from training.references.sets import KEYED_ONLY_IF_SET, canonical_ddp_options
 
     s = Scenario.paper()
     default = canonical_ddp_options()

@@ -1,4 +1,4 @@
-"""RLlib configurations (``training/rllib.py``) on a local Ray instance, and the scorer on an RLlib checkpoint."""
+"""RLlib configurations (``training/rl/rllib.py``) on a local Ray instance, and the scorer on an RLlib checkpoint."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 pytest.importorskip("ray.rllib")
 
 from orbit_env.scenario import Scenario  # noqa: E402
-from training import evaluate as ev  # noqa: E402
-from training import rllib  # noqa: E402
-from training.wrappers import Perturbation  # noqa: E402
+from training.evaluation import evaluate as ev  # noqa: E402
+from training.rl import rllib  # noqa: E402
+from orbit_env.wrappers import Perturbation# noqa: E402
 
 SMALL = Scenario.paper().replace(n_stages=60)  # 60-step episodes; its DDP converges in ~0.05 s
 ENVS = 4  # per runner: one iteration of 4 * 60 steps holds 4 whole episodes
@@ -79,7 +79,7 @@ def test_the_remote_runner_steps_one_batched_env_on_one_thread(trained):
 
 
 def test_the_ppo_settings_follow_the_training_configuration():
-    from training.config import TrainConfig
+    from training.rl.config import TrainConfig
 
     cfg = TrainConfig.load("ppo_scratch")
     kw = cfg.algo_kwargs
@@ -96,7 +96,7 @@ def test_the_ppo_settings_follow_the_training_configuration():
 
 
 def test_the_sac_twin_follows_its_configuration():
-    from training.config import TrainConfig
+    from training.rl.config import TrainConfig
 
     kw = TrainConfig.load("sac_scratch").algo_kwargs
     config = rllib.sac_config(observation="guidance")

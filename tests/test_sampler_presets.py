@@ -14,10 +14,10 @@ import ddp_baseline
 from orbit_env import ScenarioSampler, propagate
 from orbit_env.constants import R_EARTH_KM
 from orbit_env.sampler import PRESET_NAMES, SAMPLER_PRESETS
-from training.config import TrainConfig
-from training.references import default_out
-from training.scenarios import random_scenarios, scenario_set
-from training.train import training_sampler
+from training.rl.config import TrainConfig
+from training.references.sets import default_out
+from training.references.scenarios import random_scenarios, scenario_set
+from training.rl.train import training_sampler
 
 #: SHA-256 of the JSON of 12 default draws (random_scenarios(6, 0, "train"),
 #: random_scenarios(3, 5, "test"), 3 draws of default_rng(11)) before presets existed:

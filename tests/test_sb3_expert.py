@@ -1,4 +1,4 @@
-"""training.sb3_expert: the DDP expert as a Stable-Baselines3 BasePolicy."""
+"""training.experts.sb3_expert: the DDP expert as a Stable-Baselines3 BasePolicy."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from gymnasium import spaces  # noqa: E402
 from stable_baselines3.common.policies import BasePolicy  # noqa: E402
 
 from orbit_env.envs import OrbitRaisingEnv  # noqa: E402
-from training.ddp_policy import DDPPolicy, NominalPolicy  # noqa: E402
-from training.sb3_expert import ExpertPolicy  # noqa: E402
-from training.wrappers import Perturbation, PerturbationWrapper  # noqa: E402
+from training.experts.ddp_policy import DDPPolicy, NominalPolicy  # noqa: E402
+from training.experts.sb3_expert import ExpertPolicy  # noqa: E402
+from orbit_env.wrappers import Perturbation, PerturbationWrapper# noqa: E402
 
 
 def rollout_observations(env, policy, seed: int = 0) -> np.ndarray:

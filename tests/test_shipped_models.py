@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from orbit_env.envs import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES  # noqa: E402
-from training.evaluate import evaluate  # noqa: E402
-from training.scenarios import scenario_set  # noqa: E402
-from training.train import load_agent  # noqa: E402
+from training.evaluation.evaluate import evaluate  # noqa: E402
+from training.references.scenarios import scenario_set  # noqa: E402
+from training.rl.train import load_agent  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "training"
 SHIPPED = sorted(p for p in (ROOT / "models").iterdir() if p.is_dir())

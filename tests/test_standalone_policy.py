@@ -27,8 +27,8 @@ sys.modules["ddp_baseline"] = None  # any import of the optimiser now raises Imp
 import gymnasium as gym
 from stable_baselines3 import PPO
 import orbit_env
-from training.evaluate import episode_seed
-from training.scenarios import scenario_set
+from training.evaluation.evaluate import episode_seed
+from training.references.scenarios import scenario_set
 
 model_dir, seed, episodes = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
 config = tomllib.loads(open(f"{model_dir}/config.toml").read())

@@ -12,8 +12,8 @@ pytest.importorskip("stable_baselines3")
 
 from orbit_env.envs import OrbitRaisingEnv  # noqa: E402
 from orbit_env.scenario import Scenario  # noqa: E402
-from training.config import CONFIG_DIR, TrainConfig  # noqa: E402
-from training.train import latest_checkpoint, load_agent, train  # noqa: E402
+from training.rl.config import CONFIG_DIR, TrainConfig  # noqa: E402
+from training.rl.train import latest_checkpoint, load_agent, train  # noqa: E402
 
 FAST_PPO = {"n_steps": 300, "batch_size": 300, "n_epochs": 1, "gamma": 0.999}
 
@@ -109,7 +109,7 @@ def test_loaded_agent_plays_an_episode_with_its_normalisation(tmp_path):
 
 @pytest.fixture(scope="module")
 def paper_reference(tmp_path_factory):
-    from training.references import ReferenceSet, generate_references
+    from training.references.sets import ReferenceSet, generate_references
 
     root = tmp_path_factory.mktemp("refs") / "paper"
     generate_references([Scenario.paper()], root, backend="serial", progress=False)
@@ -120,7 +120,7 @@ def test_behaviour_cloning_reduces_the_imitation_loss(paper_reference):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from training.bc import pretrain_from_references
+    from training.imitation.bc import pretrain_from_references
 
     config = TrainConfig(mode="bc", bc={"epochs": 40, "rollouts_per_reference": 2, "batch_size": 128})
     env = VecNormalize(DummyVecEnv([OrbitRaisingEnv]))

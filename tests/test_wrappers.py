@@ -1,4 +1,4 @@
-"""training.wrappers: Perturbation, PerturbationWrapper and ResidualDDPWrapper."""
+"""orbit_env.wrappers (Perturbation, PerturbationWrapper) and training.rl.residual (ResidualDDPWrapper)."""
 
 from __future__ import annotations
 
@@ -13,13 +13,9 @@ from gymnasium.utils.env_checker import check_env
 import ddp_baseline
 from orbit_env import ScenarioSampler
 from orbit_env.envs import OrbitRaisingEnv
-from training.ddp_policy import DDPPolicy
-from training.wrappers import (
-    Perturbation,
-    PerturbationWrapper,
-    ResidualDDPWrapper,
-    rotate_perpendicular,
-)
+from training.experts.ddp_policy import DDPPolicy
+from orbit_env.wrappers import Perturbation, PerturbationWrapper, rotate_perpendicular
+from training.rl.residual import ResidualDDPWrapper
 
 
 @pytest.fixture(scope="module")

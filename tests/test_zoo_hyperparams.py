@@ -14,9 +14,9 @@ import torch.nn as nn  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
 import orbit_env  # noqa: E402, F401  (registers the env)
-from training.config import TrainConfig  # noqa: E402
-from training.packaged import ZOO_ALGOS, zoo_file  # noqa: E402
-from training.train import algo_class  # noqa: E402
+from training.rl.config import TrainConfig  # noqa: E402
+from training.rl.packaged import ZOO_ALGOS, zoo_file  # noqa: E402
+from training.rl.train import algo_class  # noqa: E402
 
 ZOO = pathlib.Path(__file__).resolve().parents[1] / "training" / "zoo"
 ENV_ID = "orbit_env/OrbitRaising-v0"

@@ -23,8 +23,8 @@ from typing import Sequence
 import ddp_baseline.cli
 import orbit_env.cli
 
-from . import ddp_suite
-from .jobs.interrupt import Terminated, exit_status, sigterm_raises
+from training import ddp_suite
+from training.jobs.interrupt import Terminated, exit_status, sigterm_raises
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +62,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Adds the training subcommands: ``references``, ``train``, ``evaluate``, ``models``."""
-    from . import evaluate, packaged, references, train
+    from training.evaluation import evaluate
+    from training.rl import packaged
+    from training.references import sets as references
+    from training.rl import train
 
     references.register_cli(subparsers).set_defaults(interrupted=_references_kept)
     train.register_cli(subparsers).set_defaults(interrupted=_train_kept)
@@ -71,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _references_kept(args: argparse.Namespace) -> str:
-    from .references import default_out
+    from training.references.sets import default_out
 
     out = args.out or default_out(args.scenarios, args.split, args.seed)
     return (f"kept: every result finished before the interrupt, in {out}; resume: run the same "
@@ -79,7 +82,7 @@ def _references_kept(args: argparse.Namespace) -> str:
 
 
 def _train_kept(args: argparse.Namespace) -> str:
-    from .train import run_dir_of
+    from training.rl.train import run_dir_of
 
     try:
         out = run_dir_of(args)

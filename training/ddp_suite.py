@@ -93,7 +93,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from .jobs.files import exclusive_lock
+from training.jobs.files import exclusive_lock
 
 #: Lowest pericentre altitude [km] of a drawn orbit.
 PERIGEE_MIN_KM = 200.0
@@ -418,7 +418,7 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
 
 
 def _run_locked(n, seed, out, workers, params, progress, solver) -> dict[str, Any]:
-    from .jobs.parallel import Task, run_tasks
+    from training.jobs.parallel import Task, run_tasks
 
     records = open_suite(out, params)
     todo = [j for j in range(n) if j not in records]
@@ -737,7 +737,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .jobs.interrupt import Terminated, exit_status, sigterm_raises
+    from training.jobs.interrupt import Terminated, exit_status, sigterm_raises
 
     parser = add_arguments(argparse.ArgumentParser(prog="ddp_suite", description=__doc__.split("\n\n")[0]))
     args = parser.parse_args(argv)

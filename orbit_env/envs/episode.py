@@ -188,6 +188,13 @@ def terminal_penalty(err: np.ndarray, options: EpisodeOptions) -> np.ndarray:
     return options.terminal_weight * np.sum(normed * options.scored, axis=-1)
 
 
+def clip_norm(action: np.ndarray) -> np.ndarray:
+    """Scales each row ``(..., 3)`` whose Euclidean norm exceeds 1 back onto the unit sphere
+    (the projection the step applies to an action)."""
+    norm = np.linalg.norm(action, axis=-1, keepdims=True)
+    return action / np.maximum(norm, 1.0)
+
+
 def is_success(err: np.ndarray, end_code: np.ndarray, options: EpisodeOptions) -> np.ndarray:
     """Final time reached and every scored ``|err_j| <= tol_j``."""
     within = (np.abs(err) <= options.tolerance_array) | ~options.scored

@@ -15,7 +15,7 @@ import numpy as np
 
 from ddp_baseline.api import DDPResult
 from orbit_env.elements import mee_to_kepler
-from orbit_env.envs.episode import decode_observation
+from orbit_env.envs.episode import clip_norm, decode_observation
 from orbit_env.envs.kernels import OBS_SIZE, OBS_SIZES
 from orbit_env.scenario import Scenario
 
@@ -31,12 +31,6 @@ def wrapped_difference(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``x - y`` [rad] reduced to ``(-pi, pi]`` elementwise (vectorised ``angle_difference``)."""
     d = np.mod(np.asarray(x, dtype=np.float64) - y, 2.0 * math.pi)
     return np.where(d > math.pi, d - 2.0 * math.pi, d)
-
-
-def clip_norm(action: np.ndarray) -> np.ndarray:
-    """Scales each row ``(..., 3)`` whose Euclidean norm exceeds 1 back onto the unit sphere."""
-    norm = np.linalg.norm(action, axis=-1, keepdims=True)
-    return action / np.maximum(norm, 1.0)
 
 
 def _check_observation(observation: Any) -> tuple[np.ndarray, bool]:

@@ -10,14 +10,14 @@ Keys (top level):
 * ``algo``: ``"ppo"``, ``"sac"`` or ``"td3"`` (Stable-Baselines3).
 * ``mode``: ``"scratch"`` (the agent's action is the thrust), ``"residual"`` (the action
   corrects the DDP closed-loop control of the episode's scenario:
-  :class:`training.wrappers.ResidualDDPWrapper`), ``"bc"`` (behaviour cloning of DDP
+  :class:`training.rl.residual.ResidualDDPWrapper`), ``"bc"`` (behaviour cloning of DDP
   controls into the policy network, then RL fine-tuning) or ``"dagger"`` (cloning and
-  DAgger rounds with the DDP as expert into a :class:`training.guidance_policy.
+  DAgger rounds with the DDP as expert into a :class:`training.rl.guidance_policy.
   CostateGuidancePolicy` on the guidance observation, then PPO fine-tuning:
-  :mod:`training.dagger`).
+  :mod:`training.imitation.dagger`).
 * ``total_timesteps`` (int >= 0; 0 skips RL, e.g. behaviour cloning only), ``seed`` (int >= 0), ``n_envs`` (int >= 1),
   ``vec_env`` (``"subproc"``: one process per env, ``"dummy"``: in process, one by one, or
-  ``"batched"``: every env in one compiled call, :class:`training.vec_env.BatchedVecEnv`;
+  ``"batched"``: every env in one compiled call, :class:`training.rl.vec_env.BatchedVecEnv`;
   ``mode = "scratch"`` without ``perturbation`` only, see :func:`batched_unsupported`).
 * ``scenarios``: ``"random"`` (the environment's :class:`~orbit_env.ScenarioSampler` for
   ``scratch``; a reference set of ``train``-split draws for ``residual`` and ``bc``) or
@@ -26,7 +26,7 @@ Keys (top level):
   scenarios (training envs, reference sets, DAgger validation): ``"paper"`` (default),
   ``"wide-leo"`` or ``"many-rev"`` (:data:`orbit_env.sampler.SAMPLER_PRESETS`).
 * ``residual_scale`` (0 < s <= 1): residual action bound, fraction of ``u_max``.
-* ``perturbation``: a preset name of :class:`training.wrappers.Perturbation` or a table of
+* ``perturbation``: a preset name of :class:`orbit_env.wrappers.Perturbation` or a table of
   its fields; applied during training.
 * ``[env]``: keyword arguments of :class:`orbit_env.envs.OrbitRaisingEnv` (``elements``,
   ``rendezvous``, ``terminal_weight``, ``failure_penalty``, ...).
@@ -70,7 +70,7 @@ ALGOS = ("ppo", "sac", "td3")
 MODES = ("scratch", "residual", "bc", "dagger")
 VEC_ENVS = ("subproc", "dummy", "batched")
 SCENARIO_SOURCES = ("random", "paper")
-CONFIG_DIR = pathlib.Path(__file__).parent / "configs"
+CONFIG_DIR = pathlib.Path(__file__).parents[1] / "configs"
 
 _DEFAULT_REFERENCES = {"n_scenarios": 64, "seed": 0, "path": None, "workers": None}
 _DEFAULT_NORMALIZE = {"obs": True, "reward": True, "clip_obs": 10.0}
@@ -173,8 +173,8 @@ class TrainConfig:
 
     # ------------------------------------------------------------------------------------
     def perturbation_spec(self):
-        """The :class:`training.wrappers.Perturbation` to train under."""
-        from .wrappers import Perturbation
+        """The :class:`orbit_env.wrappers.Perturbation` to train under."""
+        from orbit_env.wrappers import Perturbation
 
         if isinstance(self.perturbation, str):
             return Perturbation.preset(self.perturbation)
@@ -245,7 +245,7 @@ def batched_unsupported(config: TrainConfig) -> str | None:
                 "ResidualDDPWrapper, one env at a time")
     if config.mode == "bc":
         return "mode 'bc' draws each env's scenarios from its reference pool (ScenarioPoolWrapper), one env at a time"
-    from .wrappers import Perturbation
+    from orbit_env.wrappers import Perturbation
 
     if config.perturbation_spec() != Perturbation():
         return "a perturbation applies PerturbationWrapper's per-env draws to each env's actions, one env at a time"

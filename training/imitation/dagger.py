@@ -6,7 +6,7 @@ correlated action noise) labelled with the clean neighbouring-optimal action. Ea
 round (Ross, Gordon & Bagnell 2011) then flies the current policy on training scenarios,
 labels every visited state with the expert and refits on everything gathered so far:
 
-* a state inside the trust box of the episode's reference (:data:`training.experts.
+* a state inside the trust box of the episode's reference (:data:`training.experts.bank.
   DEFAULT_TRUST`) gets the reference's neighbouring-optimal action;
 * at the first state outside it, the DDP is re-solved from that state for the rest of the
   transfer (warm-started with the reference's remaining controls, in worker processes), and
@@ -34,8 +34,8 @@ import numpy as np
 from orbit_env.envs.episode import EpisodeOptions
 from orbit_env.scenario import Scenario
 
-from .experts import DEFAULT_TRUST, ExpertBank, scenario_from_state
-from .rollout import Rollout, observe_states, rollout
+from training.experts.bank import DEFAULT_TRUST, ExpertBank, scenario_from_state
+from training.imitation.rollout import Rollout, observe_states, rollout
 
 DAGGER_DIR = "dagger"
 LOG_NAME = "log.json"
@@ -43,7 +43,7 @@ LOG_NAME = "log.json"
 
 # ------------------------------------------------------------------------------ policies
 def torch_policy(policy) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """Batch policy of :func:`training.rollout.rollout` from an SB3 policy (deterministic)."""
+    """Batch policy of :func:`training.imitation.rollout.rollout` from an SB3 policy (deterministic)."""
     import torch as th
 
     def act(obs: np.ndarray, stage: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -123,7 +123,7 @@ def label_rollouts(roll: Rollout, which: np.ndarray, bank: ExpertBank, scenarios
     Returns:
         ``(obs, actions, stats)``: the labelled observations and actions, and counts.
     """
-    from .jobs.parallel import Task, run_tasks
+    from training.jobs.parallel import Task, run_tasks
 
     R, N = roll.alive.shape
     stage = np.broadcast_to(np.arange(N), (R, N))
@@ -242,7 +242,7 @@ def run_dagger(policy, results: Sequence, options: EpisodeOptions, settings: dic
         policy: The SB3 policy to train (weights changed in place).
         results: Converged MEE DDP references of the training scenarios.
         options: Episode options of the environment the policy acts in.
-        settings: The ``[dagger]`` table (:data:`training.config` documents the keys).
+        settings: The ``[dagger]`` table (:data:`training.rl.config` documents the keys).
         run_dir: The run directory; state is kept in ``run_dir / "dagger"``.
         validation: Scenarios scored after every round (success only: no reference needed).
         seed: Seeds the noise, the scenario draws and the minibatches.
@@ -334,7 +334,7 @@ def pretrain_dagger(model, config, run_dir: pathlib.Path, references: Sequence) 
 
     from orbit_env.envs import OrbitRaisingEnv
 
-    from .scenarios import random_scenarios, sampler_of
+    from training.references.scenarios import random_scenarios, sampler_of
 
     settings = config.dagger
     options = OrbitRaisingEnv(**config.env).options
@@ -363,8 +363,8 @@ def export_round(run_dir: pathlib.Path, round_index: int, out_dir: pathlib.Path)
 
     from orbit_env.envs import OrbitRaisingEnv
 
-    from .config import TrainConfig
-    from .guidance_policy import CostateGuidancePolicy
+    from training.rl.config import TrainConfig
+    from training.rl.guidance_policy import CostateGuidancePolicy
 
     run_dir, out_dir = pathlib.Path(run_dir), pathlib.Path(out_dir)
     config = TrainConfig.load(run_dir / "config.toml")

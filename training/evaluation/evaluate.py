@@ -1,11 +1,11 @@
 """The scorer: a policy's transfers against the DDP optimum (``orbit-raising evaluate``).
 
-A policy is a trained agent (:class:`Agent` protocol, from ``training.train.load_agent`` or, for
-an RLlib checkpoint, ``training.rllib.load_checkpoint_agent``) or a
+A policy is a trained agent (:class:`Agent` protocol, from ``training.rl.train.load_agent`` or, for
+an RLlib checkpoint, ``training.rl.rllib.load_checkpoint_agent``) or a
 built-in baseline (:data:`BASELINES`): the DDP solution of each scenario replayed open- or
 closed-loop, or the scenario's constant nominal thrust. :func:`evaluate` runs one
 deterministic episode per (scenario, repeat) and scores it against the scenario's DDP
-reference (solved on the fly and cached by :func:`training.references.reference_for`).
+reference (solved on the fly and cached by :func:`training.references.sets.reference_for`).
 
 Definitions (all costs ``J = sum_k |u_k|^2 dt`` in N^2 s, the paper's eq. 1):
 
@@ -63,7 +63,7 @@ ReferenceFn = Callable[[Scenario], Any]  # scenario -> ddp_baseline.DDPResult
 # ------------------------------------------------------------------------------ policies
 @runtime_checkable
 class Agent(Protocol):
-    """What the scorer needs of a trained agent (``training.train.load_agent`` returns one).
+    """What the scorer needs of a trained agent (``training.rl.train.load_agent`` returns one).
 
     Attributes:
         name: Label used in reports.
@@ -117,7 +117,7 @@ class Baseline:
         initial-orbit dispersion of ``scenario`` under a perturbation); it fixes the units
         in which the closed loop decodes the observation.
         """
-        from .ddp_policy import DDPPolicy, NominalPolicy
+        from training.experts.ddp_policy import DDPPolicy, NominalPolicy
 
         if self.name == "nominal":
             return NominalPolicy(scenario)
@@ -132,8 +132,8 @@ Policy = Agent | Baseline
 
 def resolve_policy(spec: str | Policy) -> Policy:
     """A baseline name (:data:`BASELINES`), a path to a trained run / model zip or to an RLlib
-    algorithm checkpoint (:func:`training.rllib.load_checkpoint_agent`), or the name of a
-    packaged model (:func:`training.packaged.model_names`; an existing path wins).
+    algorithm checkpoint (:func:`training.rl.rllib.load_checkpoint_agent`), or the name of a
+    packaged model (:func:`training.rl.packaged.model_names`; an existing path wins).
 
     Raises:
         ValueError: neither a baseline name, an existing path nor a packaged model.
@@ -142,11 +142,11 @@ def resolve_policy(spec: str | Policy) -> Policy:
         return spec
     if spec in BASELINES:
         return Baseline(spec)
-    from .packaged import model_names, resolve_model
-    from .rllib import is_checkpoint
+    from training.rl.packaged import model_names, resolve_model
+    from training.rl.rllib import is_checkpoint
 
     if is_checkpoint(spec):
-        from .rllib import load_checkpoint_agent  # lazy: pulls in ray / torch
+        from training.rl.rllib import load_checkpoint_agent  # lazy: pulls in ray / torch
 
         return load_checkpoint_agent(spec)
     try:
@@ -154,7 +154,7 @@ def resolve_policy(spec: str | Policy) -> Policy:
     except ValueError:
         raise ValueError(f"model must be a path to a trained run, model zip or RLlib checkpoint, a packaged "
                          f"model {model_names()}, or one of {BASELINES}, got {spec!r}") from None
-    from .train import load_agent  # lazy: pulls in torch / stable-baselines3
+    from training.rl.train import load_agent  # lazy: pulls in torch / stable-baselines3
 
     return load_agent(path)
 
@@ -177,7 +177,7 @@ def scenarios_for(kind: str, episodes: int, seed: int) -> tuple[list[Scenario], 
     (``scenario_set("random", episodes, seed, split="test")``; training uses ``"train"``),
     one episode each.
     """
-    from .scenarios import scenario_set
+    from training.references.scenarios import scenario_set
 
     if kind not in SCENARIO_KINDS:
         raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
@@ -199,7 +199,7 @@ def resolve_perturbation(perturbation: Any) -> Any:
             raise ValueError(f"perturbation must be one of {PERTURBATIONS}, got {perturbation!r}")
         if perturbation == "none":
             return None
-        from .wrappers import Perturbation
+        from orbit_env.wrappers import Perturbation
 
         return Perturbation.preset(perturbation)
     return perturbation
@@ -209,7 +209,7 @@ def perturbation_name(perturbation: Any) -> str:
     """``"none"``, the preset whose values ``perturbation`` has, or ``"custom"``."""
     if perturbation is None:
         return "none"
-    from .wrappers import Perturbation
+    from orbit_env.wrappers import Perturbation
 
     for name in PERTURBATIONS:
         if Perturbation.preset(name) == perturbation:
@@ -220,7 +220,7 @@ def perturbation_name(perturbation: Any) -> str:
 def _perturbation_dict(perturbation: Any) -> dict[str, Any]:
     if perturbation is None:
         try:
-            from .wrappers import Perturbation
+            from orbit_env.wrappers import Perturbation
 
             return dict(Perturbation.preset("none").to_dict())
         except ImportError:  # pragma: no cover - wrappers missing
@@ -237,7 +237,7 @@ def _env_kwargs(policy: Policy, env_kwargs: Mapping[str, Any] | None) -> dict[st
 def reference_fn_for(cache_root: str | pathlib.Path, env_kwargs: Mapping[str, Any],
                      ddp_options: Mapping[str, Any] | None = None) -> ReferenceFn:
     """``scenario -> DDPResult``: the cached DDP reference in the env's elements/rendezvous."""
-    from .references import ReferenceSet, reference_for
+    from training.references.sets import ReferenceSet, reference_for
 
     refs = cache_root if isinstance(cache_root, ReferenceSet) else ReferenceSet(cache_root)
     elements = env_kwargs.get("elements", "mee")
@@ -259,7 +259,7 @@ def build_env(policy: Policy, scenario: Scenario, env_kwargs: Mapping[str, Any],
     """``policy.wrap_env(PerturbationWrapper(OrbitRaisingEnv(scenario, **env_kwargs)))``."""
     env: gym.Env = OrbitRaisingEnv(scenario=scenario, **env_kwargs)
     if perturbation is not None:
-        from .wrappers import PerturbationWrapper
+        from orbit_env.wrappers import PerturbationWrapper
 
         env = PerturbationWrapper(env, perturbation)
     return policy.wrap_env(env, reference_fn)
@@ -288,7 +288,7 @@ def run_episode(env: gym.Env, predictor_for: Callable[[dict[str, Any]], Predicto
     The history holds ``t_s (steps+1,)`` [s], ``elements (steps+1, 6)`` (``a_km, e, i_deg,
     raan_deg, argp_deg, nu_deg``), ``cost_N2s (steps+1,)``, ``thrust_N (steps, 3)`` TNH [N]
     as executed by the environment (after any perturbation) and ``missed_thrust (steps,)``
-    (bool; all false without a :class:`~training.wrappers.PerturbationWrapper`).
+    (bool; all false without a :class:`~orbit_env.wrappers.PerturbationWrapper`).
     """
     t0 = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"scenario": scenario})
@@ -354,11 +354,11 @@ def evaluate(
         scenarios: The scenarios (each must have ``u_max_N``).
         episodes_per_scenario: Repeats per scenario (differ only by the reset seed).
         seed: Base seed of :func:`episode_seed`.
-        perturbation: ``None``, a preset name or a ``training.wrappers.Perturbation``.
-        cache_root: Reference cache directory (:func:`training.references.reference_for`).
+        perturbation: ``None``, a preset name or a ``orbit_env.wrappers.Perturbation``.
+        cache_root: Reference cache directory (:func:`training.references.sets.reference_for`).
         env_kwargs: :class:`OrbitRaisingEnv` keyword arguments; default the policy's.
         trajectories: Also return per-step histories (key ``"trajectories"``, numpy arrays,
-            not written to JSON) for :mod:`training.plots`.
+            not written to JSON) for :mod:`training.evaluation.plots`.
         ddp_options: DDP options of the references (``None``: the defaults).
         progress: Called with every finished episode row (plus its ``policy`` name).
 
@@ -655,7 +655,7 @@ def _cli(args: argparse.Namespace) -> int:
         pathlib.Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(args.markdown).write_text(to_markdown(result))
     if args.plots:
-        from .plots import episode_plots
+        from training.evaluation.plots import episode_plots
 
         paths = episode_plots(result, args.plots, episodes=plot_episodes)
         if not args.quiet:

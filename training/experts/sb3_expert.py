@@ -1,8 +1,8 @@
 """The DDP expert as a Stable-Baselines3 policy, for SB3-based tools that take an expert
 policy (e.g. DAgger in ``imitation``).
 
-:class:`ExpertPolicy` wraps a :class:`~training.ddp_policy.DDPPolicy` (or a
-:class:`~training.ddp_policy.NominalPolicy`) in a
+:class:`ExpertPolicy` wraps a :class:`~training.experts.ddp_policy.DDPPolicy` (or a
+:class:`~training.experts.ddp_policy.NominalPolicy`) in a
 :class:`stable_baselines3.common.policies.BasePolicy`: it has the environment's observation
 and action spaces, SB3's ``predict`` (single observations or batches, numpy in and out) and
 ``_predict`` / ``forward`` on torch tensors. The actions are the wrapped policy's, bit for
@@ -24,11 +24,11 @@ from stable_baselines3.common.policies import BasePolicy
 from orbit_env.envs.orbit_raising import action_space as env_action_space
 from orbit_env.envs.orbit_raising import observation_space as env_observation_space
 
-from .ddp_policy import DDPPolicy, MemorylessPolicy
+from training.experts.ddp_policy import DDPPolicy, MemorylessPolicy
 
 
 class ExpertPolicy(BasePolicy):
-    """A :class:`~training.ddp_policy.MemorylessPolicy` as an SB3 ``BasePolicy``.
+    """A :class:`~training.experts.ddp_policy.MemorylessPolicy` as an SB3 ``BasePolicy``.
 
     Args:
         policy: The expert (:class:`DDPPolicy` or :class:`NominalPolicy`) of one scenario.
@@ -42,7 +42,7 @@ class ExpertPolicy(BasePolicy):
     def __init__(self, policy: MemorylessPolicy, observation_space: spaces.Box | None = None,
                  action_space: spaces.Box | None = None) -> None:
         if not isinstance(policy, MemorylessPolicy):
-            raise ValueError(f"policy must be a training.ddp_policy.MemorylessPolicy (DDPPolicy or "
+            raise ValueError(f"policy must be a training.experts.ddp_policy.MemorylessPolicy (DDPPolicy or "
                              f"NominalPolicy), got {type(policy)!r}")
         obs_space = env_observation_space() if observation_space is None else observation_space
         act_space = env_action_space() if action_space is None else action_space

@@ -3,7 +3,7 @@
 A packaged model is a run directory under ``training/models/<name>/`` (installed with the
 package: ``pip install .`` puts it in site-packages) holding at least ``config.toml`` and
 ``model.zip``. Wherever a trained run is expected (``orbit-raising evaluate --model``,
-``orbit-raising train --init-from``, :func:`training.train.load_agent`), its name stands for
+``orbit-raising train --init-from``, :func:`training.rl.train.load_agent`), its name stands for
 its directory. An existing path always wins over a name.
 """
 
@@ -15,9 +15,9 @@ import tomllib
 from typing import Any
 
 #: Where the packaged models live.
-MODELS_DIR = pathlib.Path(__file__).parent / "models"
+MODELS_DIR = pathlib.Path(__file__).parents[1] / "models"
 #: rl-zoo3 hyperparameter files, one per algorithm (``<algo>.yml``, keyed by the env id).
-ZOO_DIR = pathlib.Path(__file__).parent / "zoo"
+ZOO_DIR = pathlib.Path(__file__).parents[1] / "zoo"
 ZOO_ALGOS = ("ppo", "sac")
 
 

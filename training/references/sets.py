@@ -89,9 +89,9 @@ from ddp_baseline.api import RESULT_FORMAT
 from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
-from .jobs.files import temp_name, waiting_lock, write_json_atomic
-from .jobs.parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
-from .reference_index import CHECKSUM_FIELDS, check_entry, check_file, file_digest, result_file_name
+from training.jobs.files import temp_name, waiting_lock, write_json_atomic
+from training.jobs.parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
+from training.references.index import CHECKSUM_FIELDS, check_entry, check_file, file_digest, result_file_name
 
 logger = logging.getLogger(__name__)
 
@@ -675,7 +675,7 @@ def _check_cli(args: argparse.Namespace) -> None:
 
 def run_cli(args: argparse.Namespace) -> int:
     """Handler of ``orbit-raising references``: 0 if no scenario failed, else 1."""
-    from .scenarios import scenario_set
+    from training.references.scenarios import scenario_set
 
     _check_cli(args)
     preset = getattr(args, "preset", "paper")

@@ -1,6 +1,6 @@
 """Behaviour cloning: DDP closed-loop controls into an SB3 policy network, before RL.
 
-The demonstrations are DART-style: the expert (:class:`training.ddp_policy.DDPPolicy`,
+The demonstrations are DART-style: the expert (:class:`training.experts.ddp_policy.DDPPolicy`,
 closed loop) is rolled out with Gaussian noise added to the *executed* action, and every
 visited state is labelled with the expert's noise-free action there. The data so covers
 states just off the optimal path, where a cloned policy drifts to, labelled with the
@@ -24,7 +24,7 @@ def collect_demonstrations(references: Sequence[Any], env_kwargs: dict[str, Any]
     The first rollout of each reference is noise-free; the others add ``N(0,
     action_noise^2)`` per component (action units, i.e. fractions of ``u_max``).
     """
-    from .ddp_policy import DDPPolicy
+    from training.experts.ddp_policy import DDPPolicy
 
     if not action_noise >= 0.0:
         raise ValueError(f"action_noise must be >= 0, got {action_noise!r}")

@@ -1,6 +1,6 @@
 """Agent-vs-DDP figures of scored episodes (matplotlib, Agg backend, PNG).
 
-Input: the per-step histories of :func:`training.evaluate.evaluate` with
+Input: the per-step histories of :func:`training.evaluation.evaluate.evaluate` with
 ``trajectories=True`` (``t_s (K+1,)`` [s], ``thrust_N (K, 3)`` TNH [N], ``elements (K+1, 6)``
 ``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``, ``cost_N2s (K+1,)``, and the scenario's DDP
 reference under ``"ddp"``). Style follows :mod:`ddp_baseline.plots`.

@@ -29,12 +29,12 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs import OrbitRaisingEnv
-from .jobs.interrupt import sigterm_raises
+from training.jobs.interrupt import sigterm_raises
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
-from .config import VEC_ENVS, TrainConfig
-from .jobs.files import write_json_atomic
+from training.rl.config import VEC_ENVS, TrainConfig
+from training.jobs.files import write_json_atomic
 
 RUN_FORMAT = "orbit-raising.run/1"
 CHECKPOINT_PREFIX = "model"
@@ -49,8 +49,8 @@ def algo_class(name: str):
 # ---------------------------------------------------------------------------- environments
 def reference_files(config: TrainConfig, workers: int | None = None, progress: bool = True) -> list[str]:
     """Paths of the converged DDP references a residual/BC run trains on (generated if missing)."""
-    from .references import generate_references, scenario_key
-    from .scenarios import random_scenarios, sampler_of
+    from training.references.sets import generate_references, scenario_key
+    from training.references.scenarios import random_scenarios, sampler_of
 
     root = config.references_path()
     if config.scenarios == "paper":
@@ -76,7 +76,7 @@ def reference_files(config: TrainConfig, workers: int | None = None, progress: b
 def policy_class(config: TrainConfig) -> Any:
     """SB3 policy of a run: the costate-structured actor for DAgger, else ``"MlpPolicy"``."""
     if config.mode == "dagger":
-        from .guidance_policy import CostateGuidancePolicy
+        from training.rl.guidance_policy import CostateGuidancePolicy
 
         return CostateGuidancePolicy
     return "MlpPolicy"
@@ -95,7 +95,7 @@ def load_references(files: Sequence[str]):
 
 def reference_scenarios(files: Sequence[str]) -> list[Scenario]:
     """The scenarios of reference files, read from their sets' indexes (no result loaded)."""
-    from .references import ReferenceSet
+    from training.references.sets import ReferenceSet
 
     indexes: dict[pathlib.Path, dict[str, dict]] = {}
     out = []
@@ -121,7 +121,8 @@ def make_single_env(config_dict: dict[str, Any], files: Sequence[str], rank: int
     """One training env: base env, perturbation, residual wrapper, Monitor (picklable factory)."""
     from stable_baselines3.common.monitor import Monitor
 
-    from .wrappers import Perturbation, PerturbationWrapper, ResidualDDPWrapper
+    from orbit_env.wrappers import Perturbation, PerturbationWrapper
+    from training.rl.residual import ResidualDDPWrapper
 
     config = TrainConfig.from_dict(config_dict)
     sampler = training_sampler(config)
@@ -175,7 +176,7 @@ def make_batched_vec_env(config: TrainConfig):
     (``VecMonitor`` in place of each env's ``Monitor``)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from .vec_env import BatchedVecEnv
+    from training.rl.vec_env import BatchedVecEnv
 
     return VecMonitor(BatchedVecEnv(config.n_envs, scenario=Scenario.paper(), sampler=training_sampler(config),
                                     **config.env))
@@ -267,11 +268,11 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
             initialise_from(model, env, source)
             info["init_from"] = str(source)
         elif config.mode == "bc":
-            from .bc import pretrain_from_references
+            from training.imitation.bc import pretrain_from_references
 
             info["bc"] = pretrain_from_references(model, env, load_references(files), config, progress)
         elif config.mode == "dagger":
-            from .dagger import pretrain_dagger
+            from training.imitation.dagger import pretrain_dagger
 
             info["dagger"] = pretrain_dagger(model, config, run_dir, load_references(files))
     write_json_atomic(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
@@ -309,7 +310,7 @@ def init_source(spec: str | pathlib.Path, config: TrainConfig) -> pathlib.Path:
         ValueError: no such model, or its ``algo``, ``mode`` or ``residual_scale`` differs
             from ``config``'s.
     """
-    from .packaged import resolve_model
+    from training.rl.packaged import resolve_model
 
     path = resolve_model(spec)
     source = TrainConfig.load((path if path.is_dir() else path.parent) / "config.toml")
@@ -365,7 +366,7 @@ class Agent:
     def wrap_env(self, env: gym.Env, reference_fn: Callable[[Scenario], Any]) -> gym.Env:
         """The wrappers the agent was trained with (residual: the DDP of each scenario)."""
         if self.config.mode == "residual":
-            from .wrappers import ResidualDDPWrapper
+            from training.rl.residual import ResidualDDPWrapper
 
             return ResidualDDPWrapper(env, reference_fn, residual_scale=self.config.residual_scale)
         return env
@@ -381,8 +382,8 @@ class Agent:
 
 def load_agent(path: str | pathlib.Path) -> Agent:
     """Loads a run directory (or its ``model.zip``) written by :func:`train`, or a packaged
-    model by name (``load_agent("ppo_residual")``; see :mod:`training.packaged`)."""
-    from .packaged import resolve_model
+    model by name (``load_agent("ppo_residual")``; see :mod:`training.rl.packaged`)."""
+    from training.rl.packaged import resolve_model
 
     path = resolve_model(path)
     run_dir = path if path.is_dir() else path.parent
