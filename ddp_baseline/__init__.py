@@ -8,8 +8,10 @@ Public API:
 * :func:`solve` ``(scenario, elements="mee", rendezvous=True, first_guess="auto", **options)
   -> DDPResult``: the paper's two-stage strategy (slow elements, then the fast angle by
   continuation), with fallback strategies and first guesses (:mod:`ddp_baseline.first_guess`);
-  ``DDPResult.outcome`` is ``"converged"``, ``"infeasible"`` (status prefix
-  :data:`INFEASIBLE_PREFIX`) or ``"failed"``.
+  ``DDPResult.outcome`` is an :class:`Outcome` (``"converged"``, ``"infeasible"``,
+  ``"failed"``), ``DDPResult.certificate`` the :class:`Certificate` of an infeasible target
+  and ``DDPResult.attempts`` every sub-problem solved (:class:`Attempt`); ``DDPResult.status``
+  is the same as readable text (an infeasible one starts with :data:`INFEASIBLE_PREFIX`).
 * :class:`DDPResult` (``save``/``load`` one ``.npz``; ``load`` validates the file and raises
   :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
@@ -19,7 +21,9 @@ Public API:
 """
 
 from .api import INFEASIBLE_PREFIX, DDPResult, solve
+from .outcome import Attempt, Certificate, CertificateKind, Outcome
 from .result_file import ResultFileError
 from .solver import DDPOptions, IterationRecord
 
-__all__ = ["INFEASIBLE_PREFIX", "DDPOptions", "DDPResult", "IterationRecord", "ResultFileError", "solve"]
+__all__ = ["INFEASIBLE_PREFIX", "Attempt", "Certificate", "CertificateKind", "DDPOptions", "DDPResult",
+           "IterationRecord", "Outcome", "ResultFileError", "solve"]

@@ -39,6 +39,7 @@ from orbit_env.propagate import (
 from orbit_env.scenario import Scenario
 
 from .model import Problem
+from .outcome import Attempt, Certificate, CertificateKind, Outcome
 from .result_file import ALL, RESULT_FORMAT, SLOW, read_result_file
 from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel, solve_robust
@@ -93,8 +94,10 @@ class DDPResult:
             anomaly entry is meaningful only when ``rendezvous``.
         constraint_violation: ``max |psi|`` (adimensional) of the last problem.
         converged: Whether every sub-problem converged.
-        status: Why it stopped: ``"converged"``, ``"infeasible: <evidence>"`` or the failing
-            phase and reason (vocabulary: :func:`solve`, *Statuses*; :attr:`outcome` classifies).
+        status: Why it stopped, for people: ``"converged"``, ``"infeasible: <evidence>"`` or
+            the failing phase and reason (vocabulary: :func:`solve`, *Statuses*). Programs
+            read :attr:`outcome`, :attr:`certificate` and :attr:`attempts`, the same facts as
+            data.
         iterations: Total DDP iterations over all phases.
         revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
         history: Per-iteration :class:`IterationRecord` s.
@@ -106,6 +109,11 @@ class DDPResult:
             (``propagate(result.frame_scenario, result.thrust_N)``); ``thrust_N``, the cost,
             ``kepler`` and ``terminal_error`` are frame-independent or in the scenario's own
             frame either way.
+        certificate: The evidence that the bound cannot reach the target
+            (:class:`~ddp_baseline.outcome.Certificate`), ``None`` unless infeasible.
+        attempts: Every sub-problem solved, in order, with its strategy, first guess and
+            reason (:class:`~ddp_baseline.outcome.Attempt`; the bound-relaxed problem's
+            with ``bounded=False``).
     """
 
     scenario: Scenario
@@ -135,6 +143,8 @@ class DDPResult:
     value_vxb: np.ndarray | None = None
     value_vbb: np.ndarray | None = None
     half_turned: bool = False
+    certificate: Certificate | None = None
+    attempts: list[Attempt] = field(default_factory=list)
 
     @property
     def frame_scenario(self) -> Scenario:
@@ -147,12 +157,13 @@ class DDPResult:
         return float(self.mass_kg[-1])
 
     @property
-    def outcome(self) -> str:
-        """``"converged"``, ``"infeasible"`` (status prefix ``"infeasible: "``) or ``"failed"``:
-        the three classes of :attr:`status` (see :func:`solve`, *Statuses*)."""
-        if self.status == "converged":
-            return "converged"
-        return "infeasible" if self.status.startswith(INFEASIBLE_PREFIX) else "failed"
+    def outcome(self) -> Outcome:
+        """:class:`~ddp_baseline.outcome.Outcome` (a ``str`` enum): ``CONVERGED`` when
+        :attr:`converged`, ``INFEASIBLE`` when there is a :attr:`certificate`, else
+        ``FAILED``."""
+        if self.converged:
+            return Outcome.CONVERGED
+        return Outcome.FAILED if self.certificate is None else Outcome.INFEASIBLE
 
     def summary(self) -> dict[str, Any]:
         """A JSON-serialisable summary."""
@@ -161,7 +172,9 @@ class DDPResult:
             "half_turned": self.half_turned,
             "rendezvous": self.rendezvous,
             "converged": self.converged,
+            "outcome": self.outcome.value,
             "status": self.status,
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "iterations": self.iterations,
             "wall_s": self.wall_s,
             "cost_N2s": self.cost_N2s,
@@ -199,6 +212,8 @@ class DDPResult:
             "revolutions": self.revolutions,
             "wall_s": self.wall_s,
             "history": [vars(r) for r in self.history],
+            "certificate": None if self.certificate is None else self.certificate.to_dict(),
+            "attempts": [a.to_dict() for a in self.attempts],
         }
         np.savez_compressed(
             path, meta=np.array(json.dumps(meta)), thrust_N=self.thrust_N, t_s=self.t_s,
@@ -392,6 +407,7 @@ def solve(
             guesses.append(("tangential", tangential_thrust_N(scenario)))
     user_callback = None if callback is None else _GuardedCallback(callback)
     history: list[IterationRecord] = []
+    attempts: list[Attempt] = []
     iterations = 0
     statuses = []
     attempt = relaxed = None
@@ -411,10 +427,12 @@ def solve(
             return decided
         # undecided: the relaxed solve's work, and the continuation's, are this solve's
         history += relaxed.history
+        attempts += _relaxed_attempts(relaxed)
         iterations += relaxed.iterations
         continued = failure is not None
         if continued:
             history += failure.history
+            attempts += failure.attempts
             iterations += failure.iterations
     unusable = []
     for j, (name, thrust) in enumerate(guesses):
@@ -431,6 +449,7 @@ def solve(
             continue
         attempt = _solve_from(problem, u_init, target, rendezvous, opts, user_callback, t0)
         history += attempt.history
+        attempts += [replace(a, first_guess=name) for a in attempt.attempts]
         iterations += attempt.iterations
         statuses.append(f"{name} guess: {attempt.status}" if statuses or continued else attempt.status)
         if attempt.converged or not opts.fallback:
@@ -449,7 +468,8 @@ def solve(
             "initial_thrust_N, or a scenario with more propellant (m0_kg, isp_s)")
     status = attempt.status if attempt.converged else "; ".join(statuses)
     result = _make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
-                          attempt.converged, status, iterations, attempt.revolutions, history, t0)
+                          attempt.converged, status, iterations, attempt.revolutions, history, t0,
+                          attempts=attempts)
     if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
         if relaxed is None:
             relaxed = solve_relaxed()
@@ -499,6 +519,18 @@ def _into_bound(thrust: np.ndarray, u_max: float) -> np.ndarray:
     return thrust * np.minimum(1.0, u_max / np.maximum(norms, 1e-300))
 
 
+def _relaxed_attempts(relaxed: DDPResult) -> list[Attempt]:
+    """The attempts of the bound-relaxed solve ``relaxed``, marked as such."""
+    return [replace(a, bounded=False) for a in relaxed.attempts]
+
+
+def _energy_certificate(relaxed: DDPResult, u_max: float) -> Certificate:
+    """The energy argument's certificate from a bound-relaxed optimum whose RMS thrust exceeds
+    ``u_max`` [N]."""
+    return Certificate(CertificateKind.ENERGY, u_max, _peak_thrust_N(relaxed), _rms_thrust_N(relaxed),
+                       relaxed_cost_N2s=relaxed.cost_N2s)
+
+
 def _infeasible_status(relaxed: DDPResult, u_max: float, tof_s: float) -> str:
     """The ``"infeasible: ..."`` evidence of a bound-relaxed optimum whose RMS thrust exceeds
     ``u_max`` [N]."""
@@ -534,11 +566,13 @@ def _bounded_start(prob: Problem, states: np.ndarray, controls: np.ndarray,
 
 @dataclass
 class _Account:
-    """What an unsuccessful bound continuation did: its status, iterations and records."""
+    """What an unsuccessful bound continuation did: its status, iterations, records and
+    attempts."""
 
     status: str
     iterations: int
     history: list[IterationRecord]
+    attempts: list[Attempt]
 
 
 def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_callback,
@@ -572,9 +606,10 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
     """
     u_max = float(scenario.u_max_N)
     peak, rms = _peak_thrust_N(relaxed), _rms_thrust_N(relaxed)
-    records = relaxed.history
+    records, done = relaxed.history, _relaxed_attempts(relaxed)
     if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
-        return replace(relaxed, scenario=scenario, options=opts, wall_s=time.perf_counter() - t0), None
+        return replace(relaxed, scenario=scenario, options=opts, attempts=_relaxed_attempts(relaxed),
+                       wall_s=time.perf_counter() - t0), None
     x0 = initial_state(scenario, relaxed.elements)
     target = np.append(relaxed.target_state, 0.0)
     problem = Problem.from_scenario(scenario, relaxed.elements, relaxed.constrained, target, x0)
@@ -593,8 +628,10 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         res = _unsolved(problem, u, b, "", xs)
         status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve not needed"
         return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res, False,
-                            status, relaxed.iterations, relaxed.revolutions, records, t0), None
+                            status, relaxed.iterations, relaxed.revolutions, records, t0,
+                            certificate=_energy_certificate(relaxed, u_max), attempts=done), None
     history: list[IterationRecord] = []
+    attempts: list[Attempt] = []
     iterations = 0
     steps = 0
     ratio = opts.bound_step
@@ -610,7 +647,8 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
             status = (f"{INFEASIBLE_PREFIX}{evidence}, near the bound-relaxed optimum (max |u| = "
                       f"{peak:.4g} N, RMS {rms:.4g} N) scaled into the bound")
             return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, evidence.res,
-                                False, status, relaxed.iterations, relaxed.revolutions, records, t0), None
+                                False, status, relaxed.iterations, relaxed.revolutions, records, t0,
+                                certificate=evidence.certificate(peak, rms), attempts=done), None
     tried_spheres = False
     while True:
         bound = solved / ratio
@@ -629,6 +667,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                 continue
             res = _run(prob, start, b, quick, label, final, user_callback, t0, scale)
             history += res.history
+            attempts += res.attempts
             iterations += res.iterations
             kkt = (violation_stationarity(prob, res.states, res.controls)
                    if not res.converged and saturated(res.controls, prob.u_max) else math.inf)
@@ -639,7 +678,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                 if final:
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, prob, res,
                                         True, "converged", relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0), None
+                                        relaxed.revolutions, records + history, t0, attempts=done + attempts), None
                 u, b, xs_last, solved = res.controls, res.multipliers, res.states, bound
                 gains = (None if res.vxb_stage is None else
                          neighbouring_feedback(res.beta, res.gamma, res.vxb_stage, res.vbb_stage))
@@ -656,12 +695,16 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                           f"the target is outside that bound's reach near this control; the continuation "
                           f"from the bound-relaxed optimum (max |u| = {peak:.4g} N, RMS "
                           f"{rms:.4g} N) solved down to a bound of {solved:.4g} N")
+                certificate = Certificate(CertificateKind.SATURATION, bound, peak, rms,
+                                          violation=float(np.max(np.abs(res.constraint))), measure=kkt,
+                                          solved_down_to_N=solved)
                 res.controls = _into_bound(res.controls * force, u_max) / force
                 res.states = problem.rollout(res.controls)
                 if OrbitModel(problem).unphysical(res.states) is None:
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         False, status, relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0), None
+                                        relaxed.revolutions, records + history, t0,
+                                        certificate=certificate, attempts=done + attempts), None
             if not restored:
                 # the first failed step: is the target within u_max_N's reach at all?
                 restored = True
@@ -672,7 +715,9 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                               f"down to a bound of {solved:.4g} N ({phase}: {res.status})")
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem,
                                         evidence.res, False, status, relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0), None
+                                        relaxed.revolutions, records + history, t0,
+                                        certificate=evidence.certificate(peak, rms, solved),
+                                        attempts=done + attempts), None
             if final and spheres is not None and not tried_spheres:
                 # the last step failed from the last solution: once more from the control
                 # on the spheres that reaches the target
@@ -680,11 +725,12 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
                 res = _run(problem, spheres, b, quick, f"{phase} from the spheres", True, user_callback,
                            t0, scale)
                 history += res.history
+                attempts += res.attempts
                 iterations += res.iterations
                 if res.converged:
                     return _make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         True, "converged", relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0), None
+                                        relaxed.revolutions, records + history, t0, attempts=done + attempts), None
         # a failed step: a shorter one from the last bound solved (the square root of the
         # ratio tried, which may be below the nominal one at the last step to u_max)
         tried = solved / bound
@@ -692,7 +738,7 @@ def _decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user
         if tried < MIN_BOUND_RATIO:
             why = "the start leaves the physical orbits" if res is None else res.status
             return None, _Account(f"{phase}: {why} (solved down to a bound of {solved:.4g} N)",
-                                  iterations, history)
+                                  iterations, history, attempts)
 
 
 #: The violation on the spheres is minimised before the continuation on the bound when the
@@ -709,6 +755,13 @@ class _Evidence:
     violation: float
     measure: float
     res: CoreResult
+
+    def certificate(self, peak: float, rms: float, solved: float = math.nan) -> Certificate:
+        """The restoration's :class:`~ddp_baseline.outcome.Certificate` (``peak``, ``rms``: the
+        bound-relaxed optimum's thrust [N]; ``solved``: the smallest bound the continuation
+        solved, if it ran)."""
+        return Certificate(CertificateKind.RESTORATION, self.u_max, peak, rms, violation=self.violation,
+                           measure=self.measure, solved_down_to_N=solved)
 
     def __str__(self) -> str:
         return (f"at u_max_N = {self.u_max:.4g} N the smallest violation found with every stage on the "
@@ -750,7 +803,8 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
     u_max = float(scenario.u_max_N)
     if not relaxed_counted:  # the relaxed solve is part of this solve's work
         result = replace(result, iterations=result.iterations + relaxed.iterations,
-                         history=result.history + relaxed.history)
+                         history=result.history + relaxed.history,
+                         attempts=result.attempts + _relaxed_attempts(relaxed))
     if not relaxed.converged:
         result.status += f" (bound-relaxed problem not solved either: {relaxed.status})"
         result.wall_s = time.perf_counter() - t0
@@ -759,10 +813,11 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
     rms = _rms_thrust_N(relaxed)
     if peak <= u_max:  # the relaxed optimum is within the bound: it is the bounded optimum
         return replace(relaxed, scenario=scenario, iterations=result.iterations, history=result.history,
-                       wall_s=time.perf_counter() - t0)
+                       attempts=result.attempts, wall_s=time.perf_counter() - t0)
     if rms > u_max:
         # every control within the bound costs at most u_max^2 tof < the relaxed minimum
         result.status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve: {result.status}"
+        result.certificate = _energy_certificate(relaxed, u_max)
         result.wall_s = time.perf_counter() - t0
         return result
     # undecided by the energy argument: the bounded problem again, from the relaxed optimum
@@ -783,6 +838,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
         return result
     again.iterations += result.iterations
     again.history = result.history + again.history
+    again.attempts = result.attempts + again.attempts
     again.wall_s = time.perf_counter() - t0
     if not again.converged:
         again.status = (f"{result.status}; from the bound-relaxed optimum scaled into the bound: "
@@ -791,7 +847,7 @@ def _check_bound(result: DDPResult, relaxed: DDPResult, elements: str, rendezvou
 
 
 @dataclass
-class _Attempt:
+class _GuessRun:
     """One two-stage solve from one first guess."""
 
     problem: Problem
@@ -801,6 +857,7 @@ class _Attempt:
     iterations: int
     revolutions: int | None
     history: list[IterationRecord]
+    attempts: list[Attempt]
 
 
 def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, final: bool,
@@ -819,7 +876,9 @@ def _run(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, p
     except _CallbackError as err:  # the user's bug, not a numerical failure: theirs to see
         raise err.original
     except (ArithmeticError, np.linalg.LinAlgError) as exc:  # defensive: never leak
-        return _unsolved(prob, u, b, f"numerical_error: {exc}")
+        res = _unsolved(prob, u, b, f"numerical_error: {exc}")
+        res.attempts = [Attempt(phase, "", "", "numerical_error", 0)]
+        return res
 
 
 def _unsolved(prob: Problem, u: np.ndarray, b: np.ndarray | None, status: str,
@@ -833,7 +892,7 @@ def _unsolved(prob: Problem, u: np.ndarray, b: np.ndarray | None, status: str,
 
 
 def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,
-                opts: DDPOptions, user_callback, t0: float) -> _Attempt:
+                opts: DDPOptions, user_callback, t0: float) -> _GuessRun:
     """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``."""
     scale = problem.cost_scale_N2s
     history: list[IterationRecord] = []
@@ -847,6 +906,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
             f"the first guess gives a non-finite trajectory ({res.status}); "
             "choose another initial_thrust_N or scenario.nominal_thrust_N")
     history += res.history
+    attempts = list(res.attempts)
     iterations = res.iterations
     status = res.status if res.converged else f"slow: {res.status}"
     converged = res.converged
@@ -864,6 +924,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
             prob = problem.with_target(tgt, ALL)
             res_j = run(prob, last_good[1].controls, b, f"rendezvous {j}/{len(steps)}", j == len(steps))
             history += res_j.history
+            attempts += res_j.attempts
             iterations += res_j.iterations
             if not res_j.converged:
                 converged = False
@@ -876,7 +937,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
         problem, res = last_good
     elif rendezvous:
         status = f"slow: {res.status} (rendezvous not attempted)"
-    return _Attempt(problem, res, converged, status, iterations, revolutions, history)
+    return _GuessRun(problem, res, converged, status, iterations, revolutions, history, attempts)
 
 
 class _CallbackError(Exception):
@@ -905,7 +966,8 @@ def _finite(res: CoreResult) -> bool:
 
 
 def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
-                 iterations, revolutions, history, t0) -> DDPResult:
+                 iterations, revolutions, history, t0, certificate: Certificate | None = None,
+                 attempts: list[Attempt] | None = None) -> DDPResult:
     ref = problem.stage_map.reference
     thrust = res.controls * ref.force_N
     replayed = thrust / ref.force_N
@@ -943,4 +1005,6 @@ def _make_result(scenario, elements, rendezvous, opts, problem, res, converged, 
         revolutions=revolutions,
         history=history,
         wall_s=time.perf_counter() - t0,
+        certificate=certificate,
+        attempts=list(res.attempts if attempts is None else attempts),
     )

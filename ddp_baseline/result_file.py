@@ -29,11 +29,16 @@ from orbit_env.validation import is_real
 from orbit_env.propagate import control_cost_N2s
 from orbit_env.scenario import Scenario
 
+from .outcome import Attempt, Certificate, CertificateKind
 from .solver import DDPOptions, IterationRecord
 
 #: Version of the file :meth:`DDPResult.save` writes (3: adds the neighbouring-optimal
-#: gains and the per-stage value blocks they come from).
-RESULT_FORMAT = "ddp_baseline.DDPResult/3"
+#: gains and the per-stage value blocks they come from; 4: the certificate and the attempts).
+RESULT_FORMAT = "ddp_baseline.DDPResult/4"
+#: The previous version, still read: no certificate or attempts were recorded, so an
+#: infeasible result's certificate is :attr:`~ddp_baseline.outcome.CertificateKind.UNRECORDED`
+#: (its status, which says infeasible, holds the evidence) and its attempts are empty.
+RESULT_FORMAT_V3 = "ddp_baseline.DDPResult/3"
 SLOW = (0, 1, 2, 3, 4)
 ALL = (0, 1, 2, 3, 4, 5)
 #: Arrays every result holds; the optional ones may be absent (results without gains).
@@ -101,8 +106,8 @@ def _finite_real(value: Any, minimum: float = -math.inf) -> bool:
 
 def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
     fmt = meta.get("format")
-    if fmt != RESULT_FORMAT:
-        raise ValueError(f"format {fmt!r}: this version reads {RESULT_FORMAT!r} only "
+    if fmt not in (RESULT_FORMAT, RESULT_FORMAT_V3):
+        raise ValueError(f"format {fmt!r}: this version reads {RESULT_FORMAT!r} and {RESULT_FORMAT_V3!r} only "
                          "(solve the scenario again to write a current file)")
     out: dict[str, Any] = {}
     out["elements"] = _field(meta, "elements", lambda v: v in ("mee", "kepler"), "'mee' or 'kepler'")
@@ -123,6 +128,7 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
     out["constrained"] = tuple(constrained)
     history = _field(meta, "history", lambda v: isinstance(v, list), "a list of iteration records")
     out["history"] = [_record(i, r) for i, r in enumerate(history)]
+    out["certificate"], out["attempts"] = _outcome(meta, fmt, out)
     for name, build in (("scenario", Scenario.from_dict), ("options", DDPOptions.from_dict)):
         raw = _field(meta, name, lambda v: isinstance(v, dict), "a JSON object")
         try:
@@ -130,6 +136,26 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
         except (ValueError, TypeError) as exc:
             raise ValueError(f"metadata field {name!r} is invalid: {exc}") from None
     return out
+
+
+def _outcome(meta: dict[str, Any], fmt: str, out: dict[str, Any]) -> tuple[Certificate | None, list[Attempt]]:
+    """The certificate and attempts of a file (of a /3 file: see :data:`RESULT_FORMAT_V3`)."""
+    if fmt == RESULT_FORMAT_V3:
+        legacy = not out["converged"] and out["status"].startswith("infeasible: ")
+        return (Certificate(CertificateKind.UNRECORDED, math.nan) if legacy else None), []
+    raw = _field(meta, "certificate", lambda v: v is None or isinstance(v, dict), "an object or null")
+    listed = _field(meta, "attempts", lambda v: isinstance(v, list), "a list of attempts")
+    try:
+        certificate = None if raw is None else Certificate.from_dict(raw)
+    except ValueError as exc:
+        raise ValueError(f"metadata field 'certificate' is invalid: {exc}") from None
+    try:
+        attempts = [Attempt.from_dict(a) for a in listed]
+    except ValueError as exc:
+        raise ValueError(f"metadata field 'attempts' is invalid: {exc}") from None
+    if certificate is not None and out["converged"]:
+        raise ValueError("a converged result cannot carry a certificate of infeasibility")
+    return certificate, attempts
 
 
 def _record(i: int, raw: Any) -> IterationRecord:

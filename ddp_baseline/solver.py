@@ -62,6 +62,7 @@ from orbit_env.validation import is_real
 from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives
+from .outcome import Attempt
 from .sweeps import BACKWARD_OK, FORWARD_OK, ON_SPHERE_TOL, backward_sweep, forward_pass
 
 
@@ -287,6 +288,12 @@ class CoreResult:
     #: ``Vxb``, ``Vbb`` of each stage's value function ``(N, nx, nc)``, ``(N, nc, nc)``.
     vxb_stage: np.ndarray | None = None
     vbb_stage: np.ndarray | None = None
+    #: The sub-problem solves behind it, one per strategy (:func:`solve_robust`).
+    attempts: list[Attempt] = field(default_factory=list)
+    #: Why it stopped, as a code (``status`` without its suffix; ``""`` where not solved).
+    reason: str = ""
+    #: Trial steps rejected because they left the physical orbits.
+    unphysical_rejected: int = 0
 
 
 class OrbitModel:
@@ -779,10 +786,12 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
             status = "line_search_failed"
             break
     alpha, beta, gamma, vxb_stage, vbb_stage = gains
+    reason = status
     if not converged and n_unphysical:
         status += f" ({n_unphysical} non-physical trial steps rejected)"
     return CoreResult(us, xs, b, alpha, beta, gamma, J, psi, converged,
-                      status, it, history, vxb_stage, vbb_stage), final_mu
+                      status, it, history, vxb_stage, vbb_stage, reason=reason,
+                      unphysical_rejected=n_unphysical), final_mu
 
 
 def fallback_strategies(options: DDPOptions) -> list[tuple[str, DDPOptions]]:
@@ -821,6 +830,7 @@ def solve_robust(model, controls: np.ndarray, multipliers: np.ndarray | None = N
     history: list[IterationRecord] = []
     iterations = 0
     statuses = []
+    attempts: list[Attempt] = []
     res = None
     u, b = controls, multipliers
     for label, opts in fallback_strategies(options):
@@ -829,11 +839,14 @@ def solve_robust(model, controls: np.ndarray, multipliers: np.ndarray | None = N
         history += res.history
         iterations += res.iterations
         statuses.append(f"{label}: {res.status}" if label else res.status)
+        attempts.append(Attempt(phase, label, "", res.reason or res.status, res.iterations,
+                                unphysical_rejected=res.unphysical_rejected))
         if res.converged or res.status == "initial_guess_not_finite":
             break
         u, b = res.controls, res.multipliers
     res.history = history
     res.iterations = iterations
+    res.attempts = attempts
     if not res.converged:
         res.status = "; ".join(statuses)
     return res

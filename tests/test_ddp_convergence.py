@@ -292,6 +292,10 @@ def test_saturated_bound_is_certified_infeasible(monkeypatch, order):
     for nudge in _NUDGES:
         res = ddp_baseline.solve(s.replace(u_max_N=s.u_max_N * nudge), "mee")
         assert res.outcome == "infeasible", (nudge, res.status)
+        certificate = res.certificate
+        assert certificate.kind == "restoration" and certificate.bound_N == res.scenario.u_max_N
+        assert certificate.measure <= 0.01 and certificate.violation == pytest.approx(res.constraint_violation)
+        assert math.isnan(certificate.solved_down_to_N) == (order == "restoration first")
         assert "the smallest violation found with every stage on the bound" in res.status, (nudge, res.status)
         assert "is first-order stationary over the thrust balls" in res.status
         assert ("continuation" in res.status) == (order != "restoration first"), res.status
@@ -341,6 +345,8 @@ def test_saturated_stall_is_certified_infeasible(monkeypatch, planted):
         assert res is None and account is not None  # not certified: the continuation failed
         return
     assert account is None and res.outcome == "infeasible", res.status
+    assert res.certificate.kind == "saturation" and res.certificate.bound_N == pytest.approx(s.u_max_N, rel=1e-15)
+    assert res.certificate.measure == pytest.approx(measure, rel=1e-9)
     assert "every stage is within 0.1% of the bound" in res.status
     assert "is first-order stationary over the thrust balls" in res.status
     assert len(steps) == 1  # certified: the open-loop start is not tried

@@ -247,15 +247,25 @@ def test_relaxed_optimum_within_the_bound_is_the_bounded_solution(paper):
     _check_replay(res)
 
 
-def test_outcome_classifies_the_status(paper):
-    _, res = paper
-    assert res.outcome == "converged"
-    assert ddp_baseline.INFEASIBLE_PREFIX == "infeasible: "
-    for status, outcome in (("infeasible: the bound-relaxed optimum ...", "infeasible"),
-                            ("slow: max_iterations", "failed"), ("converged (almost)", "failed")):
-        import dataclasses
+def test_outcome_is_read_from_the_structure_not_the_text(paper):
+    """``outcome`` comes from ``converged`` and the certificate: rewording the status (the
+    text for people) changes nothing, and the attempts account for every iteration."""
+    import dataclasses
 
-        assert dataclasses.replace(res, status=status).outcome == outcome
+    from ddp_baseline import Certificate, CertificateKind, Outcome
+
+    _, res = paper
+    assert res.outcome is Outcome.CONVERGED and res.outcome == "converged" and f"{res.outcome}" == "converged"
+    assert res.certificate is None
+    assert [a.phase for a in res.attempts] == ["slow", "rendezvous 1/1"]
+    # the bound-relaxed problem is solved first; its optimum is within the 1.5 N bound
+    assert all(a.converged and a.first_guess == "nominal" and not a.bounded for a in res.attempts)
+    assert sum(a.iterations for a in res.attempts) == res.iterations
+    failed = dataclasses.replace(res, converged=False, status="infeasible: a status that says so")
+    assert failed.outcome is Outcome.FAILED  # the text alone certifies nothing
+    certified = dataclasses.replace(failed, status="slow: reworded", certificate=Certificate(CertificateKind.ENERGY, 1.0))
+    assert certified.outcome is Outcome.INFEASIBLE
+    assert ddp_baseline.INFEASIBLE_PREFIX == "infeasible: "
 
 
 # ------------------------------------------------------------------------ many revolutions

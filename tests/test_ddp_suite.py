@@ -75,28 +75,28 @@ def test_singular_orbits_need_modified_equinoctial_elements():
     assert propagate(s, elements="mee").completed
 
 
-@pytest.mark.parametrize("status, outcome", [
-    ("converged", "converged"), ("infeasible", "infeasible"),
-    ("infeasible: the bound 0.2 N cannot reach the target", "infeasible"),
-    ("slow: max_iterations", "failed"), ("rendezvous 2/3: line_search_failed", "failed"),
-    ("time_budget", "failed"), ("error: ValueError: bad", "failed"), ("not converged (infeasible?)", "failed"),
-])
-def test_outcome_classes(status, outcome):
-    assert suite.outcome_of(status) == outcome
+def _status_class(status: str) -> str:
+    """How the readable status reads: the structure and the text must agree."""
+    if status == "converged":
+        return "converged"
+    return "infeasible" if status.startswith(ddp_baseline.INFEASIBLE_PREFIX) else "failed"
 
 
-def test_infeasible_statuses_are_classified_by_certificate():
+def test_records_carry_the_structured_outcome_and_certificate():
+    """An energy certificate is recorded as such from the result's structure, the summary
+    counts it by kind, and a rewording of the status would not change either."""
+    rec, result = suite.solve_case(0, 0, (2.0, 4.0))  # a short case: the record's fields
+    assert result is not None and rec["outcome"] == str(result.outcome) == _status_class(rec["status"])
+    record_of = {"index": 0, "revolutions": 10.0, "bounded": True, "equatorial_initial": False,
+                 "circular_initial": False, "iterations": 3, "iteration_0": False, "wall_s": 1.0, "cpu_s": 1.0}
     energy = ddp_baseline.solve(Scenario.paper(u_max_N=0.05, nominal_thrust_N=(0.05, 0.0, 0.0)), "mee")
-    assert suite._infeasible_kind(energy.status) == "energy", energy.status
-    assert suite._infeasible_kind("infeasible: at a bound of 1.3 N every stage is within 0.1% of the "
-                                  "bound and max|psi| stalls at 0.0016") == "saturation"
-    assert suite._infeasible_kind("infeasible: at u_max_N = 1.343 N the smallest violation found with every "
-                                  "stage on the bound, max|psi| = 0.00156, is first-order stationary") == "restoration"
-    assert suite._infeasible_kind("infeasible") == "other"
-    summary = suite.summarize([{"index": 0, "revolutions": 10.0, "bounded": True, "equatorial_initial": False,
-                                "circular_initial": False, "outcome": "infeasible", "status": energy.status,
-                                "iterations": 3, "iteration_0": False, "wall_s": 1.0, "cpu_s": 1.0}])
+    assert energy.certificate.kind == "energy" and str(energy.outcome) == "infeasible", energy.status
+    summary = suite.summarize([{**record_of, "outcome": "infeasible", "certificate": "energy", "failure": None,
+                                "status": "reworded: anything"},
+                               {**record_of, "index": 1, "outcome": "failed", "certificate": None,
+                                "failure": "line_search_failed", "status": "infeasible: says the text"}])
     assert summary["infeasible_certificates"] == {"energy": 1}
+    assert summary["failures"] == {"line_search_failed": 1}
 
 
 def test_slice_counts_add_up(slice_run):
@@ -109,7 +109,9 @@ def test_slice_counts_add_up(slice_run):
     assert groups["all"]["n"] == SLICE["n"] == groups["bounded"]["n"] + groups["unbounded"]["n"]
     assert sum(summary["failures"].values()) == groups["all"]["failed"]
     for c in cases:
-        assert c["outcome"] == suite.outcome_of(c["status"])
+        assert c["outcome"] == _status_class(c["status"])  # the structure and the text agree
+        assert (c["certificate"] is not None) == (c["outcome"] == "infeasible")
+        assert (c["failure"] is not None) == (c["outcome"] == "failed")
         assert c["wall_s"] > 0.0 and 2.0 <= c["revolutions"] <= 4.0
         if c["error"] is None:
             assert c["iterations"] >= 0 and c["iteration_0"] == (c["iterations"] == 0)

@@ -113,3 +113,49 @@ def test_cost_must_be_the_cost_of_the_thrust(saved, tmp_path):
     meta, arrays = _contents(saved)
     arrays["thrust_N"] = arrays["thrust_N"] * 0.5
     _refused(_write(tmp_path / "bad.npz", meta, arrays), "not the cost of thrust_N")
+
+
+def test_the_certificate_and_attempts_round_trip(tmp_path):
+    """An infeasible result keeps its certificate and attempts through a file."""
+    result = solve(Scenario.paper(u_max_N=0.05, nominal_thrust_N=(0.05, 0.0, 0.0)))
+    assert result.certificate is not None and result.certificate.kind == "energy"
+    back = DDPResult.load(result.save(tmp_path / "infeasible.npz"))
+    assert back.certificate == result.certificate and back.attempts == result.attempts
+    assert back.outcome == result.outcome == "infeasible"
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (lambda m: m.update(certificate={"kind": "hunch"}), "certificate"),
+    (lambda m: m.update(certificate={**dict.fromkeys(("bound_N", "relaxed_peak_N", "relaxed_rms_N", "relaxed_cost_N2s",
+                                                      "violation", "measure", "solved_down_to_N")),
+                                     "kind": "hunch"}), "certificate.kind"),
+    (lambda m: m.update(attempts=[{"phase": "slow"}]), "attempts"),
+    (lambda m: m.update(attempts="none"), "attempts"),
+    (lambda m: m.pop("attempts"), "attempts"),
+])
+def test_bad_outcome_metadata(saved, tmp_path, change, fragment):
+    meta, arrays = _contents(saved)
+    change(meta)
+    _refused(_write(tmp_path / "bad.npz", meta, arrays), fragment)
+
+
+def test_a_converged_result_with_a_certificate_is_refused(saved, tmp_path):
+    meta, arrays = _contents(saved)
+    meta["certificate"] = {"kind": "energy", "bound_N": 1.0, **dict.fromkeys(
+        ("relaxed_peak_N", "relaxed_rms_N", "relaxed_cost_N2s", "violation", "measure", "solved_down_to_N"))}
+    assert meta["converged"]
+    _refused(_write(tmp_path / "both.npz", meta, arrays), "cannot carry a certificate")
+
+
+@pytest.mark.parametrize("status, kind", [("converged", None), ("infeasible: the old evidence", "unrecorded"),
+                                          ("slow: line_search_failed", None)])
+def test_a_version_3_file_is_read_without_its_outcome_data(saved, tmp_path, status, kind):
+    """Files of the previous version hold no certificate or attempts: an infeasible one's
+    certificate is ``unrecorded`` (its status holds the evidence)."""
+    meta, arrays = _contents(saved)
+    meta.update(format="ddp_baseline.DDPResult/3", status=status, converged=status == "converged")
+    del meta["certificate"], meta["attempts"]
+    back = DDPResult.load(_write(tmp_path / "v3.npz", meta, arrays))
+    assert back.attempts == []
+    assert (None if back.certificate is None else back.certificate.kind) == kind
+    assert back.outcome == ("converged" if status == "converged" else "infeasible" if kind else "failed")

@@ -15,11 +15,12 @@ checkout of the project that has them.
 Every case is solved by ``ddp_baseline.solve(scenario)`` (modified equinoctial elements,
 rendezvous, the solver's default options and first guess; ``--solver module:function``
 names another function called the same way). A
-case's outcome comes from :attr:`DDPResult.status`: ``"converged"``; ``"infeasible"``
-(a status that is or starts with ``"infeasible"``: the solver certifies that the thrust
-bound cannot reach the target); everything else is *failed*, with its status kept (a
-``ValueError`` of the solver, e.g. a first guess it refuses, is a failure with status
-``"error: ..."``; a solve that runs past its time budget, ``max(--min-budget-s,
+case's outcome is the result's structured :attr:`DDPResult.outcome`: ``"converged"``;
+``"infeasible"`` (the solver certifies that the thrust bound cannot reach the target; the
+record's ``certificate`` is :attr:`DDPResult.certificate`'s kind); everything else is
+*failed*, with ``failure`` the reason of the last attempt and the status kept for people (a
+``ValueError`` of the solver, e.g. a first guess it refuses, is a failure ``"error"`` with
+status ``"error: ..."``; a solve that runs past its time budget, ``max(--min-budget-s,
 --budget-per-rev-s * R)`` seconds of CPU time of its process for ``R`` revolutions (default
 ``max(5 s, 0.2 s * R)``: the project's speed aim of 60 s for 300 revolutions, and ten times
 the paper case's aim of 0.5 s; CPU time, so that a busy shared machine does not cut solves
@@ -97,8 +98,9 @@ from training.jobs.files import exclusive_lock
 
 #: Lowest pericentre altitude [km] of a drawn orbit.
 PERIGEE_MIN_KM = 200.0
-#: Version of the case draw and record layout (a folder of another version is refused).
-SUITE_VERSION = 1
+#: Version of the case draw and record layout (a folder of another version is refused; 2:
+#: the records carry the structured ``certificate`` and ``failure``).
+SUITE_VERSION = 2
 #: First entropy word of every case's generator (keeps these streams apart from others).
 SUITE_CODE = 0xDD95
 #: Default revolution range of the distribution.
@@ -206,13 +208,10 @@ def draw_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS)
     }
 
 
-def outcome_of(status: str) -> str:
-    """``"converged"``, ``"infeasible"`` (a status that starts with it) or ``"failed"``."""
-    if status == "converged":
-        return "converged"
-    if status.startswith("infeasible"):
-        return "infeasible"
-    return "failed"
+def _failure_of(result: Any) -> str:
+    """Why a failed solve failed: the reason of its last attempt (``"line_search_failed"``,
+    ``"max_iterations"``, ...)."""
+    return result.attempts[-1].reason if result.attempts else "no_attempt"
 
 
 # ------------------------------------------------------------------------------ one case
@@ -236,8 +235,8 @@ def _warm_up() -> None:
 
 def _record(case: dict[str, Any], seed: int, **fields: Any) -> dict[str, Any]:
     """A case's record, its results unset except ``fields``."""
-    empty = dict.fromkeys(("budget_s", "status", "outcome", "iterations", "iteration_0", "wall_s", "cpu_s",
-                           "cost_N2s",
+    empty = dict.fromkeys(("budget_s", "status", "outcome", "certificate", "failure", "iterations", "iteration_0",
+                           "wall_s", "cpu_s", "cost_N2s",
                            "constraint_violation", "replay_completed", "replay_cost_N2s",
                            "replay_max_abs_dx", "error"))
     return {**case, "version": SUITE_VERSION, "seed": seed, **empty, **fields}
@@ -302,13 +301,17 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
     if result is not None:
         record.update(status=result.status, iterations=int(result.iterations),
                       iteration_0=bool(result.iterations == 0), cost_N2s=float(result.cost_N2s),
-                      constraint_violation=float(result.constraint_violation))
+                      constraint_violation=float(result.constraint_violation),
+                      outcome=str(result.outcome),
+                      certificate=None if result.certificate is None else str(result.certificate.kind),
+                      failure=None if result.converged or result.certificate is not None else _failure_of(result))
         if result.converged:
             replay = propagate(result.frame_scenario, result.thrust_N, elements="mee")
             record.update(replay_completed=bool(replay.completed), replay_cost_N2s=float(replay.cost_N2s))
             if replay.completed:
                 record["replay_max_abs_dx"] = float(np.max(np.abs(replay.states - result.states)))
-    record["outcome"] = outcome_of(record["status"])
+    else:  # out of budget, or refused by the solver
+        record.update(outcome="failed", failure=TIME_BUDGET if record["status"] == TIME_BUDGET else "error")
     return record, result
 
 
@@ -536,31 +539,6 @@ def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
 REVOLUTION_BINS = ((0.0, 30.0), (30.0, 100.0), (100.0, math.inf))
 
 
-def _failure_kind(status: str) -> str:
-    """A failed status without its phase and counts: ``"slow: line_search_failed (3 ...)"``
-    -> ``"line_search_failed"``; errors -> ``"error"``."""
-    if status.startswith("error:"):
-        return "error"
-    tail = status.split(":", 1)[1] if ":" in status else status
-    return tail.strip().split(" ")[0].split(":")[0] or status
-
-
-def _infeasible_kind(status: str) -> str:
-    """The certificate of an infeasible status: ``"energy"`` (the bound-relaxed optimum's RMS
-    thrust over the bound: sound as far as that optimum is global), ``"saturation"`` (a
-    bound-continuation step ended with every stage on the bound at a first-order stationary
-    point of the violation: a local certificate), ``"restoration"`` (the violation minimised
-    with every stage on ``u_max_N`` stopped at such a point: a local certificate) or
-    ``"other"``."""
-    if "the bound-relaxed optimum costs" in status:
-        return "energy"
-    if "every stage is within" in status:
-        return "saturation"
-    if "the smallest violation found with every stage on the bound" in status:
-        return "restoration"
-    return "other"
-
-
 def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Counts and percentiles, overall and by group; replay check of the converged cases."""
     groups = {
@@ -573,8 +551,8 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for lo, hi in REVOLUTION_BINS:
         name = f"{lo:g}-{hi:g} rev" if math.isfinite(hi) else f">= {lo:g} rev"
         groups[name] = [c for c in cases if lo <= c["revolutions"] < hi]
-    failures = Counter(_failure_kind(c["status"]) for c in cases if c["outcome"] == "failed")
-    certificates = Counter(_infeasible_kind(c["status"]) for c in cases if c["outcome"] == "infeasible")
+    failures = Counter(c["failure"] for c in cases if c["outcome"] == "failed")
+    certificates = Counter(c["certificate"] for c in cases if c["outcome"] == "infeasible")
     conv = [c for c in cases if c["outcome"] == "converged"]
     replay_bad = [c["index"] for c in conv if not (
         c.get("replay_completed") and c.get("replay_max_abs_dx") is not None

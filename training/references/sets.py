@@ -85,7 +85,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from ddp_baseline import DDPOptions, DDPResult, ResultFileError
-from ddp_baseline.api import RESULT_FORMAT
+from ddp_baseline.result_file import RESULT_FORMAT_V3
 from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
@@ -157,6 +157,12 @@ def _check_request(elements: str, rendezvous: bool) -> None:
         raise ValueError(f"rendezvous must be a bool, got {rendezvous!r}")
 
 
+#: The result format a reference key stands for. Version 4 of the file added only the
+#: solve's certificate and attempts, which no use of a reference reads, so a /3 file and a /4
+#: file of one solve are the same reference and keep one key.
+KEYED_RESULT_FORMAT = RESULT_FORMAT_V3
+
+
 def scenario_key(scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
                  ddp_options: Mapping[str, Any] | None = None) -> str:
     """16 hex digits naming the reference of ``scenario`` solved with these settings."""
@@ -186,7 +192,7 @@ class _Request:
         # e.g., the neighbouring-optimal gains) is not mistaken for a current one.
         payload = {"scenario": scenario.to_dict(), "elements": elements,
                    "rendezvous": bool(rendezvous), "ddp_options": canonical,
-                   "result_format": RESULT_FORMAT}
+                   "result_format": KEYED_RESULT_FORMAT}
         key = hashlib.sha256(_canonical_json(payload).encode()).hexdigest()[:16]
         return cls(key, scenario, elements, bool(rendezvous), dict(ddp_options or {}), canonical)
 
