@@ -78,6 +78,13 @@ def test_truncated_and_foreign_files(saved, tmp_path):
     (lambda m: m["scenario"].pop("tof_s"), "missing key(s) ['tof_s']"),
     (lambda m: m["options"].update(max_iterations="many"), "'options'"),
     (lambda m: m["history"].append("a record"), "history["),
+    (lambda m: m.update(certificate={"kind": "hunch"}), "certificate"),
+    (lambda m: m.update(certificate={**dict.fromkeys(("bound_N", "relaxed_peak_N", "relaxed_rms_N", "relaxed_cost_N2s",
+                                                      "violation", "measure", "solved_down_to_N")),
+                                     "kind": "hunch"}), "certificate.kind"),
+    (lambda m: m.update(attempts=[{"phase": "slow"}]), "attempts"),
+    (lambda m: m.update(attempts="none"), "attempts"),
+    (lambda m: m.pop("attempts"), "attempts"),
 ])
 def test_bad_metadata(saved, tmp_path, change, fragment):
     meta, arrays = _contents(saved)
@@ -122,21 +129,6 @@ def test_the_certificate_and_attempts_round_trip(tmp_path):
     back = DDPResult.load(result.save(tmp_path / "infeasible.npz"))
     assert back.certificate == result.certificate and back.attempts == result.attempts
     assert back.outcome == result.outcome == "infeasible"
-
-
-@pytest.mark.parametrize("change, fragment", [
-    (lambda m: m.update(certificate={"kind": "hunch"}), "certificate"),
-    (lambda m: m.update(certificate={**dict.fromkeys(("bound_N", "relaxed_peak_N", "relaxed_rms_N", "relaxed_cost_N2s",
-                                                      "violation", "measure", "solved_down_to_N")),
-                                     "kind": "hunch"}), "certificate.kind"),
-    (lambda m: m.update(attempts=[{"phase": "slow"}]), "attempts"),
-    (lambda m: m.update(attempts="none"), "attempts"),
-    (lambda m: m.pop("attempts"), "attempts"),
-])
-def test_bad_outcome_metadata(saved, tmp_path, change, fragment):
-    meta, arrays = _contents(saved)
-    change(meta)
-    _refused(_write(tmp_path / "bad.npz", meta, arrays), fragment)
 
 
 def test_a_converged_result_with_a_certificate_is_refused(saved, tmp_path):
