@@ -14,7 +14,8 @@ import pytest
 from orbit_env import Scenario, propagate
 
 import ddp_baseline
-from ddp_baseline.api import SLOW, _bounded_start, _into_bound, initial_state, target_state
+from ddp_baseline.api import SLOW, initial_state, target_state
+from ddp_baseline.bounds import _bounded_start, into_bound
 from ddp_baseline.model import Problem
 from ddp_baseline.saturation import violation_gradient, violation_stationarity
 from ddp_baseline.solver import DDPOptions, LinearModel, OrbitModel, penalty_cap, solve_problem
@@ -229,7 +230,7 @@ def test_bound_step_starts_closed_loop_near_the_target():
     u = relaxed.thrust_N / prob.stage_map.reference.force_N
     closed = _bounded_start(prob, relaxed.states, u, relaxed.feedback_neighbouring)
     opened = _bounded_start(prob, relaxed.states, u, None)
-    np.testing.assert_array_equal(opened, _into_bound(u, prob.u_max))
+    np.testing.assert_array_equal(opened, into_bound(u, prob.u_max))
     assert np.linalg.norm(closed, axis=1).max() <= prob.u_max * (1 + 1e-12)
     miss = [np.abs(prob.constraint(prob.rollout(c)[-1])).max() for c in (closed, opened)]
     assert miss[0] < 0.1 * miss[1], miss
@@ -280,11 +281,11 @@ def test_saturated_bound_is_certified_infeasible(monkeypatch, order):
     stall certificate comes first) depends on where a failed line search stops, which flips
     with the last bits (:func:`test_saturated_stall_is_certified_infeasible` tests that
     certificate on a planted step)."""
-    import ddp_baseline.api as api
+    import ddp_baseline.bounds as bounds
 
     if order != "restoration first":
-        monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
-        monkeypatch.setattr(api, "violation_stationarity", lambda *args: math.inf)
+        monkeypatch.setattr(bounds, "RESTORE_FIRST", math.inf)
+        monkeypatch.setattr(bounds, "violation_stationarity", lambda *args: math.inf)
     s = _suite_case(371)
     relaxed = ddp_baseline.solve(s.replace(u_max_N=None), "mee")
     assert relaxed.converged
@@ -316,7 +317,7 @@ def test_saturated_stall_is_certified_infeasible(monkeypatch, planted):
     goes to ``u_max_N`` in one step (``bound_step``), and that step returns the minimum
     violation on the spheres (the restoration's control, stationary), or that control
     shrunk by 1 %. The stationarity is computed by the solver as it would be on a real step."""
-    import ddp_baseline.api as api
+    import ddp_baseline.bounds as bounds
     from ddp_baseline.saturation import restore_on_sphere
 
     s = _suite_case(371)
@@ -324,7 +325,7 @@ def test_saturated_stall_is_certified_infeasible(monkeypatch, planted):
     x0, target = initial_state(s, "mee"), np.append(relaxed.target_state, 0.0)
     problem = Problem.from_scenario(s, "mee", relaxed.constrained, target, x0)
     force = problem.stage_map.reference.force_N
-    stall, _, measure = restore_on_sphere(problem, _into_bound(relaxed.thrust_N, s.u_max_N) / force,
+    stall, _, measure = restore_on_sphere(problem, into_bound(relaxed.thrust_N, s.u_max_N) / force,
                                           tol_violation=1e-9)
     assert measure <= 0.01  # stationary on the spheres
     if planted == "inside the bound":
@@ -333,13 +334,13 @@ def test_saturated_stall_is_certified_infeasible(monkeypatch, planted):
 
     def failed_step(prob, u, b, opts, phase, final, *args):
         steps.append((phase, final, prob.u_max * force))
-        return api._unsolved(prob, stall, b, "line_search_failed")
+        return bounds.unsolved(prob, stall, b, "line_search_failed")
 
-    monkeypatch.setattr(api, "RESTORE_FIRST", math.inf)
-    monkeypatch.setattr(api, "_restore", lambda *args: (None, None))  # no restoration certificate
-    monkeypatch.setattr(api, "_run", failed_step)
+    monkeypatch.setattr(bounds, "RESTORE_FIRST", math.inf)
+    monkeypatch.setattr(bounds, "_restore", lambda *args: (None, None))  # no restoration certificate
+    monkeypatch.setattr(bounds, "run_subproblem", failed_step)
     peak = float(np.linalg.norm(relaxed.thrust_N, axis=1).max())
-    res, account = api._decide_bound(s, relaxed, DDPOptions(bound_step=2 * peak / s.u_max_N), None, 0.0)
+    res, account = bounds.decide_bound(s, relaxed, DDPOptions(bound_step=2 * peak / s.u_max_N), None, 0.0)
     assert steps[0][1] and steps[0][2] == pytest.approx(s.u_max_N, rel=1e-15)  # one step, to u_max_N
     if planted == "inside the bound":
         assert res is None and account is not None  # not certified: the continuation failed

@@ -234,13 +234,13 @@ def test_unreachable_target_is_certified_infeasible():
 def test_relaxed_optimum_within_the_bound_is_the_bounded_solution(paper):
     """Where the bounded iteration failed but the relaxed optimum lies inside the bound, that
     optimum is the bounded problem's and is returned, converged."""
-    from ddp_baseline.api import _check_bound
+    from ddp_baseline.bounds import check_bound
 
     scenario, bounded = paper
     failed = ddp_baseline.solve(scenario, "mee", max_iterations=1, fallback=False, certify_infeasible=False)
     assert not failed.converged
     relaxed = ddp_baseline.solve(scenario.replace(u_max_N=None), "mee")
-    res = _check_bound(failed, relaxed, "mee", True, "auto", {}, 0.0)
+    res = check_bound(failed, relaxed, "mee", True, "auto", {}, 0.0)
     assert res.status == "converged" and res.scenario == scenario
     assert res.cost_N2s == pytest.approx(bounded.cost_N2s, rel=1e-9)
     assert res.iterations == failed.iterations + relaxed.iterations
