@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 
 import orbit_env
 from orbit_env import ScenarioSampler
-from test_vector_env import FAST, _actions, assert_same
+from helpers import FAST, assert_same, mixed_actions
 from training.rl.vec_env import BatchedVecEnv
 
 ENV_ID = orbit_env.ENV_ID
@@ -64,7 +64,7 @@ def test_matches_dummy_vec_env(kwargs):
     batched, dummy = make_pair(3, seed=17, **kwargs)
     assert batched.observation_space == dummy.observation_space
     assert batched.action_space == dummy.action_space
-    ends, truncations = run_side_by_side(batched, dummy, _actions(22, 3, seed=4))
+    ends, truncations = run_side_by_side(batched, dummy, mixed_actions(22, 3, seed=4))
     assert ends >= 6
     # TimeLimit.truncated: the limit cut the episode before it terminated
     assert (truncations > 0) == (kwargs.get("max_episode_steps", FAST.n_stages) < FAST.n_stages)
@@ -82,14 +82,14 @@ def test_registered_kwargs_and_spaces_come_from_the_env():
     native = batched.venv_native
     assert native.options.elements == "kepler" and native.options.rendezvous is False
     assert batched.observation_space == gym.make(OTHER_ID).observation_space
-    run_side_by_side(batched, dummy, _actions(12, 2, seed=5))
+    run_side_by_side(batched, dummy, mixed_actions(12, 2, seed=5))
 
 
 def test_guidance_env_id():
     batched, dummy = make_pair(2, env_id=orbit_env.GUIDANCE_ENV_ID, seed=5, scenario=FAST)
     assert batched.observation_space == dummy.observation_space
     assert batched.observation_space.shape[0] > 16
-    assert run_side_by_side(batched, dummy, _actions(12, 2, seed=3))[0] >= 2
+    assert run_side_by_side(batched, dummy, mixed_actions(12, 2, seed=3))[0] >= 2
 
 
 def test_set_options_seeds_and_attributes():
@@ -97,7 +97,7 @@ def test_set_options_seeds_and_attributes():
     batched, dummy = make_pair(2, scenario=FAST, sampler=ScenarioSampler(base=FAST))
     for venv in (batched, dummy):
         venv.set_options([{"scenario": s}, {}])
-    run_side_by_side(batched, dummy, _actions(10, 2, seed=7))
+    run_side_by_side(batched, dummy, mixed_actions(10, 2, seed=7))
     assert batched.get_attr("scenario", indices=[0]) != [s]  # autoresets draw again
     assert batched.get_attr("render_mode") == [None, None]
     assert batched.env_method("get_wrapper_attr", "scenario") == batched.get_attr("scenario")
@@ -131,7 +131,7 @@ def test_vec_monitor_and_vec_normalize_match_dummy_vec_env():
     wrapped = [VecNormalize(VecMonitor(v), gamma=0.9) for v in (batched, dummy)]
     assert_same(wrapped[0].reset(), wrapped[1].reset())
     episodes = 0
-    for k, action in enumerate(_actions(20, 3, seed=9).astype(np.float32)):
+    for k, action in enumerate(mixed_actions(20, 3, seed=9).astype(np.float32)):
         (ob, rb, db, ib), (od, rd, dd, id_) = wrapped[0].step(action), wrapped[1].step(action)
         assert_same((ob, rb, db), (od, rd, dd), f"step {k}")
         for x, y in zip(ib, id_):
@@ -173,7 +173,7 @@ def test_cli_trains_on_the_batched_env_the_model_dummy_trains(tmp_path):
     import torch
 
     from training.cli import main
-    from test_train import tiny
+    from helpers import tiny
     from training.rl.train import load_agent
 
     config = tmp_path / "c.toml"

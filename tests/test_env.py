@@ -19,6 +19,8 @@ from orbit_env import KeplerianElements, Scenario, ScenarioSampler, propagate
 from orbit_env.constants import G0_M_S2, R_EARTH_KM
 from orbit_env.envs import DEFAULT_SUCCESS_TOLERANCE, ELEMENT_NAMES, OrbitRaisingEnv
 
+from helpers import RETROGRADE_EQUATORIAL
+
 # Any warning not caught on purpose is a failure.
 pytestmark = pytest.mark.filterwarnings("error")
 
@@ -394,19 +396,6 @@ def test_escape_ends_early():
     assert out["rewards"][-1] < -10.0
 
 
-# Exactly retrograde equatorial: the equinoctial h = tan(i / 2) cos(raan) is 1.6e16, the
-# documented singularity of the MEE. The first stage blows up; with J2 the dynamics then hit
-# an exact zero denominator (numba raises ZeroDivisionError there), without J2 the state
-# stays finite in float64 but overflows float32.
-RETROGRADE_EQUATORIAL = [
-    Scenario(m0_kg=10.0, isp_s=200.0, tof_s=600.0, n_stages=5, u_max_N=1.0, j2=j2,
-             initial=KeplerianElements(a_km=R_EARTH_KM + 200.0, e=0.0, i_deg=180.0, raan_deg=0.0,
-                                       argp_deg=0.0, nu_deg=0.0),
-             target=KeplerianElements(a_km=R_EARTH_KM + 200.0, e=0.0, i_deg=0.0, raan_deg=0.0,
-                                      argp_deg=0.0, nu_deg=0.0),
-             n_substeps=1)
-    for j2 in (True, False)
-]
 
 
 @pytest.mark.parametrize("scenario", RETROGRADE_EQUATORIAL, ids=["j2_zero_division", "float32_overflow"])

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 import orbit_env
 from orbit_env import KeplerianElements, Scenario, ScenarioSampler
 from orbit_env.constants import R_EARTH_KM
-from test_vector_env import assert_same
+from helpers import assert_same
 
 pytestmark = pytest.mark.filterwarnings("error")
 

@@ -267,7 +267,7 @@ def test_cli_random_scenarios_are_the_held_out_split():
     (["--scenarios", "all"], r"scenarios must be one of \('paper', 'random'\)"),
     (["--perturbation", "wind"], r"perturbation must be one of \('none', 'missed-thrust'"),
     (["--episodes", "0"], "episodes must be an integer >= 1"),
-    (["--model", "missing-run"], "model must be a path"),
+    (["--model", "missing-run"], "model must be .*a path to a trained run"),
     (["--plots", "p", "--plot-episodes", "3"], r"plot-episodes must be .* in \[0, 1\)"),
 ])
 def test_cli_bad_input_names_the_field(argv, match, tmp_path, cache):

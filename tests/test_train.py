@@ -15,15 +15,8 @@ from orbit_env.scenario import Scenario  # noqa: E402
 from training.rl.config import CONFIG_DIR, TrainConfig  # noqa: E402
 from training.rl.train import latest_checkpoint, load_agent, train  # noqa: E402
 
-FAST_PPO = {"n_steps": 300, "batch_size": 300, "n_epochs": 1, "gamma": 0.999}
+from helpers import tiny  # noqa: E402
 
-
-def tiny(tmp_path, **changes) -> TrainConfig:
-    base = dict(algo="ppo", mode="scratch", total_timesteps=1200, n_envs=2, vec_env="dummy",
-                checkpoint_every_steps=600, algo_kwargs=dict(FAST_PPO),
-                references={"n_scenarios": 1, "seed": 0, "path": str(tmp_path / "refs")})
-    base.update(changes)
-    return TrainConfig(**base)
 
 
 # ------------------------------------------------------------------------------ configs

@@ -19,14 +19,11 @@ from orbit_env import Scenario, ScenarioSampler
 from orbit_env.envs import OrbitRaisingVectorEnv
 from orbit_env.stage_map import PARALLEL_BATCH_THRESHOLD
 
+from helpers import FAST, GENTLE, assert_same, mixed_actions
+
 pytestmark = pytest.mark.filterwarnings("error")
 
 ENV_ID = orbit_env.ENV_ID
-# Short episodes with a strong engine, so re-entry (early end) and the final time both
-# happen within a few steps.
-FAST = Scenario.paper(u_max_N=50.0, n_stages=8, tof_s=8 * 144.0)
-RETRO = np.array([-1.0, 0.0, 0.0])  # re-enters FAST in 3 stages
-GENTLE = np.array([0.6 / 50.0, 0.0, 0.0])  # flies FAST to the final time
 
 
 def make_native(num_envs, **kwargs) -> OrbitRaisingVectorEnv:
@@ -37,18 +34,6 @@ def make_native(num_envs, **kwargs) -> OrbitRaisingVectorEnv:
 
 def make_sync(num_envs, **kwargs) -> SyncVectorEnv:
     return SyncVectorEnv([lambda: gym.make(ENV_ID, **kwargs) for _ in range(num_envs)])
-
-
-def _actions(n_steps, num_envs, seed=0):
-    """Per-step actions: env 0 re-enters, env 1 flies gently, the rest random (some outside
-    the box)."""
-    rng = np.random.default_rng(seed)
-    acts = rng.uniform(-1.5, 1.5, size=(n_steps, num_envs, 3))
-    acts[:, :, 0] = np.abs(acts[:, :, 0])  # forward-ish: a mix of early and final-time ends
-    acts[:, 0] = RETRO
-    if num_envs > 1:
-        acts[:, 1] = GENTLE
-    return acts
 
 
 def test_spaces_and_reset_shapes():
@@ -68,28 +53,6 @@ def test_spaces_and_reset_shapes():
     assert obs.shape == (3, 16) and rew.shape == (3,) and term.shape == (3,) and trunc.shape == (3,)
     assert not trunc.any()
     assert info["thrust_N"].shape == (3, 3) and info["end_reason"].shape == (3,)
-
-
-def assert_same(a, b, where=""):
-    """``a`` and ``b`` equal in type, dtype, shape, keys and values (NaN equal to NaN)."""
-    if isinstance(b, dict):
-        assert isinstance(a, dict) and set(a) == set(b), f"{where}: keys {sorted(a)} != {sorted(b)}"
-        for key in b:
-            assert_same(a[key], b[key], f"{where}[{key!r}]")
-    elif isinstance(b, (tuple, list)):
-        assert type(a) is type(b) and len(a) == len(b), where
-        for j, (x, y) in enumerate(zip(a, b)):
-            assert_same(x, y, f"{where}[{j}]")
-    elif isinstance(b, np.ndarray):
-        assert isinstance(a, np.ndarray), f"{where}: {type(a)} is not an array"
-        assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {a.dtype}{a.shape} != {b.dtype}{b.shape}"
-        if b.dtype == object:
-            for j, (x, y) in enumerate(zip(a, b)):
-                assert_same(x, y, f"{where}[{j}]")
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=where)
-    else:
-        assert type(a) is type(b) and a == b, f"{where}: {a!r} != {b!r}"
 
 
 def make_pair(num_envs, autoreset_mode=AutoresetMode.NEXT_STEP, **kwargs):
@@ -121,7 +84,7 @@ def run_side_by_side(native, sync, actions, seed):
 @pytest.mark.parametrize("elements, max_episode_steps", [("mee", None), ("kepler", None), ("mee", 6), ("mee", 8)])
 def test_matches_sync_vector_env_across_episode_ends(elements, max_episode_steps):
     native, sync = make_pair(3, scenario=FAST, elements=elements, max_episode_steps=max_episode_steps)
-    ends, truncations = run_side_by_side(native, sync, _actions(24, 3), seed=0)
+    ends, truncations = run_side_by_side(native, sync, mixed_actions(24, 3), seed=0)
     # The comparison covered an early end (re-entry; with Keplerian elements the retro
     # thrust first drives e through 0, the documented singular end), the final time and
     # truncations: before the final time (limit 6) or at the same step (limit 8 = n_stages).
@@ -143,14 +106,14 @@ def test_guidance_observation_matches_sync_vector_env():
                         max_episode_steps=6)
     assert native.single_observation_space == sync.single_observation_space
     assert native.single_observation_space.shape[0] > 16
-    ends, truncations = run_side_by_side(native, sync, _actions(16, 3), seed=1)
+    ends, truncations = run_side_by_side(native, sync, mixed_actions(16, 3), seed=1)
     assert ends["reentry"] >= 2 and truncations >= 2
 
 
 @pytest.mark.parametrize("max_episode_steps", [None, 2])
 def test_matches_sync_vector_env_same_step_autoreset(max_episode_steps):
     native, sync = make_pair(3, AutoresetMode.SAME_STEP, scenario=FAST, max_episode_steps=max_episode_steps)
-    ends, truncations = run_side_by_side(native, sync, _actions(20, 3, seed=1), seed=4)
+    ends, truncations = run_side_by_side(native, sync, mixed_actions(20, 3, seed=1), seed=4)
     assert sum(ends.values()) + truncations >= 6
 
 
@@ -160,7 +123,7 @@ def test_sampler_scenarios_match_sync_vector_env(autoreset_mode):
     at every autoreset, as the i-th single environment does."""
     sampler = ScenarioSampler(base=FAST)
     native, sync = make_pair(3, autoreset_mode, sampler=sampler, max_episode_steps=5)
-    ends, truncations = run_side_by_side(native, sync, _actions(22, 3, seed=2), seed=123)
+    ends, truncations = run_side_by_side(native, sync, mixed_actions(22, 3, seed=2), seed=123)
     assert sum(ends.values()) >= 3 and truncations >= 3
     drawn = native.unwrapped.scenarios
     assert len({s.initial for s in drawn}) == 3  # each sub-environment its own draws
@@ -173,7 +136,7 @@ def test_reset_seeds_masks_and_options_match_sync_vector_env():
     native, sync = make_pair(3, scenario=FAST, sampler=ScenarioSampler(base=FAST))
     assert_same(native.reset(seed=[7, None, 9])[1]["_scenario"], np.ones(3, bool))
     sync.reset(seed=[7, None, 9])
-    a = _actions(4, 3, seed=6)
+    a = mixed_actions(4, 3, seed=6)
     for action in a:
         native.step(action), sync.step(action)
     mask = np.array([False, True, False])
@@ -184,7 +147,7 @@ def test_reset_seeds_masks_and_options_match_sync_vector_env():
     out_n = native.reset(seed=[5, None, 6], options={"reset_mask": seeded})
     assert_same(out_n, sync.reset(seed=[5, None, 6], options={"reset_mask": seeded.copy()}))
     assert out_n[1]["_scenario"].tolist() == [True, False, True]
-    for k, action in enumerate(_actions(10, 3, seed=8)):
+    for k, action in enumerate(mixed_actions(10, 3, seed=8)):
         assert_same(native.step(action), sync.step(action), f"step {k}")
     # options["scenario"] runs that scenario in every sub-environment.
     s = FAST.replace(initial=FAST.initial.__class__(**{**FAST.initial.__dict__, "a_km": 7100.0}))
@@ -223,7 +186,7 @@ def test_parallel_kernel_matches_serial():
     assert par.unwrapped._parallel is True and ser.unwrapped._parallel is False  # serial by default
     assert_same(par.reset(seed=0), ser.reset(seed=0))
     ends = 0
-    for k, action in enumerate(_actions(14, n, seed=3)):
+    for k, action in enumerate(mixed_actions(14, n, seed=3)):
         out_p = par.step(action)
         assert_same(out_p, ser.step(action), f"step {k}")
         ends += int(out_p[2].sum())
@@ -238,7 +201,7 @@ def test_parallel_kernel_matches_single_env():
     columns = [0, 1, n - 1]
     for env in singles:
         env.reset(seed=0)
-    for action in _actions(FAST.n_stages, n, seed=5):
+    for action in mixed_actions(FAST.n_stages, n, seed=5):
         obs, rew, term, _, _ = vec.step(action)
         for env, b in zip(singles, columns):
             if env.unwrapped._done:
@@ -339,7 +302,7 @@ def test_sb3_vec_envs(kind):
 def test_blown_up_state_in_a_batch(num_envs):
     """A spacecraft whose state blows up (see tests/test_env.py) ends as non-finite in the
     serial and in the threaded kernel, without disturbing the others."""
-    from test_env import RETROGRADE_EQUATORIAL
+    from helpers import RETROGRADE_EQUATORIAL
 
     env = make_native(num_envs, scenario=RETROGRADE_EQUATORIAL[0])
     obs0, _ = env.reset(seed=0)

@@ -1,7 +1,7 @@
 """The scorer: a policy's transfers against the DDP optimum (``orbit-raising evaluate``).
 
-A policy is a trained agent (:class:`Agent` protocol, from ``training.rl.train.load_agent`` or, for
-an RLlib checkpoint, ``training.rl.rllib.load_checkpoint_agent``) or a
+A policy is a trained agent (:class:`Agent` protocol, loaded by the trainer's registered loader:
+:mod:`training.evaluation.loaders`) or a
 built-in baseline (:data:`BASELINES`): the DDP solution of each scenario replayed open- or
 closed-loop, or the scenario's constant nominal thrust. :func:`evaluate` runs one
 deterministic episode per (scenario, repeat) and scores it against the scenario's DDP
@@ -41,9 +41,11 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from orbit_env.validation import check_int
 from orbit_env.envs import ELEMENT_NAMES, OrbitRaisingEnv
 from orbit_env.scenario import Scenario
+from orbit_env.validation import check_int
+
+from training.evaluation.loaders import load_policy
 
 FORMAT = "orbit-raising.evaluation/1"
 #: Baseline name -> DDPPolicy mode (``nominal``: the scenario's constant nominal thrust).
@@ -63,7 +65,7 @@ ReferenceFn = Callable[[Scenario], Any]  # scenario -> ddp_baseline.DDPResult
 # ------------------------------------------------------------------------------ policies
 @runtime_checkable
 class Agent(Protocol):
-    """What the scorer needs of a trained agent (``training.rl.train.load_agent`` returns one).
+    """What the scorer needs of a trained agent (what a registered loader returns).
 
     Attributes:
         name: Label used in reports.
@@ -131,32 +133,19 @@ Policy = Agent | Baseline
 
 
 def resolve_policy(spec: str | Policy) -> Policy:
-    """A baseline name (:data:`BASELINES`), a path to a trained run / model zip or to an RLlib
-    algorithm checkpoint (:func:`training.rl.rllib.load_checkpoint_agent`), or the name of a
-    packaged model (:func:`training.rl.packaged.model_names`; an existing path wins).
+    """A baseline name (:data:`BASELINES`), or a trained run that a registered loader
+    recognises (:mod:`training.evaluation.loaders`: by default an RLlib algorithm checkpoint,
+    an SB3 run directory or model zip, or the name of a packaged model; an existing path wins
+    over a name).
 
     Raises:
-        ValueError: neither a baseline name, an existing path nor a packaged model.
+        ValueError: neither a baseline name nor anything a loader recognises.
     """
     if not isinstance(spec, str):
         return spec
     if spec in BASELINES:
         return Baseline(spec)
-    from training.rl.packaged import model_names, resolve_model
-    from training.rl.rllib import is_checkpoint
-
-    if is_checkpoint(spec):
-        from training.rl.rllib import load_checkpoint_agent  # lazy: pulls in ray / torch
-
-        return load_checkpoint_agent(spec)
-    try:
-        path = resolve_model(spec)
-    except ValueError:
-        raise ValueError(f"model must be a path to a trained run, model zip or RLlib checkpoint, a packaged "
-                         f"model {model_names()}, or one of {BASELINES}, got {spec!r}") from None
-    from training.rl.train import load_agent  # lazy: pulls in torch / stable-baselines3
-
-    return load_agent(path)
+    return load_policy(spec, BASELINES)
 
 
 def policy_name(policy: Policy) -> str:
