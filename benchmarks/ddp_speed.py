@@ -22,7 +22,7 @@ import numpy as np
 
 import ddp_baseline
 from ddp_baseline.model import Problem
-from ddp_baseline.solver import OrbitModel
+from ddp_baseline.orbit_model import OrbitModel
 from ddp_baseline.sweeps import backward_sweep
 from orbit_env import Scenario, propagate
 from orbit_env.propagate import initial_state, target_state

@@ -16,7 +16,8 @@ Public API:
   :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
 * Lower level: :mod:`ddp_baseline.model` (stage-map derivatives, cost, constraints),
-  :mod:`ddp_baseline.solver` (:func:`~ddp_baseline.solver.solve_problem` on any model),
+  :mod:`ddp_baseline.solver` (:func:`~ddp_baseline.solver.solve_problem` on any
+  :class:`~ddp_baseline.solver.StageModel`; the orbit's is :mod:`ddp_baseline.orbit_model`),
   :mod:`ddp_baseline.sweeps` (numba backward/forward kernels).
 """
 

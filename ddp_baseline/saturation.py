@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .model import NX, Problem, stage_derivatives
-from .solver import OrbitModel
+from .orbit_model import OrbitModel
 
 #: A control within this fraction of the bound counts as on it (:func:`saturated`).
 SATURATION_TOL = 1e-3

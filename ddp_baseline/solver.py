@@ -1,8 +1,11 @@
-"""The DDP solver for terminal-constrained problems (paper section 2.2), model-agnostic.
+"""The DDP solver for terminal-constrained problems (paper section 2.2).
 
-The solver only sees a *model* (:class:`OrbitModel` or, in tests, :class:`LinearModel`)
-exposing ``rollout``, ``derivatives``, ``forward``, ``cost``, ``constraint`` and
-``constraint_jacobian``; callbacks (progress display, logging) receive an
+The solver only sees a *model*, a :class:`StageModel` (the orbit model,
+:class:`ddp_baseline.orbit_model.OrbitModel`, or a test problem) exposing ``rollout``,
+``derivatives``, ``forward``, ``cost``, ``constraint`` and ``constraint_jacobian``. One
+iteration is a backward sweep (:func:`_backward`), a line search of forward passes
+(:func:`_line_search`, which yields a :class:`Candidate` per sweep kind), the step acceptance
+(:func:`_choose`) and the regularisation update (:func:`_regularise_after`). Callbacks (progress display, logging) receive an
 :class:`IterationRecord` after each iteration and never influence the iterates.
 
 Algorithm (one iteration):
@@ -21,7 +24,7 @@ Algorithm (one iteration):
    merit ``J + sigma |psi|_1`` decreases, ``sigma = max(sigma, merit_factor |b + db|_inf)``
    (non-decreasing). ``eps`` runs over :attr:`DDPOptions.line_search` (1, 1/2, 1/4, ...).
    A trial whose trajectory is not finite or, for a model with an ``unphysical(states)``
-   method (:class:`OrbitModel`), not physical (mass used up, pericentre below the Earth's
+   method (the orbit model), not physical (mass used up, pericentre below the Earth's
    surface, not elliptic) is a failed trial; an unconverged status then says how many.
 
 Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
@@ -53,17 +56,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from orbit_env.dynamics import element_code, frame_code
 from orbit_env.validation import is_real
-from orbit_env.propagate import first_unphysical
 
-from .model import Problem, stage_derivatives
 from .outcome import Attempt
-from .sweeps import BACKWARD_OK, FORWARD_OK, ON_SPHERE_TOL, backward_sweep, forward_pass
+from .sweeps import BACKWARD_OK, FORWARD_OK, ON_SPHERE_TOL, backward_sweep
 
 
 #: Regularisation restarts per sub-problem after heavily damped converged steps
@@ -296,110 +296,53 @@ class CoreResult:
     unphysical_rejected: int = 0
 
 
-class OrbitModel:
-    """Adapter of a :class:`~ddp_baseline.model.Problem` to the solver's model interface."""
+class StageModel(Protocol):
+    """What the solver needs of a problem: the stage map, its derivatives batched over all
+    stages, the forward pass, the cost and the terminal constraints. The orbit model
+    (:class:`ddp_baseline.orbit_model.OrbitModel`) implements it; the tests' linear model does
+    too. Adimensional throughout.
 
-    def __init__(self, problem: Problem):
-        self.problem = problem
-        sm = problem.stage_map
-        self._args = (sm.dt, sm.n_substeps, element_code(sm.elements), frame_code(sm.frame),
-                      sm.j2_coefficient, sm.mass_flow)
-        self.weight = problem.weight
-        self.u_max = problem.u_max
-
-    def rollout(self, controls: np.ndarray) -> np.ndarray:
-        return self.problem.rollout(controls)
-
-    def unphysical(self, states: np.ndarray) -> str | None:
-        """Why ``states`` leave the physical orbits (mass used up, through the Earth, not
-        elliptic, non-finite: :func:`orbit_env.propagate.first_unphysical`), or None."""
-        sm = self.problem.stage_map
-        row, reason = first_unphysical(states, sm.elements, sm.reference.radius_earth)
-        return None if row == len(states) else f"{reason} at stage {row - 1}"
-
-    def global_args(self, glob: bool, states: np.ndarray) -> tuple:
-        """Extra arguments of the backward sweep for the "global" variant."""
-        return (glob, states) + self._args
-
-    def derivatives(self, states, controls, second):
-        d = stage_derivatives(self.problem.stage_map, states, controls, second)
-        return d.fz, (d.fzz if second else np.empty((1, 1, 1, 1)))
-
-    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
-        xs = np.empty_like(xbar)
-        us = np.empty_like(ubar)
-        code, _, _ = forward_pass(
-            self.problem.x0, xbar, ubar, alpha, beta, gamma, db, eps, self.u_max, *self._args, xs, us
-        )
-        return code, xs, us
-
-    def cost(self, controls):
-        return self.problem.cost(controls)
-
-    def constraint(self, x_final):
-        return self.problem.constraint(x_final)
-
-    def constraint_jacobian(self):
-        return self.problem.constraint_jacobian()
-
-
-class LinearModel:
-    """``x_{k+1} = A x_k + B u_k``, cost ``w sum |u|^2``, ``psi = x_N[idx] - target[idx]``.
-
-    A test problem with a known optimum: DDP must solve it in one iteration.
+    The backward sweep's "global" variant re-expands the stage map along the new trajectory
+    inside its compiled kernel: :meth:`global_args` hands it the stage-map parameters it
+    needs (a model without a global variant returns ``glob=False`` there).
     """
 
-    def __init__(self, A, B, x0, target, idx, n_stages, weight=1.0, u_max=math.inf):
-        self.A = np.asarray(A, float)
-        self.B = np.asarray(B, float)
-        self.x0 = np.asarray(x0, float)
-        self.target = np.asarray(target, float)
-        self.idx = tuple(idx)
-        self.n_stages = n_stages
-        self.weight = weight
-        self.u_max = u_max
+    #: Weight ``w`` of the cost ``w sum |u_k|^2``.
+    weight: float
+    #: The thrust bound on ``|u_k|`` (``inf``: none).
+    u_max: float
 
-    def global_args(self, glob, states):
-        # linear dynamics: the re-expansion of the "global" variant changes nothing
-        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0)
+    def rollout(self, controls: np.ndarray) -> np.ndarray:
+        """States ``(N + 1, nx)`` of the controls ``(N, nu)`` from the model's initial state."""
+        ...
 
-    def rollout(self, controls):
-        xs = np.empty((self.n_stages + 1, self.A.shape[0]))
-        xs[0] = self.x0
-        for k in range(self.n_stages):
-            xs[k + 1] = self.A @ xs[k] + self.B @ controls[k]
-        return xs
+    def derivatives(self, states: np.ndarray, controls: np.ndarray,
+                    second: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(fz (N, nx, nx + nu), fzz (N, nx, nx + nu, nx + nu))`` of every stage (``fzz``
+        only if ``second``, else any placeholder)."""
+        ...
 
-    def derivatives(self, states, controls, second):
-        nx, nu = self.B.shape
-        fz = np.tile(np.hstack([self.A, self.B]), (self.n_stages, 1, 1))
-        fzz = np.zeros((self.n_stages, nx, nx + nu, nx + nu)) if second else np.empty((1, 1, 1, 1))
-        return fz, fzz
+    def forward(self, xbar: np.ndarray, ubar: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
+                gamma: np.ndarray, db: np.ndarray, eps: float) -> tuple[int, np.ndarray, np.ndarray]:
+        """The closed-loop forward pass ``u_k = ubar_k + eps alpha_k + beta_k dx_k + eps
+        gamma_k db`` (projected onto the bound): ``(code, states, controls)``, ``code``
+        :data:`~ddp_baseline.sweeps.FORWARD_OK` when it completed."""
+        ...
 
-    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
-        xs = np.empty_like(xbar)
-        us = np.empty_like(ubar)
-        xs[0] = self.x0
-        for k in range(self.n_stages):
-            u = ubar[k] + eps * alpha[k] + beta[k] @ (xs[k] - xbar[k]) + eps * gamma[k] @ db
-            n = np.linalg.norm(u)
-            if n > self.u_max:
-                u *= self.u_max / n
-            us[k] = u
-            xs[k + 1] = self.A @ xs[k] + self.B @ u
-        return FORWARD_OK, xs, us
+    def cost(self, controls: np.ndarray) -> float:
+        ...
 
-    def cost(self, controls):
-        return float(self.weight * np.sum(np.square(controls)))
+    def constraint(self, x_final: np.ndarray) -> np.ndarray:
+        """The terminal constraint values ``psi (nc,)``."""
+        ...
 
-    def constraint(self, x_final):
-        i = list(self.idx)
-        return x_final[i] - self.target[i]
+    def constraint_jacobian(self) -> np.ndarray:
+        """``dpsi / dx_N`` ``(nc, nx)`` (constant)."""
+        ...
 
-    def constraint_jacobian(self):
-        out = np.zeros((len(self.idx), self.A.shape[0]))
-        out[np.arange(len(self.idx)), list(self.idx)] = 1.0
-        return out
+    def global_args(self, glob: bool, states: np.ndarray) -> tuple:
+        """The backward sweep's arguments of the "global" variant (see the class doc)."""
+        ...
 
 
 def _finite(*arrays) -> bool:
@@ -455,7 +398,7 @@ def _raised_penalty(options: DDPOptions, b: np.ndarray, psi: np.ndarray, penalty
                max(float(np.max(np.abs(b), initial=0.0)), options.mu_increase * penalty))
 
 
-def _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
+def _backward(model: StageModel, fz, fzz, options, us, xs, b, jac_psi, psi, mu, penalty, hess_scale, glob, second,
               alpha, beta, gamma, value0, vxb_stage, vbb_stage, pinned=None, db_hold=None):
     """Backward sweep with the regularisation schedule, then the multiplier step.
 
@@ -543,7 +486,7 @@ def _multiplier_step(negVbb: np.ndarray, residual: np.ndarray) -> np.ndarray:
 
 
 def solve_problem(
-    model,
+    model: StageModel,
     controls: np.ndarray,
     multipliers: np.ndarray | None = None,
     options: DDPOptions = DDPOptions(),
@@ -594,7 +537,120 @@ def solve_problem(
     return res
 
 
-def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, options: DDPOptions,
+@dataclass
+class Candidate:
+    """A trial step that one sweep kind found acceptable: what the iteration may take.
+
+    Attributes:
+        eps: The feed-forward step length taken (1: the full step).
+        xs, us: Its trajectory ``(N + 1, nx)`` and controls ``(N, nu)``.
+        J, psi: Its cost and terminal constraint values.
+        db: The sweep's multiplier step (``b`` moves by ``eps * db`` when it is taken).
+        second, glob, hold: The sweep kind: second order (else Gauss-Newton), the global
+            variant, a held sweep.
+        n_active: Stages on the thrust bound in the sweep.
+        mu: The regularisation the sweep ran with.
+        gains: ``(alpha, beta, gamma, Vxb, Vbb)`` of the sweep, copies.
+    """
+
+    eps: float
+    xs: np.ndarray
+    us: np.ndarray
+    J: float
+    psi: np.ndarray
+    db: np.ndarray
+    second: bool
+    glob: bool
+    hold: bool
+    n_active: int
+    mu: float
+    gains: tuple[np.ndarray, ...]
+
+    def merit(self, sigma: float) -> float:
+        return _merit(self.J, self.psi, sigma)
+
+
+def _merit(J: float, psi: np.ndarray, sigma: float) -> float:
+    """The line search's exact-penalty merit ``J + sigma sum |psi|``."""
+    return J + sigma * float(np.sum(np.abs(psi)))
+
+
+def _line_search(model: StageModel, xs, us, alpha, beta, gamma, db, negVbb, options: DDPOptions, merit0: float,
+                 sigma: float, unphysical) -> tuple[tuple | None, int]:
+    """The forward passes of one sweep's step: the first trial of ``options.line_search``
+    whose merit is below ``merit0``, as ``(eps, xs, us, J, psi)`` (``None``: none is), and the
+    number of trials rejected for leaving the physical orbits (never accepted, whatever their
+    merit). A rejected full step is tried again with the second-order correction (against the
+    Maratos effect): the multiplier feed-forward that cancels its terminal residual, repeated
+    while the residual halves, at most ``options.second_order_correction`` times."""
+    trials = [(eps, db) for eps in options.line_search]
+    n_corrections, residual = 0, math.inf
+    rejected = 0
+    while trials:
+        eps, db_t = trials.pop(0)
+        code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db_t, eps)
+        if code != FORWARD_OK or not _finite(xs_t, us_t):
+            continue
+        if unphysical is not None and unphysical(xs_t) is not None:
+            rejected += 1
+            continue
+        J_t = model.cost(us_t)
+        psi_t = model.constraint(xs_t[-1])
+        accept = _merit(J_t, psi_t, sigma) < merit0
+        if (not accept and eps == 1.0 and n_corrections < options.second_order_correction
+                and (db_t is db or np.sum(np.abs(psi_t)) < 0.5 * residual)):
+            n_corrections += 1
+            residual = float(np.sum(np.abs(psi_t)))
+            trials.insert(0, (1.0, db_t + _multiplier_step(negVbb, psi_t)))
+        if accept:
+            return (eps, xs_t, us_t, J_t, psi_t), rejected
+    return None, rejected
+
+
+def _choose(candidates: list[Candidate], J: float, psi: np.ndarray, sigma: float) -> Candidate | None:
+    """Step acceptance: the candidate of least merit, if it improves on the current iterate's."""
+    if not candidates:
+        return None
+    best = min(candidates, key=lambda c: c.merit(sigma))
+    return best if best.merit(sigma) < _merit(J, psi, sigma) else None
+
+
+def _regularise_after(mu: dict[bool, float], penalty: float, tried: list[bool], candidates: list[Candidate],
+                      chosen: Candidate | None, options: DDPOptions, b: np.ndarray, psi: np.ndarray,
+                      rejected: int) -> float:
+    """The regularisation after an iteration, per sweep kind tried (``mu`` updated in place);
+    returns the adaptive terminal penalty. A full step taken relaxes its kind's ``mu`` (and the
+    penalty); a kind whose every step was rejected gets more, faster with each rejected
+    iteration in a row (``rejected``), or first a larger penalty where the second-order model
+    went wrong; a short step taken damps its kind by ``1 / eps``."""
+    raise_penalty = False
+    for kind in set(tried):
+        got = [c for c in candidates if c.second == kind]
+        if chosen is not None and chosen.second == kind and chosen.eps == 1.0:
+            mu[kind] = mu[kind] * options.mu_decrease
+            if mu[kind] < options.mu_min:
+                mu[kind] = 0.0
+            penalty *= options.mu_decrease  # relaxed like mu: no more than needed
+        elif not got:  # this sweep's step was rejected: more regularisation, faster each time
+            if kind and penalty < penalty_cap(options, b, psi):
+                # the second-order model went wrong where the fixed-multiplier Lagrangian
+                # is indefinite (large multipliers, many stages on the bound): the penalty
+                # convexifies it along the constraint normals first, which mu does not
+                raise_penalty = True
+                continue
+            growth = options.mu_increase ** (1 + (rejected if chosen is None else 0))
+            mu[kind] = max(options.mu_min, mu[kind] * growth)
+        elif chosen is not None and chosen.second == kind and chosen.eps < options.short_step:
+            # a short step: the quadratic model is trusted 1 / eps times too far, damp it
+            # as much (a flat mu_increase took ~10 iterations of 1 % steps from mu_min)
+            growth = max(options.mu_increase, min(SHORT_STEP_GROWTH, 1.0 / chosen.eps))
+            mu[kind] = max(options.mu_min, mu[kind] * growth)
+    if raise_penalty:  # as after a failed sweep (_backward)
+        penalty = _raised_penalty(options, b, psi, penalty)
+    return penalty
+
+
+def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray | None, options: DDPOptions,
                 callback, phase: str, cost_scale: float, t0: float, tol_constraint: float | None,
                 tol_cost: float | None) -> tuple[CoreResult, float]:
     """One solve of :func:`solve_problem` (its arguments; ``t0`` the reference time), without
@@ -687,71 +743,23 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
                     it -= 1
                     break
             sigma = max(sigma, options.merit_factor * float(np.max(np.abs(b + db), initial=0.0)))
-            merit0 = J + sigma * float(np.sum(np.abs(psi)))
-            trials = [(eps, db) for eps in options.line_search]
-            n_corrections, residual = 0, math.inf
-            while trials:
-                eps, db_t = trials.pop(0)
-                code, xs_t, us_t = model.forward(xs, us, alpha, beta, gamma, db_t, eps)
-                if code != FORWARD_OK or not _finite(xs_t, us_t):
-                    continue
-                if unphysical is not None and unphysical(xs_t) is not None:
-                    n_unphysical += 1  # a failed trial: never accepted, whatever its merit
-                    continue
-                J_t = model.cost(us_t)
-                psi_t = model.constraint(xs_t[-1])
-                accept = J_t + sigma * float(np.sum(np.abs(psi_t))) < merit0
-                if (not accept and eps == 1.0 and n_corrections < options.second_order_correction
-                        and (db_t is db or np.sum(np.abs(psi_t)) < 0.5 * residual)):
-                    # second-order correction (against the Maratos effect): the full step
-                    # again with the multiplier feed-forward that cancels its terminal
-                    # residual, repeated while the residual halves
-                    n_corrections += 1
-                    residual = float(np.sum(np.abs(psi_t)))
-                    trials.insert(0, (1.0, db_t + _multiplier_step(negVbb, psi_t)))
-                if accept:
-                    candidates.append(dict(eps=eps, xs=xs_t, us=us_t, J=J_t, psi=psi_t, db=db,
-                                           second=second, glob=glob, hold=hold, n_active=n_active, mu=mu[second],
-                                           gains=(alpha.copy(), beta.copy(), gamma.copy(),
-                                                  vxb_stage.copy(), vbb_stage.copy())))
-                    break
-            if candidates and candidates[-1]["eps"] == 1.0 and candidates[-1]["second"] == second:
+            trial, rejected_here = _line_search(model, xs, us, alpha, beta, gamma, db, negVbb, options,
+                                                _merit(J, psi, sigma), sigma, unphysical)
+            n_unphysical += rejected_here
+            if trial is not None:
+                eps, xs_t, us_t, J_t, psi_t = trial
+                candidates.append(Candidate(eps, xs_t, us_t, J_t, psi_t, db, second, glob, hold, n_active,
+                                            mu[second], (alpha.copy(), beta.copy(), gamma.copy(),
+                                                         vxb_stage.copy(), vbb_stage.copy())))
+            if candidates and candidates[-1].eps == 1.0 and candidates[-1].second == second:
                 break  # a full step: take it
         if stop:
             break
         if not tried:
             status = "regularisation_limit"
             break
-        chosen = None
-        if candidates:
-            merit0 = J + sigma * float(np.sum(np.abs(psi)))
-            best = min(candidates, key=lambda c: c["J"] + sigma * float(np.sum(np.abs(c["psi"]))))
-            if best["J"] + sigma * float(np.sum(np.abs(best["psi"]))) < merit0:
-                chosen = best
-        raise_penalty = False
-        for kind in set(tried):
-            got = [c for c in candidates if c["second"] == kind]
-            if chosen is not None and chosen["second"] == kind and chosen["eps"] == 1.0:
-                mu[kind] = mu[kind] * options.mu_decrease
-                if mu[kind] < options.mu_min:
-                    mu[kind] = 0.0
-                penalty *= options.mu_decrease  # relaxed like mu: no more than needed
-            elif not got:  # this sweep's step was rejected: more regularisation, faster each time
-                if kind and penalty < penalty_cap(options, b, psi):
-                    # the second-order model went wrong where the fixed-multiplier Lagrangian
-                    # is indefinite (large multipliers, many stages on the bound): the penalty
-                    # convexifies it along the constraint normals first, which mu does not
-                    raise_penalty = True
-                    continue
-                growth = options.mu_increase ** (1 + (rejected if chosen is None else 0))
-                mu[kind] = max(options.mu_min, mu[kind] * growth)
-            elif chosen is not None and chosen["second"] == kind and chosen["eps"] < options.short_step:
-                # a short step: the quadratic model is trusted 1 / eps times too far, damp it
-                # as much (a flat mu_increase took ~10 iterations of 1 % steps from mu_min)
-                growth = max(options.mu_increase, min(SHORT_STEP_GROWTH, 1.0 / chosen["eps"]))
-                mu[kind] = max(options.mu_min, mu[kind] * growth)
-        if raise_penalty:  # as after a failed sweep (_backward)
-            penalty = _raised_penalty(options, b, psi, penalty)
+        chosen = _choose(candidates, J, psi, sigma)
+        penalty = _regularise_after(mu, penalty, tried, candidates, chosen, options, b, psi, rejected)
         if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
             sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))
@@ -759,12 +767,12 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
         accepted = 0.0
         if chosen is not None:
             cached = None
-            accepted = chosen["eps"]
-            dJ = chosen["J"] - J
-            xs, us, J, psi = chosen["xs"], chosen["us"], chosen["J"], chosen["psi"]
-            b = b + accepted * chosen["db"]
-            gains = chosen["gains"]
-            glob, second, hold, n_active = chosen["glob"], chosen["second"], chosen["hold"], chosen["n_active"]
+            accepted = chosen.eps
+            dJ = chosen.J - J
+            xs, us, J, psi = chosen.xs, chosen.us, chosen.J, chosen.psi
+            b = b + accepted * chosen.db
+            gains = chosen.gains
+            glob, second, hold, n_active = chosen.glob, chosen.second, chosen.hold, chosen.n_active
         rec = IterationRecord(phase, it, J, J * cost_scale, float(np.max(np.abs(psi), initial=0.0)),
                               accepted, mu[second], int(n_active), time.perf_counter() - t0,
                               _sweep_name(glob, second, hold))
@@ -780,7 +788,7 @@ def _solve_once(model, controls: np.ndarray, multipliers: np.ndarray | None, opt
         if accepted > 0.0:
             if rec.violation <= tol_c and abs(dJ) <= tol_j * max(1.0, abs(J)):
                 converged, status = True, "converged"
-                final_mu = chosen["mu"]
+                final_mu = chosen.mu
                 break
         elif all(mu[kind] > options.mu_max for _, kind, _ in sweeps):
             status = "line_search_failed"
@@ -812,7 +820,7 @@ def fallback_strategies(options: DDPOptions) -> list[tuple[str, DDPOptions]]:
     return out
 
 
-def solve_robust(model, controls: np.ndarray, multipliers: np.ndarray | None = None,
+def solve_robust(model: StageModel, controls: np.ndarray, multipliers: np.ndarray | None = None,
                  options: DDPOptions = DDPOptions(), phase: str = "", t_start: float | None = None,
                  **kwargs: Any) -> CoreResult:
     """:func:`solve_problem` with the fallback strategies of :func:`fallback_strategies`.

@@ -35,7 +35,8 @@ from .outcome import Attempt
 from .result import DDPResult, make_result, peak_thrust_N, rms_thrust_N
 from .result_file import ALL, SLOW
 from .first_guess import FIRST_GUESSES
-from .solver import CoreResult, DDPOptions, IterationRecord, OrbitModel
+from .solver import CoreResult, DDPOptions, IterationRecord
+from .orbit_model import OrbitModel
 from .subproblem import GuardedCallback, finite, run_subproblem
 
 def nearest_revolution(fast_final: float, fast_target: float) -> int:

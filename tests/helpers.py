@@ -3,8 +3,11 @@ the import path)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from ddp_baseline.sweeps import FORWARD_OK
 from orbit_env import KeplerianElements, Scenario
 from orbit_env.constants import R_EARTH_KM
 
@@ -76,3 +79,61 @@ def tiny(tmp_path, **changes):
                 references={"n_scenarios": 1, "seed": 0, "path": str(tmp_path / "refs")})
     base.update(changes)
     return TrainConfig(**base)
+
+
+class LinearModel:
+    """``x_{k+1} = A x_k + B u_k``, cost ``w sum |u|^2``, ``psi = x_N[idx] - target[idx]``:
+    a :class:`ddp_baseline.solver.StageModel` with a known optimum, which DDP must reach in
+    one iteration."""
+
+    def __init__(self, A, B, x0, target, idx, n_stages, weight=1.0, u_max=math.inf):
+        self.A = np.asarray(A, float)
+        self.B = np.asarray(B, float)
+        self.x0 = np.asarray(x0, float)
+        self.target = np.asarray(target, float)
+        self.idx = tuple(idx)
+        self.n_stages = n_stages
+        self.weight = weight
+        self.u_max = u_max
+
+    def global_args(self, glob, states):
+        # linear dynamics: the re-expansion of the "global" variant changes nothing
+        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0)
+
+    def rollout(self, controls):
+        xs = np.empty((self.n_stages + 1, self.A.shape[0]))
+        xs[0] = self.x0
+        for k in range(self.n_stages):
+            xs[k + 1] = self.A @ xs[k] + self.B @ controls[k]
+        return xs
+
+    def derivatives(self, states, controls, second):
+        nx, nu = self.B.shape
+        fz = np.tile(np.hstack([self.A, self.B]), (self.n_stages, 1, 1))
+        fzz = np.zeros((self.n_stages, nx, nx + nu, nx + nu)) if second else np.empty((1, 1, 1, 1))
+        return fz, fzz
+
+    def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
+        xs = np.empty_like(xbar)
+        us = np.empty_like(ubar)
+        xs[0] = self.x0
+        for k in range(self.n_stages):
+            u = ubar[k] + eps * alpha[k] + beta[k] @ (xs[k] - xbar[k]) + eps * gamma[k] @ db
+            n = np.linalg.norm(u)
+            if n > self.u_max:
+                u *= self.u_max / n
+            us[k] = u
+            xs[k + 1] = self.A @ xs[k] + self.B @ u
+        return FORWARD_OK, xs, us
+
+    def cost(self, controls):
+        return float(self.weight * np.sum(np.square(controls)))
+
+    def constraint(self, x_final):
+        i = list(self.idx)
+        return x_final[i] - self.target[i]
+
+    def constraint_jacobian(self):
+        out = np.zeros((len(self.idx), self.A.shape[0]))
+        out[np.arange(len(self.idx)), list(self.idx)] = 1.0
+        return out

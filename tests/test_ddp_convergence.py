@@ -18,8 +18,10 @@ from ddp_baseline.api import SLOW, initial_state, target_state
 from ddp_baseline.bounds import _bounded_start, into_bound
 from ddp_baseline.model import Problem
 from ddp_baseline.saturation import violation_gradient, violation_stationarity
-from ddp_baseline.solver import DDPOptions, LinearModel, penalty_cap, solve_problem
+from ddp_baseline.solver import DDPOptions, penalty_cap, solve_problem
 from ddp_baseline.sweeps import FORWARD_NOT_FINITE
+
+from helpers import LinearModel
 
 import training.ddp_suite as suite
 

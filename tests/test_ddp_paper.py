@@ -13,7 +13,8 @@ from orbit_env.propagate import initial_state, target_state
 import ddp_baseline
 from ddp_baseline.api import DDPResult, continuation_targets, nearest_revolution
 from ddp_baseline.model import Problem
-from ddp_baseline.solver import DDPOptions, OrbitModel, solve_problem
+from ddp_baseline.solver import DDPOptions, solve_problem
+from ddp_baseline.orbit_model import OrbitModel
 
 
 @pytest.fixture(scope="module")

@@ -10,14 +10,10 @@ import pytest
 from orbit_env import KeplerianElements, Scenario, propagate
 
 import ddp_baseline
-from ddp_baseline.solver import (
-    DDPOptions,
-    LinearModel,
-    fallback_strategies,
-    solve_problem,
-    solve_robust,
-)
+from ddp_baseline.solver import DDPOptions, fallback_strategies, solve_problem, solve_robust
 from ddp_baseline.sweeps import BACKWARD_NOT_PD, FORWARD_NOT_FINITE, backward_sweep
+
+from helpers import LinearModel
 
 
 def _check_replay(res):

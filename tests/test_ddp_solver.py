@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ddp_baseline.solver import DDPOptions, LinearModel, solve_problem
+from ddp_baseline.solver import DDPOptions, solve_problem
+
+from helpers import LinearModel
 
 
 def _lq(seed=0, nx=7, nu=3, n=40, idx=(0, 1, 2, 3, 4, 5), weight=0.7):
