@@ -19,7 +19,7 @@ from orbit_env import Scenario, ScenarioSampler
 from orbit_env.envs import OrbitRaisingVectorEnv
 from orbit_env.stage_map import PARALLEL_BATCH_THRESHOLD
 
-from helpers import FAST, GENTLE, assert_same, mixed_actions
+from helpers import FAST, GENTLE, RETRO, assert_same, mixed_actions
 
 pytestmark = pytest.mark.filterwarnings("error")
 
@@ -312,3 +312,23 @@ def test_blown_up_state_in_a_batch(num_envs):
     assert term[0] and info["end_reason"][0] == "non_finite_state"
     np.testing.assert_array_equal(obs[0], obs0[0])
     assert not term[1:].any() and np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+
+
+def test_states_and_end_codes_for_batched_rollouts():
+    """What a batched rollout reads: each spacecraft's state (a copy) and the end codes
+    beside the end reasons."""
+    from orbit_env.envs import kernels as K
+    from orbit_env.envs.episode import episode_setup
+
+    env = OrbitRaisingVectorEnv(2, scenario=FAST)
+    env.reset(seed=0)
+    states = env.states()
+    np.testing.assert_array_equal(states[0], episode_setup(FAST, env.options)[0])
+    states[:] = 0.0
+    assert np.all(env.states()[:, 0] > 0.0)  # a copy
+    for _ in range(FAST.n_stages):
+        step = env.step_arrays(np.stack([RETRO, GENTLE]))
+        assert [K.END_REASONS[c] for c in step.end_code] == list(step.end_reason)
+        if step.terminated[0]:
+            break
+    assert step.terminated[0] and step.end_code[0] != K.RUNNING

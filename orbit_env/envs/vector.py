@@ -36,6 +36,7 @@ class StepArrays:
         elements: Osculating elements ``(N, 6)`` (``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``).
         thrust_N: Applied thrust ``(N, 3)`` [N], TNH.
         end_reason: ``(N,)`` object array of ``str``.
+        end_code: ``(N,)`` the same as :data:`orbit_env.envs.kernels.END_REASONS` codes.
         terminal_error: ``(N, 6)``, valid where ``terminated`` (zero elsewhere).
         is_success: ``(N,)`` bool, false where not ``terminated``.
         n_terminated: The number of terminated sub-environments.
@@ -49,6 +50,7 @@ class StepArrays:
     elements: np.ndarray
     thrust_N: np.ndarray
     end_reason: np.ndarray
+    end_code: np.ndarray
     terminal_error: np.ndarray
     is_success: np.ndarray
     n_terminated: int
@@ -228,6 +230,12 @@ class OrbitRaisingVectorEnv(VectorEnv):
         """A copy of every sub-environment's latest observation ``(N, obs_dim)`` float32."""
         return self._obs.copy()
 
+    def states(self) -> np.ndarray:
+        """A copy of every spacecraft's state ``(N, 7)``: adimensional elements of
+        ``elements`` (the scenario's reference quantities) and mass. :meth:`step_arrays`
+        steps every spacecraft, an ended one too, until its sub-environment is reset."""
+        return self._state.copy()
+
     def step_arrays(self, actions: np.ndarray) -> StepArrays:
         """Steps every spacecraft once (no autoreset: the caller resets the ended ones)."""
         if not self._started:
@@ -260,7 +268,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         return StepArrays(
             obs=obs, rewards=rewards, terminated=terminated, truncated=truncated,
             cost_N2s=self._cost_N2s.copy(), elements=buf.elements_phys.copy(), thrust_N=buf.thrust_N.copy(),
-            end_reason=_REASON_NAMES[codes], terminal_error=err, is_success=success, n_terminated=n_terminated,
+            end_reason=_REASON_NAMES[codes], end_code=codes.copy(), terminal_error=err, is_success=success, n_terminated=n_terminated,
         )
 
     # ------------------------------------------------------------------------------ Gymnasium API

@@ -1,7 +1,7 @@
-"""Batched episodes of many scenarios at once, through the environment's own step kernel.
+"""Batched episodes of many scenarios at once, through the native vector environment.
 
-:func:`rollout` flies one episode of each scenario together (one compiled call a stage,
-the call the environments make), with a policy that maps a batch of observations to a
+:func:`rollout` flies one episode of each scenario together in one
+:class:`~orbit_env.envs.OrbitRaisingVectorEnv` (one compiled call a stage), with a policy that maps a batch of observations to a
 batch of actions, and returns everything imitation learning needs: the observations the
 policy saw, the physical states behind them, the actions, and the episode outcomes scored
 exactly as ``OrbitRaisingEnv`` scores them (``terminal_error``, ``is_success``, cost).
@@ -9,15 +9,15 @@ exactly as ``OrbitRaisingEnv`` scores them (``terminal_error``, ``is_success``, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Callable, Sequence
 
 import numpy as np
 
 from orbit_env.dynamics import STATE_SIZE
 from orbit_env.envs import kernels as K
-from orbit_env.envs.episode import EpisodeOptions, episode_setup, is_success
-from orbit_env.propagate import terminal_error
+from orbit_env.envs.episode import EpisodeOptions, episode_setup
+from orbit_env.envs.vector import OrbitRaisingVectorEnv
 from orbit_env.scenario import Scenario
 
 #: ``policy(observations (n, obs_size) float32, stage (n,) int, states (n, 7) physical MEE)
@@ -78,55 +78,58 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
     n_sub = {s.n_substeps for s in scenarios}
     if len(n_stages) != 1 or len(n_sub) != 1:
         raise ValueError("rollout needs scenarios with one n_stages and one n_substeps")
-    N, n_sub = n_stages.pop(), n_sub.pop()
-    obs_size = options.observation_size
-    x = np.empty((R, STATE_SIZE))
-    params = np.empty((R, K.N_PARAMS))
-    targets = np.empty((R, 6))
-    for r, s in enumerate(scenarios):
-        x[r], params[r], targets[r] = episode_setup(s, options)
+    N = n_stages.pop()
+    env = OrbitRaisingVectorEnv(R, scenario=scenarios[0], **_env_kwargs(options))
+    every = np.arange(R)
+    env.reset_sub_envs(every, options=[{"scenario": s} for s in scenarios])
+    obs = env.observations()
+    x = env.states()
     steps = np.zeros(R, dtype=np.int64)
-    buf = K.StepBuffers(R, obs_size)
-    obs = np.empty((R, obs_size))
-    elem = np.empty((R, 6))
-    K.observe_batch(x, params, steps, options.element_code, obs, elem)
-    out_obs = np.zeros((R, N, obs_size), dtype=np.float32)
+    out_obs = np.zeros((R, N, options.observation_size), dtype=np.float32)
     out_states = np.empty((R, N + 1, STATE_SIZE))
     out_actions = np.zeros((R, N, 3))
     alive = np.zeros((R, N), dtype=bool)
     running = np.ones(R, dtype=bool)
     end_code = np.full(R, K.RUNNING, dtype=np.int64)
-    final_elements = elem.copy()
+    terminal_err = np.zeros((R, 6))
+    success = np.zeros(R, dtype=bool)
     cost = np.zeros(R)
     to_phys = physical_units(scenarios)
     out_states[:, 0] = x
     for k in range(N):
-        obs32 = obs.astype(np.float32)
-        out_obs[:, k] = obs32
-        actions = np.asarray(policy(obs32, steps.copy(), x * to_phys), dtype=np.float64).reshape(R, 3)
+        out_obs[:, k] = obs
+        actions = np.asarray(policy(obs.copy(), steps.copy(), x * to_phys), dtype=np.float64).reshape(R, 3)
         if action_noise is not None:
             actions = action_noise(actions, k)
         actions = np.where(running[:, None], actions, 0.0)
         out_actions[:, k] = actions
         alive[:, k] = running
-        # Serial kernel, as the environments by default: threads fight the trainer for the cores.
-        K.step_batch(x, actions, params, steps, n_sub, options.element_code, buf, False)
+        step = env.step_arrays(actions)
         upd = running.copy()
-        x[upd] = buf.x[upd]
-        obs[upd] = buf.obs[upd]
+        x[upd] = env.states()[upd]
+        obs[upd] = step.obs[upd]
         steps[upd] += 1
-        cost[upd] += buf.stage_cost_N2s[upd]
-        ended = upd & (buf.codes != K.RUNNING)
-        end_code[ended] = buf.codes[ended]
-        final_elements[ended] = buf.elements_phys[ended]
+        cost[upd] = step.cost_N2s[upd]
+        ended = upd & step.terminated
+        end_code[ended] = step.end_code[ended]
+        terminal_err[ended] = step.terminal_error[ended]
+        success[ended] = step.is_success[ended]
         running &= ~ended
         out_states[:, k + 1] = x
         if not running.any():
             out_states[:, k + 2:] = x[:, None]
             break
-    err = terminal_error(final_elements, targets)
-    success = is_success(err, end_code, options)
-    return Rollout(out_obs, out_states * to_phys[:, None], out_actions, alive, end_code, err, success, cost)
+        if ended.any():  # an ended spacecraft coasts on its scenario again, ignored
+            done = np.flatnonzero(ended)
+            env.reset_sub_envs(done, options=[{"scenario": scenarios[b]} for b in done])
+    return Rollout(out_obs, out_states * to_phys[:, None], out_actions, alive, end_code, terminal_err, success,
+                   cost)
+
+
+def _env_kwargs(options: EpisodeOptions) -> dict:
+    """The vector env's keyword arguments for episodes of ``options``."""
+    return {f.name: getattr(options, f.name) for f in fields(options)} | {
+        "success_tolerance": dict(options.success_tolerance)}
 
 
 def observe_states(states: np.ndarray, stages: np.ndarray, scenarios: Sequence[Scenario],
