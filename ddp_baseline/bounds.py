@@ -18,12 +18,12 @@ from orbit_env.scenario import Scenario
 
 from .feedback import neighbouring_feedback
 from .model import Problem
+from .orbit_model import OrbitModel
 from .outcome import Attempt, Certificate, CertificateKind
 from .result import INFEASIBLE_PREFIX, DDPResult, make_result, peak_thrust_N, rms_thrust_N
 from .saturation import (SATURATION_TOL, STATIONARITY_TOL, restore_on_sphere, saturated,
                          violation_stationarity)
 from .solver import CoreResult, DDPOptions, IterationRecord
-from .orbit_model import OrbitModel
 from .subproblem import run_subproblem, unsolved
 from .sweeps import FORWARD_OK
 

@@ -29,15 +29,15 @@ from orbit_env.scenario import Scenario
 from orbit_env.validation import check_bool
 
 from .bounds import check_bound, decide_bound, relaxed_attempts
-from .first_guess import first_guesses, tangential_thrust_N
+from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .model import Problem
+from .orbit_model import OrbitModel
 from .outcome import Attempt
 from .result import DDPResult, make_result, peak_thrust_N, rms_thrust_N
 from .result_file import ALL, SLOW
-from .first_guess import FIRST_GUESSES
 from .solver import CoreResult, DDPOptions, IterationRecord
-from .orbit_model import OrbitModel
 from .subproblem import GuardedCallback, finite, run_subproblem
+
 
 def nearest_revolution(fast_final: float, fast_target: float) -> int:
     """``k`` such that ``fast_target + 2 pi k`` is closest to ``fast_final``."""

@@ -11,9 +11,9 @@ from typing import Callable
 import numpy as np
 
 from .model import Problem
+from .orbit_model import OrbitModel
 from .outcome import Attempt
 from .solver import CoreResult, DDPOptions, IterationRecord, solve_robust
-from .orbit_model import OrbitModel
 
 def run_subproblem(prob: Problem, u: np.ndarray, b: np.ndarray | None, opts: DDPOptions, phase: str, final: bool,
          user_callback, t0: float, scale: float) -> CoreResult:
