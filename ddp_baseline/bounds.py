@@ -143,7 +143,8 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
         status = f"{_infeasible_status(relaxed, u_max, scenario.tof_s)}; bounded solve not needed"
         return make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res, False,
                             status, relaxed.iterations, relaxed.revolutions, records, t0,
-                            certificate=_energy_certificate(relaxed, u_max), attempts=done), None
+                            certificate=_energy_certificate(relaxed, u_max), attempts=done,
+                            revolution_costs=relaxed.revolution_costs), None
     history: list[IterationRecord] = []
     attempts: list[Attempt] = []
     iterations = 0
@@ -162,7 +163,8 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
                       f"{peak:.4g} N, RMS {rms:.4g} N) scaled into the bound")
             return make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, evidence.res,
                                 False, status, relaxed.iterations, relaxed.revolutions, records, t0,
-                                certificate=evidence.certificate(peak, rms), attempts=done), None
+                                certificate=evidence.certificate(peak, rms), attempts=done,
+                                revolution_costs=relaxed.revolution_costs), None
     tried_spheres = False
     while True:
         bound = solved / ratio
@@ -192,7 +194,8 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
                 if final:
                     return make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, prob, res,
                                         True, "converged", relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0, attempts=done + attempts), None
+                                        relaxed.revolutions, records + history, t0, attempts=done + attempts,
+                                        revolution_costs=relaxed.revolution_costs), None
                 u, b, xs_last, solved = res.controls, res.multipliers, res.states, bound
                 gains = (None if res.vxb_stage is None else
                          neighbouring_feedback(res.beta, res.gamma, res.vxb_stage, res.vbb_stage))
@@ -218,7 +221,8 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
                     return make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         False, status, relaxed.iterations + iterations,
                                         relaxed.revolutions, records + history, t0,
-                                        certificate=certificate, attempts=done + attempts), None
+                                        certificate=certificate, attempts=done + attempts,
+                                        revolution_costs=relaxed.revolution_costs), None
             if not restored:
                 # the first failed step: is the target within u_max_N's reach at all?
                 restored = True
@@ -231,7 +235,7 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
                                         evidence.res, False, status, relaxed.iterations + iterations,
                                         relaxed.revolutions, records + history, t0,
                                         certificate=evidence.certificate(peak, rms, solved),
-                                        attempts=done + attempts), None
+                                        attempts=done + attempts, revolution_costs=relaxed.revolution_costs), None
             if final and spheres is not None and not tried_spheres:
                 # the last step failed from the last solution: once more from the control
                 # on the spheres that reaches the target
@@ -244,7 +248,8 @@ def decide_bound(scenario: Scenario, relaxed: DDPResult, opts: DDPOptions, user_
                 if res.converged:
                     return make_result(scenario, relaxed.elements, relaxed.rendezvous, opts, problem, res,
                                         True, "converged", relaxed.iterations + iterations,
-                                        relaxed.revolutions, records + history, t0, attempts=done + attempts), None
+                                        relaxed.revolutions, records + history, t0, attempts=done + attempts,
+                                        revolution_costs=relaxed.revolution_costs), None
         # a failed step: a shorter one from the last bound solved (the square root of the
         # ratio tried, which may be below the nominal one at the last step to u_max)
         tried = solved / bound

@@ -74,6 +74,17 @@ class DDPResult:
             data.
         iterations: Total DDP iterations over all phases.
         revolutions: Revolution count ``k`` of the fast-angle target (rendezvous only).
+        revolution_costs: With :attr:`DDPOptions.revolution_search` ``> 0``: ``{k: cost_N2s}``
+            of every revolution count whose rendezvous was solved from the returned solve's
+            slow stage, in the order solved (the nearest count first), ``None`` for a count
+            that did not converge or whose continuation was abandoned once an intermediate
+            step cost more than the cheapest count before it (its :attr:`attempts` then end
+            converged short of ``"rendezvous n/n"``); :attr:`revolutions` is the converged
+            count of least cost.
+            ``None`` without a search (``revolution_search = 0``, no rendezvous, a failed
+            slow stage, results saved before it existed). A bounded result decided from the
+            bound-relaxed optimum (continued on the bound from it, or certified infeasible)
+            carries the relaxed problem's costs, whose search chose its count.
         history: Per-iteration :class:`IterationRecord` s.
         wall_s: Wall time of :func:`solve` [s].
         half_turned: Whether the solver worked in the half-turned inertial frame
@@ -119,6 +130,7 @@ class DDPResult:
     half_turned: bool = False
     certificate: Certificate | None = None
     attempts: list[Attempt] = field(default_factory=list)
+    revolution_costs: dict[int, float | None] | None = None
 
     @property
     def frame_scenario(self) -> Scenario:
@@ -156,6 +168,8 @@ class DDPResult:
             "constraint_violation": self.constraint_violation,
             "terminal_error": dict(zip(TERMINAL_ERROR_NAMES, self.terminal_error.tolist())),
             "revolutions": self.revolutions,
+            **({} if self.revolution_costs is None else  # only after a revolution search
+               {"revolution_costs": {str(k): c for k, c in self.revolution_costs.items()}}),
             "multipliers_N2s": dict(
                 zip([ELEMENT_NAMES[self.elements][i] for i in self.constrained],
                     self.multipliers.tolist())
@@ -189,6 +203,8 @@ class DDPResult:
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "attempts": [a.to_dict() for a in self.attempts],
         }
+        if self.revolution_costs is not None:  # absent without a revolution search
+            meta["revolution_costs"] = [[k, c] for k, c in self.revolution_costs.items()]
         np.savez_compressed(
             path, meta=np.array(json.dumps(meta)), thrust_N=self.thrust_N, t_s=self.t_s,
             kepler=self.kepler, mass_kg=self.mass_kg, states=self.states,
@@ -225,7 +241,8 @@ def rms_thrust_N(result: DDPResult) -> float:
 
 def make_result(scenario, elements, rendezvous, opts, problem, res, converged, status,
                  iterations, revolutions, history, t0, certificate: Certificate | None = None,
-                 attempts: list[Attempt] | None = None) -> DDPResult:
+                 attempts: list[Attempt] | None = None,
+                 revolution_costs: dict[int, float | None] | None = None) -> DDPResult:
     ref = problem.stage_map.reference
     thrust = res.controls * ref.force_N
     replayed = thrust / ref.force_N
@@ -265,4 +282,5 @@ def make_result(scenario, elements, rendezvous, opts, problem, res, converged, s
         wall_s=time.perf_counter() - t0,
         certificate=certificate,
         attempts=list(res.attempts if attempts is None else attempts),
+        revolution_costs=None if revolution_costs is None else dict(revolution_costs),
     )

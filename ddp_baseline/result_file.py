@@ -8,7 +8,9 @@ wrong; nothing else escapes :func:`read_result_file`.
 Checks, in order: the file is a readable NumPy ``.npz`` archive without pickled data; its
 ``meta`` entry is a JSON object whose ``format`` is :data:`RESULT_FORMAT`; the metadata
 fields have their types (``elements`` ``"mee"``/``"kepler"``, ``rendezvous`` and
-``converged`` bools, ``half_turned`` a bool when present, ``cost_N2s`` a finite real >= 0, ``constrained`` the slow elements
+``converged`` bools, ``half_turned`` a bool when present, ``revolution_costs`` (written
+after a revolution search only) ``[k, cost or null]`` pairs naming ``revolutions`` when
+present, ``cost_N2s`` a finite real >= 0, ``constrained`` the slow elements
 ``0..4`` or all ``0..5``, ...); the scenario and the solver options are valid; the arrays
 present are exactly the expected ones, of floating type, with the shapes the stored
 scenario fixes (``N = n_stages``, ``nc = len(constrained)``) and finite values; the thrust
@@ -123,6 +125,8 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
     out["iterations"] = _field(meta, "iterations", _is_int, "an integer >= 0")
     out["revolutions"] = _field(meta, "revolutions", lambda v: v is None or _is_int(v, -2**62),
                                 "an integer or null")
+    if "revolution_costs" in meta:  # absent from files of solves without a revolution search
+        out["revolution_costs"] = _revolution_costs(meta["revolution_costs"], out["revolutions"])
     constrained = _field(meta, "constrained", lambda v: isinstance(v, list) and tuple(v) in (SLOW, ALL),
                          f"{list(SLOW)} or {list(ALL)}")
     out["constrained"] = tuple(constrained)
@@ -136,6 +140,19 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
         except (ValueError, TypeError) as exc:
             raise ValueError(f"metadata field {name!r} is invalid: {exc}") from None
     return out
+
+
+def _revolution_costs(raw: Any, revolutions: int | None) -> dict[int, float | None]:
+    """``{k: cost_N2s or None}`` from the file's list of ``[k, cost or null]`` pairs."""
+    what = ("a list of [revolution count, cost_N2s >= 0 or null] pairs with distinct counts, "
+            "the result's revolutions among them")
+    ok = isinstance(raw, list) and all(
+        isinstance(p, list) and len(p) == 2 and _is_int(p[0], -2**62) and (p[1] is None or _finite_real(p[1], 0.0))
+        for p in raw)
+    costs = {p[0]: (None if p[1] is None else float(p[1])) for p in raw} if ok else {}
+    if not ok or len(costs) != len(raw) or revolutions not in costs:
+        raise ValueError(f"metadata field 'revolution_costs' must be {what}, got {raw!r}")
+    return costs
 
 
 def _outcome(meta: dict[str, Any], fmt: str, out: dict[str, Any]) -> tuple[Certificate | None, list[Attempt]]:

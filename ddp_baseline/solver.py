@@ -142,6 +142,18 @@ class DDPOptions:
         certify_infeasible: After a failed solve with a thrust bound, :func:`ddp_baseline.solve`
             solves the bound-relaxed problem to tell an unreachable target (status
             ``"infeasible: ..."``) from a solver failure (see its *Statuses*).
+        revolution_search: ``n >= 0``: the rendezvous continuation is solved for every
+            revolution count ``k - n, ..., k + n`` of the fast-angle target around the
+            nearest one ``k`` (:func:`ddp_baseline.strategy.nearest_revolution`), each from
+            the same slow-stage solution, and the converged one of least cost is kept (see
+            :func:`ddp_baseline.solve`); ``0`` (default): the nearest count only. The nearest
+            count is not always the cheapest: a transfer can be cheaper drifting one
+            revolution more (or less) than the slow-element optimum does. A count whose
+            continuation passes, at an intermediate step, the cost of the cheapest count
+            solved before it is abandoned there (the cost only grows on the way out from the
+            slow-stage optimum). The nearest count is solved first, then ``k - 1, k + 1,
+            k - 2, ...``; a tie keeps the earlier; when none converges the result is the
+            nearest count's failure, as without the search.
     """
 
     variant: str = "local"
@@ -172,6 +184,7 @@ class DDPOptions:
     converged_mu: float = 1e-2
     fallback: bool = True
     certify_infeasible: bool = True
+    revolution_search: int = 0
 
     def __post_init__(self) -> None:
         if self.variant not in ("local", "global"):
@@ -179,7 +192,7 @@ class DDPOptions:
         for name in ("second_order", "gauss_newton_fallback", "fallback", "certify_infeasible"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        for name, low in (("max_iterations", 1), ("second_order_correction", 0)):
+        for name, low in (("max_iterations", 1), ("second_order_correction", 0), ("revolution_search", 0)):
             it = getattr(self, name)
             if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {it!r}")

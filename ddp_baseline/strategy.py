@@ -11,6 +11,10 @@ Two-stage strategy of the paper:
    steps of at most ``continuation_step_rad``, from the slow-stage value ``f_0``) solves a
    sequence of problems, each warm-started (controls and multipliers) by the previous one;
    intermediate problems are solved to ``continuation_tol``, the last to ``tol_constraint``.
+   With :attr:`DDPOptions.revolution_search` ``= n > 0`` the continuation is solved for every
+   count ``k - n, ..., k + n`` around that nearest ``k`` (:func:`revolution_counts`), each from
+   the same slow-stage solution, and the converged one of least cost is kept
+   (:attr:`DDPResult.revolutions`; every count's cost in :attr:`DDPResult.revolution_costs`).
 """
 
 from __future__ import annotations
@@ -234,7 +238,10 @@ def solve(
     status = attempt.status if attempt.converged else "; ".join(statuses)
     result = make_result(scenario, elements, rendezvous, opts, attempt.problem, attempt.res,
                           attempt.converged, status, iterations, attempt.revolutions, history, t0,
-                          attempts=attempts)
+                          attempts=attempts, revolution_costs=attempt.revolution_costs)
+    if result.revolution_costs is not None and result.converged:
+        # the chosen count's cost as the result states it (the search compared J * J_scale)
+        result.revolution_costs[result.revolutions] = result.cost_N2s
     if not result.converged and scenario.u_max_N is not None and opts.certify_infeasible:
         if relaxed is None:
             relaxed = solve_relaxed()
@@ -280,13 +287,47 @@ class _GuessRun:
     revolutions: int | None
     history: list[IterationRecord]
     attempts: list[Attempt]
+    #: ``{k: cost_N2s}`` of every revolution count solved (``None``: did not converge), in
+    #: the order solved; ``None`` without a revolution search.
+    revolution_costs: dict[int, float | None] | None = None
+
+
+def revolution_counts(nearest: int, search: int) -> list[int]:
+    """The revolution counts a search of ``search`` solves, in order: the nearest count
+    first, then ``nearest - 1, nearest + 1, nearest - 2, ...`` (``search = 0``: ``[nearest]``)."""
+    out = [nearest]
+    for d in range(1, search + 1):
+        out += [nearest - d, nearest + d]
+    return out
+
+
+@dataclass
+class _Rendezvous:
+    """The rendezvous continuation to one revolution count."""
+
+    problem: Problem
+    res: CoreResult
+    converged: bool
+    status: str
+    iterations: int
+    history: list[IterationRecord]
+    attempts: list[Attempt]
 
 
 def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendezvous: bool,
                 opts: DDPOptions, user_callback, t0: float) -> _GuessRun:
-    """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``."""
+    """The paper's two-stage strategy (module doc) from the adimensional first guess ``u_init``.
+
+    With ``opts.revolution_search = n > 0`` the rendezvous continuation is solved for every
+    count of :func:`revolution_counts` from the slow-stage solution, and the converged one of
+    least cost is returned (an exact tie keeps the count solved first, so the nearest count
+    wins ties); when none converges, the nearest count's failure is returned, as without the
+    search. A count whose continuation reaches an intermediate optimum costlier than the
+    cheapest converged count so far is abandoned there (see :func:`_rendezvous`). The
+    iterations, history and attempts are those of every count solved; the phases of the
+    counts other than the nearest one are labelled ``"rendezvous j/n (k = K)"``.
+    """
     scale = problem.cost_scale_N2s
-    history: list[IterationRecord] = []
 
     def run(prob: Problem, u, b, phase: str, final: bool) -> CoreResult:
         return run_subproblem(prob, u, b, opts, phase, final, user_callback, t0, scale)
@@ -296,36 +337,76 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
         raise ValueError(
             f"the first guess gives a non-finite trajectory ({res.status}); "
             "choose another initial_thrust_N or scenario.nominal_thrust_N")
-    history += res.history
+    history: list[IterationRecord] = list(res.history)
     attempts = list(res.attempts)
     iterations = res.iterations
     status = res.status if res.converged else f"slow: {res.status}"
     converged = res.converged
     revolutions = None
+    costs = None
     if rendezvous and converged:
         f0 = float(res.states[-1, 5])
-        revolutions = nearest_revolution(f0, float(target[5]))
-        f_req = float(target[5]) + 2.0 * math.pi * revolutions
-        steps = continuation_targets(f0, f_req, opts.continuation_step_rad)
-        b = np.append(res.multipliers, 0.0)
-        last_good = (problem, res)
-        for j, fj in enumerate(steps, start=1):
-            tgt = target.copy()
-            tgt[5] = fj
-            prob = problem.with_target(tgt, ALL)
-            res_j = run(prob, last_good[1].controls, b, f"rendezvous {j}/{len(steps)}", j == len(steps))
-            history += res_j.history
-            attempts += res_j.attempts
-            iterations += res_j.iterations
-            if not res_j.converged:
-                converged = False
-                status = f"rendezvous {j}/{len(steps)}: {res_j.status}"
-                if finite(res_j):  # the last accepted iterate of the failed step
-                    last_good = (prob, res_j)
-                break
-            last_good = (prob, res_j)
-            b = res_j.multipliers
-        problem, res = last_good
+        nearest = nearest_revolution(f0, float(target[5]))
+        best = None
+        for k in revolution_counts(nearest, opts.revolution_search):
+            label = "" if k == nearest else f" (k = {k})"
+            above = best[1].res.cost if best is not None and best[1].converged else None
+            leg = _rendezvous(problem, res, target, k, opts.continuation_step_rad, run, label, above)
+            history += leg.history
+            attempts += leg.attempts
+            iterations += leg.iterations
+            if opts.revolution_search:
+                costs = {} if costs is None else costs
+                costs[k] = float(leg.res.cost * scale) if leg.converged else None
+            if best is None or (leg.converged and (not best[1].converged or leg.res.cost < best[1].res.cost)):
+                best = (k, leg)
+        revolutions, leg = best
+        problem, res, converged, status = leg.problem, leg.res, leg.converged, leg.status
     elif rendezvous:
         status = f"slow: {res.status} (rendezvous not attempted)"
-    return _GuessRun(problem, res, converged, status, iterations, revolutions, history, attempts)
+    return _GuessRun(problem, res, converged, status, iterations, revolutions, history, attempts, costs)
+
+
+def _rendezvous(problem: Problem, slow: CoreResult, target: np.ndarray, revolutions: int, max_step: float,
+                run, label: str, abandon_above: float | None = None) -> _Rendezvous:
+    """The continuation from the slow-stage solution ``slow`` to the fast-angle target of
+    ``revolutions`` revolutions (module doc); phases ``"rendezvous j/n<label>"``.
+
+    ``abandon_above``: a cost ``J`` (that of the cheapest count solved); the continuation is
+    abandoned (unconverged, status ``"rendezvous j/n (k = K): abandoned: ..."``) once an
+    intermediate step's optimum costs more. The optimum's cost grows with the distance
+    of the fast-angle target from where the slow-stage optimum (the cheapest of all) ends, and
+    the continuation only moves away from it: the rest would cost more still."""
+    history: list[IterationRecord] = []
+    attempts: list[Attempt] = []
+    iterations = 0
+    f0 = float(slow.states[-1, 5])
+    f_req = float(target[5]) + 2.0 * math.pi * revolutions
+    steps = continuation_targets(f0, f_req, max_step)
+    b = np.append(slow.multipliers, 0.0)
+    last_good = (problem, slow)
+    converged, status = True, "converged"
+    for j, fj in enumerate(steps, start=1):
+        tgt = target.copy()
+        tgt[5] = fj
+        prob = problem.with_target(tgt, ALL)
+        phase = f"rendezvous {j}/{len(steps)}{label}"
+        res_j = run(prob, last_good[1].controls, b, phase, j == len(steps))
+        history += res_j.history
+        attempts += res_j.attempts
+        iterations += res_j.iterations
+        if not res_j.converged:
+            converged = False
+            status = f"{phase}: {res_j.status}"
+            if finite(res_j):  # the last accepted iterate of the failed step
+                last_good = (prob, res_j)
+            break
+        last_good = (prob, res_j)
+        b = res_j.multipliers
+        status = res_j.status
+        if abandon_above is not None and j < len(steps) and res_j.cost > abandon_above:
+            converged = False
+            status = f"{phase}: abandoned: costs more than the cheapest revolution count"
+            break
+    problem, res = last_good
+    return _Rendezvous(problem, res, converged, status, iterations, history, attempts)

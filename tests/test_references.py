@@ -404,13 +404,45 @@ def test_cli_default_out_follows_the_options():
 
 
 def test_options_keyed_only_if_set_leave_default_keys_unchanged():
-    from training.references.sets import KEYED_ONLY_IF_SET, canonical_ddp_options
+    from training.references.sets import KEYED_ONLY_IF_SET, REFERENCE_OPTIONS, canonical_ddp_options
 
     s = Scenario.paper()
     default = canonical_ddp_options()
-    assert not set(KEYED_ONLY_IF_SET) & set(default)
+    # the references' own defaults (the revolution search) differ from the solver's: keyed
+    assert set(KEYED_ONLY_IF_SET) & set(default) == set(REFERENCE_OPTIONS)
+    assert not set(KEYED_ONLY_IF_SET) & set(canonical_ddp_options(reference=False))
     assert "max_iterations" in default  # every other option is always in the key
-    for name in KEYED_ONLY_IF_SET:
+    for name in set(KEYED_ONLY_IF_SET) - set(REFERENCE_OPTIONS):
         assert scenario_key(s, ddp_options={name: DDPOptions().to_dict()[name]}) == scenario_key(s)
     assert scenario_key(s, ddp_options={"fallback": False}) != scenario_key(s)
     assert canonical_ddp_options({"fallback": False})["fallback"] is False
+
+
+#: ``scenario_key(tiny())`` before the revolution search existed (commit 3a07940): the key of
+#: every reference solved then, which ``{"revolution_search": 0}`` keeps.
+KEY_BEFORE_THE_SEARCH = "70352494c86cae17"
+
+
+def test_references_search_the_revolutions_by_default_and_old_sets_keep_their_keys(tmp_path):
+    from training.references.sets import canonical_ddp_options
+
+    s = tiny()
+    assert canonical_ddp_options()["revolution_search"] == 1
+    assert "revolution_search" not in canonical_ddp_options({"revolution_search": 0})
+    assert scenario_key(s, ddp_options={"revolution_search": 0}) == KEY_BEFORE_THE_SEARCH
+    assert scenario_key(s) == scenario_key(s, ddp_options={"revolution_search": 1}) != KEY_BEFORE_THE_SEARCH
+    assert scenario_key(s, ddp_options={"revolution_search": 2}) != scenario_key(s)
+    # a set solved without the search (as every set before it): valid, found under its old key
+    root = tmp_path / "refs"
+    generate_references([s], root, backend="serial", progress=False, ddp_options={"revolution_search": 0})
+    entry = read_index(root)["entries"][KEY_BEFORE_THE_SEARCH]
+    assert "revolution_search" not in entry["ddp_options"]  # as in the entries written before
+    old = ReferenceSet(root)
+    assert old.problems() == {} and KEY_BEFORE_THE_SEARCH in old
+    assert old.lookup(s, ddp_options={"revolution_search": 0}).revolution_costs is None
+    assert old.lookup(s) is None  # not a searched reference: solved again, not mistaken for one
+    searched = reference_for(s, root, solve_fn=counting_solve)
+    assert CALLS == [s.tof_s] and searched.options.revolution_search == 1
+    assert len(searched.revolution_costs) == 3 and searched.revolutions in searched.revolution_costs
+    assert ReferenceSet(root).problems() == {} and set(ReferenceSet(root).entries()) == {KEY_BEFORE_THE_SEARCH,
+                                                                                         scenario_key(s)}

@@ -16,8 +16,13 @@ loaded and validated once, their checksums recorded, and the index is rewritten 
 first 16 hex digits of the SHA-256 of the canonical JSON (sorted keys, no spaces) of
 ``{"scenario": Scenario.to_dict(), "elements", "rendezvous", "ddp_options"}``, where
 ``ddp_options`` is the *complete* :class:`ddp_baseline.DDPOptions` (defaults filled in, as
-by ``DDPOptions.to_dict()``), so ``{}`` and the explicit defaults are the same reference and
-any changed solver option is a different one. Each entry holds:
+by ``DDPOptions.to_dict()``; the options of :data:`KEYED_ONLY_IF_SET` only where they differ
+from the solver's defaults), so ``{}`` and the explicit defaults are the same reference and
+any changed solver option is a different one. The defaults of a reference are the solver's
+but for :data:`REFERENCE_OPTIONS`: a reference is solved with the revolution search
+(``"revolution_search": 1``, the cheapest of the revolution counts ``k - 1, k, k + 1``)
+unless ``ddp_options`` sets it; a set solved before the search existed holds the references
+of ``{"revolution_search": 0}``, under their old keys. Each entry holds:
 
 =============== =================================================================
 ``key``         the entry's key (16 hex digits)
@@ -80,7 +85,7 @@ import os
 import pathlib
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -111,18 +116,43 @@ SolveFn = Callable[..., DDPResult]
 #: Options of the robust solver that enter a key only when set to a non-default value: at
 #: their defaults a converged solve reaches the same optimum as before they existed, so the
 #: reference sets solved before keep their keys instead of being solved again.
+#: ``revolution_search`` is among them: at 0 (the solver's default, the nearest revolution
+#: count only) a key is the one of a set solved before the search existed, so such a set stays
+#: valid for ``ddp_options={"revolution_search": 0}``.
 KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible",
                      "gauss_newton_return", "second_order_correction", "penalty_ratio", "penalty_max",
-                     "bound_step", "continuation_tol_cost", "converged_mu")
+                     "bound_step", "continuation_tol_cost", "converged_mu", "revolution_search")
 
-def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+#: The options a reference is solved with where ``ddp_options`` does not set them, unlike the
+#: solver's defaults: the revolution search over the counts ``k - 1, k, k + 1`` around the
+#: nearest one (:attr:`ddp_baseline.DDPOptions.revolution_search`), so that a reference is the
+#: cheapest of the three converged transfers (a policy flew one transfer 21 % cheaper than the
+#: nearest count's optimum; the count below cost 22 % less). It enters every key, so the sets
+#: solved before it are not mistaken for searched ones (they are
+#: ``ddp_options={"revolution_search": 0}``).
+REFERENCE_OPTIONS: dict[str, Any] = {"revolution_search": 1}
+
+
+def reference_options(ddp_options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The options a reference of ``ddp_options`` is solved with: :data:`REFERENCE_OPTIONS`,
+    then ``ddp_options`` (not validated)."""
+    return {**REFERENCE_OPTIONS, **dict(ddp_options or {})}
+
+
+def canonical_ddp_options(ddp_options: Mapping[str, Any] | None = None, *,
+                          reference: bool = True) -> dict[str, Any]:
     """The JSON-stable :class:`DDPOptions` dict of ``ddp_options`` (validated): every option,
-    except those of :data:`KEYED_ONLY_IF_SET` left at their defaults.
+    except those of :data:`KEYED_ONLY_IF_SET` left at their solver defaults.
+
+    ``reference`` (default): ``ddp_options`` is a request, the options it leaves unset taking
+    the references' :data:`REFERENCE_OPTIONS` (``{}`` gives ``"revolution_search": 1``);
+    ``False``: ``ddp_options`` is complete or canonical already (an index entry's), an option
+    it leaves out taking the solver's default.
 
     Raises:
         ValueError: an unknown option or an invalid value.
     """
-    given = dict(ddp_options or {})
+    given = reference_options(ddp_options) if reference else dict(ddp_options or {})
     unknown = set(given) - set(DDPOptions.__dataclass_fields__)
     if unknown:
         raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
@@ -183,18 +213,21 @@ class _Request:
 
     @classmethod
     def make(cls, scenario: Scenario, elements: str, rendezvous: bool,
-             ddp_options: Mapping[str, Any] | None) -> _Request:
+             ddp_options: Mapping[str, Any] | None, reference: bool = True) -> _Request:
+        """``reference``: ``ddp_options`` is a request (:func:`canonical_ddp_options`); the
+        options passed to ``solve_fn`` are then :func:`reference_options` of it."""
         if not isinstance(scenario, Scenario):
             raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario)!r}")
         _check_request(elements, rendezvous)
-        canonical = canonical_ddp_options(ddp_options)
+        canonical = canonical_ddp_options(ddp_options, reference=reference)
         # The result format is hashed too: a cache written by an older solver (missing,
         # e.g., the neighbouring-optimal gains) is not mistaken for a current one.
         payload = {"scenario": scenario.to_dict(), "elements": elements,
                    "rendezvous": bool(rendezvous), "ddp_options": canonical,
                    "result_format": KEYED_RESULT_FORMAT}
         key = hashlib.sha256(_canonical_json(payload).encode()).hexdigest()[:16]
-        return cls(key, scenario, elements, bool(rendezvous), dict(ddp_options or {}), canonical)
+        options = reference_options(ddp_options) if reference else dict(ddp_options or {})
+        return cls(key, scenario, elements, bool(rendezvous), options, canonical)
 
     def entry(self, **fields: Any) -> dict[str, Any]:
         """An index entry for this request (``fields``: the outcome's fields)."""
@@ -231,7 +264,10 @@ def _save_result_atomic(result: DDPResult, path: pathlib.Path) -> tuple[int, str
 
 def _key_of(entry: dict) -> str:
     scenario = Scenario.from_dict(entry["scenario"])
-    return _Request.make(scenario, entry["elements"], entry["rendezvous"], entry["ddp_options"]).key
+    # the recorded options are canonical: one left out is at the solver's default (an entry
+    # written before revolution_search existed was solved without the search)
+    return _Request.make(scenario, entry["elements"], entry["rendezvous"], entry["ddp_options"],
+                         reference=False).key
 
 
 def _read_index(path: pathlib.Path) -> tuple[dict[str, dict], dict[str, str], str]:
@@ -281,7 +317,7 @@ def _upgrade_v1(root: pathlib.Path, key: str, entry: dict) -> dict:
 
 def _result_key(result: DDPResult) -> str:
     return _Request.make(result.scenario, result.elements, result.rendezvous,
-                         result.options.to_dict()).key
+                         result.options.to_dict(), reference=False).key
 
 
 # ------------------------------------------------------------------------------ ReferenceSet
@@ -495,7 +531,8 @@ def _solve_one(solve_fn: SolveFn, scenario: Scenario, elements: str, rendezvous:
 def _default_solve() -> SolveFn:
     """:func:`ddp_baseline.solve` in each scenario's own frame (``half_turn=False``): the frame
     the environment observes, which the experts' and the closed-loop policies' state
-    deviations are taken in."""
+    deviations are taken in. It is called with the request's options, which hold
+    :data:`REFERENCE_OPTIONS` (the revolution search) unless the request sets them."""
     from ddp_baseline import solve
 
     return functools.partial(solve, half_turn=False)
@@ -524,7 +561,9 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
         root: The set's directory (created if needed) or an open :class:`ReferenceSet`.
         elements: ``"mee"`` or ``"kepler"``.
         rendezvous: Constrain the fast angle too.
-        ddp_options: :class:`ddp_baseline.DDPOptions` fields (part of the key).
+        ddp_options: :class:`ddp_baseline.DDPOptions` fields (part of the key); those left
+            unset take :data:`REFERENCE_OPTIONS` (the revolution search), then the solver's
+            defaults.
         workers: Worker processes / Ray CPUs; default ``os.cpu_count()``.
         backend: ``"process"`` (spawned processes), ``"serial"`` (in this process) or
             ``"ray"`` (optional dependency; local instance or ``ray_address``).
@@ -605,7 +644,8 @@ def reference_for(scenario: Scenario, cache_root: str | os.PathLike | ReferenceS
     Args:
         scenario: The scenario.
         cache_root: A reference-set directory (created if needed) or an open set.
-        elements, rendezvous, ddp_options: As for :func:`generate_references`.
+        elements, rendezvous, ddp_options: As for :func:`generate_references` (by default
+            the revolution search of :data:`REFERENCE_OPTIONS`).
         solve_fn: As for :func:`generate_references` (default :func:`ddp_baseline.solve`).
 
     Returns:
