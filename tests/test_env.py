@@ -337,10 +337,11 @@ def test_terminates_exactly_at_final_time():
         assert info["elements"].shape == (6,) and info["thrust_N"].shape == (3,)
         if k < SMALL.n_stages:
             assert terminated is False and info["end_reason"] == "running"
-            assert "terminal_error" not in info and "is_success" not in info
+            assert "terminal_error" not in info and "score_error" not in info and "is_success" not in info
     assert terminated is True
     assert info["end_reason"] == "final_time"
     assert info["terminal_error"].shape == (6,) and np.all(np.isfinite(info["terminal_error"]))
+    assert info["score_error"].shape == (6,) and np.all(info["score_error"] >= 0.0)
     assert isinstance(info["is_success"], bool) and info["is_success"] is False
     assert info["cost_N2s"] == pytest.approx(0.6**2 * SMALL.tof_s, rel=1e-12)
 
@@ -372,7 +373,7 @@ def test_reentry_ends_early_with_failure_penalty():
     assert a_prev * (1.0 - e_prev) - R_EARTH_KM >= 100.0
     tol = np.array([DEFAULT_SUCCESS_TOLERANCE[k] for k in ELEMENT_NAMES])
     stage = -(50.0**2) * scenario.stage_duration_s / env.cost_scale_N2s
-    expected = stage - 0.1 * np.sum(np.abs(info["terminal_error"]) / tol) - 10.0
+    expected = stage - 0.1 * np.sum(info["score_error"] / tol) - 10.0
     assert out["rewards"][-1] == pytest.approx(expected, rel=1e-12)
     # The failure penalty is exactly the difference (same flight otherwise).
     assert len(results[0.0]["rewards"]) == n

@@ -19,7 +19,11 @@ from . import kernels as K
 #: Order of the per-element arrays ``elements`` and ``terminal_error`` in ``info``.
 ELEMENT_NAMES = KeplerianElements.FIELDS
 
-#: Default success tolerances on ``|terminal_error|`` (physical units, per element).
+#: Default success tolerances (physical units) on the score errors of
+#: :func:`orbit_env.score.score_error`: ``a_km``, ``e`` and ``i_deg`` on those elements,
+#: ``raan_deg`` on the node, ``argp_deg`` on the pericentre and ``nu_deg`` on the phase
+#: (each equal to the Keplerian element's ``|error|`` away from circular and equatorial
+#: orbits, :mod:`orbit_env.score`).
 DEFAULT_SUCCESS_TOLERANCE = {
     "a_km": 2.0,
     "e": 1.0e-3,
@@ -100,7 +104,7 @@ class EpisodeOptions:
 
     @property
     def scored(self) -> np.ndarray:
-        """Mask ``(6,)`` of the elements scored at the end (``nu`` only for rendezvous)."""
+        """Mask ``(6,)`` of the score errors that count at the end (the phase only for rendezvous)."""
         return np.array([True] * 5 + [bool(self.rendezvous)])
 
 
@@ -182,9 +186,12 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     return x0, params, scenario.target.as_array()
 
 
-def terminal_penalty(err: np.ndarray, options: EpisodeOptions) -> np.ndarray:
-    """``terminal_weight * sum_j |err_j| / tol_j`` over the scored elements, shape ``err[..., 0]``."""
-    normed = np.abs(err) / options.tolerance_array
+def terminal_penalty(score: np.ndarray, options: EpisodeOptions) -> np.ndarray:
+    """``terminal_weight * sum_j score_j / tol_j`` over the scored entries, shape ``score[..., 0]``.
+
+    ``score``: the score errors ``(..., 6)`` of :func:`orbit_env.score.score_error`.
+    """
+    normed = np.abs(score) / options.tolerance_array
     return options.terminal_weight * np.sum(normed * options.scored, axis=-1)
 
 
@@ -195,9 +202,10 @@ def clip_norm(action: np.ndarray) -> np.ndarray:
     return action / np.maximum(norm, 1.0)
 
 
-def is_success(err: np.ndarray, end_code: np.ndarray, options: EpisodeOptions) -> np.ndarray:
-    """Final time reached and every scored ``|err_j| <= tol_j``."""
-    within = (np.abs(err) <= options.tolerance_array) | ~options.scored
+def is_success(score: np.ndarray, end_code: np.ndarray, options: EpisodeOptions) -> np.ndarray:
+    """Final time reached and every scored ``score_j <= tol_j`` (``score``: the score errors
+    ``(..., 6)`` of :func:`orbit_env.score.score_error`)."""
+    within = (np.abs(score) <= options.tolerance_array) | ~options.scored
     return np.all(within, axis=-1) & (np.asarray(end_code) == K.FINAL_TIME)
 
 

@@ -13,6 +13,7 @@ from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from . import kernels as K
 from ..propagate import terminal_error
+from ..score import score_error
 from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
 
 
@@ -86,10 +87,25 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``J = sum |u_k|^2 dt`` [N^2 s], so the undiscounted return without the end term is
     ``-cost_N2s / cost_scale_N2s`` with ``cost_scale_N2s = u_max_N^2 tof_s`` (attribute
     ``cost_scale_N2s``). On the last step the terminal penalty
-    ``terminal_weight * sum_j |terminal_error_j| / tolerance_j`` is subtracted, summed over
-    ``a, e, i, raan, argp`` and, with ``rendezvous=True``, the true anomaly; an episode that
-    ends early (re-entry, escape, non-finite or singular state) also loses
-    ``failure_penalty``.
+    ``terminal_weight * sum_j score_error_j / tolerance_j`` is subtracted, summed over the
+    score errors of ``a, e, i``, the node, the pericentre and, with ``rendezvous=True``, the
+    phase (see *Score* below); an episode that ends early (re-entry, escape, non-finite or
+    singular state) also loses ``failure_penalty``.
+
+    ## Score
+
+    The end of an episode is judged on quantities that are defined and continuous at every
+    target orbit (:mod:`orbit_env.score`), so that circular and equatorial targets are scored
+    right: ``|da|``, ``|de|``, ``|di|``, the node ``w_i |d raan|``, the pericentre
+    ``w_e (w_i |d argp| + (1 - w_i) |d (raan + argp)|)`` and the phase
+    ``w_e |d nu| + (1 - w_e) (w_i |d (argp + nu)| + (1 - w_i) |d (raan + argp + nu)|)``
+    (``raan - ...`` about a retrograde target), with weights ``w_e`` (1 where both orbits
+    have ``e >= 0.005``, falling to 0 at ``e = 0``) and ``w_i`` (1 where both are at least 5
+    deg from the equator, falling to 0 there). Where both weights are 1 these are the
+    Keplerian ``|error|`` of ``a, e, i, raan, argp, nu`` bit for bit, so the tolerances keep
+    their element names: ``raan_deg`` bounds the node, ``argp_deg`` the pericentre and
+    ``nu_deg`` the phase. At a circular target only ``argp + nu`` (the argument of latitude)
+    counts, at an equatorial one ``raan + argp`` and ``raan + argp + nu``.
 
     ## Starting State
 
@@ -109,10 +125,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ``info`` holds at every step ``cost_N2s`` (cost so far), ``elements`` (osculating
     ``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``, shape ``(6,)``), ``thrust_N`` (TNH,
-    ``(3,)``) and ``end_reason``; at the end also ``terminal_error`` (achieved minus target,
-    same order and units, angles wrapped into ``(-180, 180]``) and ``is_success`` (final time
-    reached and every scored ``|terminal_error|`` within ``success_tolerance``; defaults:
-    2 km, 1e-3, 0.05 deg, 0.05 deg, 1 deg, 1 deg).
+    ``(3,)``) and ``end_reason``; at the end also ``terminal_error`` (achieved minus target
+    Keplerian elements, same order and units, angles wrapped into ``(-180, 180]``; for
+    reading: some of those angles are arbitrary at circular and equatorial orbits),
+    ``score_error`` (the six score errors, :data:`orbit_env.score.SCORE_NAMES`, ``>= 0``) and
+    ``is_success`` (final time reached and every scored ``score_error`` within
+    ``success_tolerance``; defaults: 2 km, 1e-3, 0.05 deg, 0.05 deg, 1 deg, 1 deg).
 
     ## Arguments
 
@@ -124,7 +142,7 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``sampler`` (:class:`orbit_env.ScenarioSampler` or ``None``): randomised scenarios.
     * ``rendezvous`` (bool, default ``True``): score the true anomaly at the end.
     * ``terminal_weight`` (0.1), ``failure_penalty`` (10.0), ``success_tolerance`` (dict of
-      per-element overrides), ``min_perigee_altitude_km`` (100), ``max_eccentricity`` (0.95).
+      overrides, keys ``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``: see *Score*), ``min_perigee_altitude_km`` (100), ``max_eccentricity`` (0.95).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
     * ``observation`` (``"standard"``, the default, or ``"guidance"``): the layout.
 
@@ -224,12 +242,13 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = code != K.RUNNING
         if terminated:
             self._done = True
-            err = terminal_error(info["elements"], self._target)
-            reward -= float(terminal_penalty(err, self.options))
+            score = score_error(info["elements"], self._target)
+            reward -= float(terminal_penalty(score, self.options))
             if code != K.FINAL_TIME:
                 reward -= self.options.failure_penalty
-            info["terminal_error"] = err
-            info["is_success"] = bool(is_success(err, code, self.options))
+            info["terminal_error"] = terminal_error(info["elements"], self._target)
+            info["score_error"] = score
+            info["is_success"] = bool(is_success(score, code, self.options))
         if self.render_mode:
             self._history.append(self._state[0].copy())
         return buf.obs[0].astype(np.float32), reward, terminated, False, info

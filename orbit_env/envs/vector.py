@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..dynamics import STATE_SIZE
 from ..propagate import terminal_error
+from ..score import score_error
 from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from ..stage_map import PARALLEL_BATCH_THRESHOLD
@@ -37,7 +38,9 @@ class StepArrays:
         thrust_N: Applied thrust ``(N, 3)`` [N], TNH.
         end_reason: ``(N,)`` object array of ``str``.
         end_code: ``(N,)`` the same as :data:`orbit_env.envs.kernels.END_REASONS` codes.
-        terminal_error: ``(N, 6)``, valid where ``terminated`` (zero elsewhere).
+        terminal_error: ``(N, 6)`` Keplerian, valid where ``terminated`` (zero elsewhere).
+        score_error: ``(N, 6)`` (:func:`orbit_env.score.score_error`), valid where
+            ``terminated`` (zero elsewhere).
         is_success: ``(N,)`` bool, false where not ``terminated``.
         n_terminated: The number of terminated sub-environments.
     """
@@ -52,6 +55,7 @@ class StepArrays:
     end_reason: np.ndarray
     end_code: np.ndarray
     terminal_error: np.ndarray
+    score_error: np.ndarray
     is_success: np.ndarray
     n_terminated: int
 
@@ -82,8 +86,8 @@ class OrbitRaisingVectorEnv(VectorEnv):
       ``info["final_info"]``).
     * ``info`` at reset: ``cost_N2s`` ``(N,)``, ``elements`` ``(N, 6)``, ``scenario``
       ``(N,)`` object; at a step also ``thrust_N`` ``(N, 3)`` and ``end_reason`` ``(N,)``
-      object, and where an episode terminated ``terminal_error`` ``(N, 6)`` and
-      ``is_success`` ``(N,)``; every key ``k`` with its mask ``_k``, zero / ``None`` where
+      object, and where an episode terminated ``terminal_error`` ``(N, 6)``,
+      ``score_error`` ``(N, 6)`` and ``is_success`` ``(N,)``; every key ``k`` with its mask ``_k``, zero / ``None`` where
       the mask is false.
 
     Differences: no rendering, and every scenario must keep the first one's ``n_substeps``
@@ -251,14 +255,16 @@ class OrbitRaisingVectorEnv(VectorEnv):
         rewards = -buf.stage_cost_N2s / self._cost_scale
         terminated = codes != K.RUNNING
         err = np.zeros((self.num_envs, 6))
+        score = np.zeros((self.num_envs, 6))
         success = np.zeros(self.num_envs, dtype=bool)
         n_terminated = int(np.count_nonzero(terminated))
         if n_terminated:
             ended = np.flatnonzero(terminated)
             err[ended] = terminal_error(buf.elements_phys[ended], self._targets[ended])
-            rewards[ended] -= terminal_penalty(err[ended], self.options)
+            score[ended] = score_error(buf.elements_phys[ended], self._targets[ended])
+            rewards[ended] -= terminal_penalty(score[ended], self.options)
             rewards[ended] -= self.options.failure_penalty * (codes[ended] != K.FINAL_TIME)
-            success[ended] = is_success(err[ended], codes[ended], self.options)
+            success[ended] = is_success(score[ended], codes[ended], self.options)
         if self.max_episode_steps is None:
             truncated = np.zeros(self.num_envs, dtype=bool)
         else:
@@ -268,7 +274,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         return StepArrays(
             obs=obs, rewards=rewards, terminated=terminated, truncated=truncated,
             cost_N2s=self._cost_N2s.copy(), elements=buf.elements_phys.copy(), thrust_N=buf.thrust_N.copy(),
-            end_reason=_REASON_NAMES[codes], end_code=codes.copy(), terminal_error=err, is_success=success, n_terminated=n_terminated,
+            end_reason=_REASON_NAMES[codes], end_code=codes.copy(), terminal_error=err, score_error=score, is_success=success, n_terminated=n_terminated,
         )
 
     # ------------------------------------------------------------------------------ Gymnasium API
@@ -354,4 +360,5 @@ class OrbitRaisingVectorEnv(VectorEnv):
             ended = mask & r.terminated
             count = int(np.count_nonzero(ended))
             add_masked(info, "terminal_error", r.terminal_error, ended, count)
+            add_masked(info, "score_error", r.score_error, ended, count)
             add_masked(info, "is_success", r.is_success, ended, count)

@@ -226,8 +226,8 @@ def fit(policy, obs: np.ndarray, actions: np.ndarray, *, epochs: int, batch_size
 
 # ------------------------------------------------------------------------------ scoring
 def rollout_summary(roll: Rollout, tolerance: np.ndarray) -> dict[str, Any]:
-    """Success rate and median |terminal error| / tolerance per element."""
-    err = np.abs(roll.terminal_error) / tolerance
+    """Success rate and median score error / tolerance per scored quantity."""
+    err = np.abs(roll.score_error) / tolerance
     return {"success_rate": float(np.mean(roll.success)),
             "median_error_over_tol": [float(v) for v in np.nanmedian(err, axis=0)],
             "ended_early": int(np.sum(roll.end_code != 1))}

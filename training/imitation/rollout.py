@@ -36,6 +36,7 @@ class Rollout:
         alive: ``(R, N)`` whether stage ``k`` was flown (the episode had not ended before it).
         end_code: ``(R,)`` :data:`orbit_env.envs.kernels.END_REASONS` code.
         terminal_error: ``(R, 6)`` final minus target elements (env units).
+        score_error: ``(R, 6)`` the environment's score errors (:mod:`orbit_env.score`).
         success: ``(R,)`` ``info["is_success"]`` of the environment.
         cost_N2s: ``(R,)`` the control cost flown.
     """
@@ -46,6 +47,7 @@ class Rollout:
     alive: np.ndarray
     end_code: np.ndarray
     terminal_error: np.ndarray
+    score_error: np.ndarray
     success: np.ndarray
     cost_N2s: np.ndarray
 
@@ -92,6 +94,7 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
     running = np.ones(R, dtype=bool)
     end_code = np.full(R, K.RUNNING, dtype=np.int64)
     terminal_err = np.zeros((R, 6))
+    score_err = np.zeros((R, 6))
     success = np.zeros(R, dtype=bool)
     cost = np.zeros(R)
     to_phys = physical_units(scenarios)
@@ -113,6 +116,7 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
         ended = upd & step.terminated
         end_code[ended] = step.end_code[ended]
         terminal_err[ended] = step.terminal_error[ended]
+        score_err[ended] = step.score_error[ended]
         success[ended] = step.is_success[ended]
         running &= ~ended
         out_states[:, k + 1] = x
@@ -122,7 +126,7 @@ def rollout(policy: BatchPolicy, scenarios: Sequence[Scenario], options: Episode
         if ended.any():  # an ended spacecraft coasts on its scenario again, ignored
             done = np.flatnonzero(ended)
             env.reset_sub_envs(done, options=[{"scenario": scenarios[b]} for b in done])
-    return Rollout(out_obs, out_states * to_phys[:, None], out_actions, alive, end_code, terminal_err, success,
+    return Rollout(out_obs, out_states * to_phys[:, None], out_actions, alive, end_code, terminal_err, score_err, success,
                    cost)
 
 

@@ -89,6 +89,7 @@ class BatchedVecEnv(VecEnv):
             index = np.flatnonzero(dones)
             for b in np.flatnonzero(r.terminated):
                 infos[b]["terminal_error"] = r.terminal_error[b]
+                infos[b]["score_error"] = r.score_error[b]
                 infos[b]["is_success"] = bool(r.is_success[b])
             for b in index:
                 infos[b]["terminal_observation"] = r.obs[b]
