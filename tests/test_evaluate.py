@@ -16,14 +16,15 @@ from training.evaluation import evaluate as ev
 from training.references import sets as references
 from training.experts.ddp_policy import DDPPolicy
 from training.evaluation.plots import episode_plots
+from orbit_env.score import SCORE_NAMES
 
 PAPER = Scenario.paper()
 SMALL = Scenario.paper().replace(n_stages=60)  # DDP converges in ~0.05 s (checked below)
 ROW_KEYS = {"episode", "scenario", "repeat", "seed", "is_success", "end_reason", "terminal_error",
-            "cost_N2s", "ddp_cost_N2s", "gap", "ddp_converged", "final_mass_kg", "steps", "return", "wall_s"}
+            "score_error", "cost_N2s", "ddp_cost_N2s", "gap", "ddp_converged", "final_mass_kg", "steps", "return", "wall_s"}
 SUMMARY_KEYS = {"n_episodes", "n_success", "success_rate", "n_ddp_converged", "mean_gap", "mean_gap_all",
                 "gap_p50", "gap_p90", "gap_p95", "gap_max", "mean_cost_N2s", "mean_ddp_cost_N2s",
-                "mean_abs_terminal_error", "end_reasons", "wall_s"}
+                "mean_abs_terminal_error", "mean_score_error", "end_reasons", "wall_s"}
 
 
 @pytest.fixture(scope="module")
@@ -247,7 +248,8 @@ def test_cli_compare_writes_json_markdown_and_plots(cache, tmp_path, capsys):
     assert "## Summary" in out and "| ddp-closed-loop |" in out and "## Episodes" not in out  # --quiet
     doc = json.loads(js.read_text())
     assert list(doc["comparison"]) == ["nominal", "ddp-open-loop", "ddp-closed-loop"]
-    assert doc["scenario_set"] == {"kind": "paper", "episodes": 2, "seed": 1, "split": "test"}
+    assert doc["scenario_set"] == {"kind": "paper", "episodes": 2, "seed": 1, "split": "test", "preset": None}
+    assert doc["preset"] is None
     assert len(doc["episodes"]) == 2 and doc["perturbation"]["missed_thrust_windows"] == 2
     assert "## Episodes of `nominal`" in md.read_text()
     assert sorted(p.name for p in plots.iterdir()) == ["episode1_elements.png", "episode1_thrust.png"]
@@ -263,10 +265,38 @@ def test_cli_random_scenarios_are_the_held_out_split():
     assert scenarios == [PAPER] and per == 4
 
 
+def test_presets_draw_their_own_held_out_split():
+    from training.references.scenarios import scenario_set
+
+    scenarios, per = ev.scenarios_for("random", 3, 5, preset="many-rev")
+    assert per == 1 and scenarios == scenario_set("random", 3, 5, split="test", preset="many-rev")
+    assert scenarios != scenario_set("random", 3, 5, split="train", preset="many-rev")
+    assert all(s.n_stages == 6000 for s in scenarios)
+    with pytest.raises(ValueError, match=r"preset must be one of \['paper', 'wide-leo', 'many-rev'\]"):
+        ev.scenarios_for("random", 3, 5, preset="geo")
+    with pytest.raises(ValueError, match="preset 'wide-leo' needs scenarios 'random'"):
+        ev.scenarios_for("paper", 3, 5, preset="wide-leo")
+
+
+def test_cli_preset_scores_held_out_draws_of_the_preset(cache, tmp_path):
+    js = tmp_path / "w.json"
+    rc = _cli(["evaluate", "--model", "nominal", "--preset", "wide-leo", "--episodes", "2", "--seed", "3",
+               "--json", str(js), "--cache", cache, "--quiet"])
+    assert rc == 0
+    doc = json.loads(js.read_text())
+    assert doc["preset"] == "wide-leo" and doc["scenario_set"]["preset"] == "wide-leo"
+    assert doc["scenario_set"]["kind"] == "random"
+    want, _ = ev.scenarios_for("random", 2, 3, preset="wide-leo")
+    assert doc["scenarios"] == [s.to_dict() for s in want]
+    assert set(doc["episodes"][0]["score_error"]) == set(SCORE_NAMES)
+
+
 @pytest.mark.parametrize("argv, match", [
     (["--scenarios", "all"], r"scenarios must be one of \('paper', 'random'\)"),
     (["--perturbation", "wind"], r"perturbation must be one of \('none', 'missed-thrust'"),
     (["--episodes", "0"], "episodes must be an integer >= 1"),
+    (["--preset", "geo"], r"preset must be one of \['paper', 'wide-leo', 'many-rev'\]"),
+    (["--preset", "wide-leo", "--scenarios", "paper"], "preset 'wide-leo' needs scenarios 'random'"),
     (["--model", "missing-run"], "model must be .*a path to a trained run"),
     (["--plots", "p", "--plot-episodes", "3"], r"plot-episodes must be .* in \[0, 1\)"),
 ])

@@ -99,7 +99,7 @@ def test_unknown_names_list_the_packaged_models(packaged_root):
         packaged.resolve_model("gamma")
     with pytest.raises(ValueError, match=r"no model file .*'gamma'.*" + names):
         load_agent("gamma")
-    with pytest.raises(ValueError, match=r"a packaged model " + names + r", or one of .*'nominal'"):
+    with pytest.raises(ValueError, match=r"a packaged model " + names + r", 'linear-guidance' .*, or one of .*'nominal'"):
         ev.resolve_policy("gamma")
 
 

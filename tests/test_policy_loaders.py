@@ -16,7 +16,7 @@ def registry(monkeypatch):
 
 
 def test_the_built_in_trainers_register_their_loaders(registry):
-    assert [loader.name for loader in registry.registered_loaders()] == ["rllib-checkpoint", "sb3-run"]
+    assert [loader.name for loader in registry.registered_loaders()] == ["rllib-checkpoint", "sb3-run", "linear-guidance"]
 
 
 def test_a_registered_loader_is_asked_and_its_policy_scored_by_name(registry):
@@ -32,7 +32,7 @@ def test_a_registered_loader_is_asked_and_its_policy_scored_by_name(registry):
 def test_a_loader_of_the_same_name_replaces_the_first_in_its_place(registry):
     first = registry.registered_loaders()[0]
     registry.register_loader(registry.PolicyLoader(first.name, lambda spec: False, first.load, first.describe))
-    assert [loader.name for loader in registry.registered_loaders()] == ["rllib-checkpoint", "sb3-run"]
+    assert [loader.name for loader in registry.registered_loaders()] == ["rllib-checkpoint", "sb3-run", "linear-guidance"]
     assert not registry.registered_loaders()[0].recognises("anything")
     with pytest.raises(ValueError, match="PolicyLoader"):
         registry.register_loader("training.rl.loaders")

@@ -17,8 +17,12 @@ Definitions (all costs ``J = sum_k |u_k|^2 dt`` in N^2 s, the paper's eq. 1):
   does not enter the headline number. ``mean_gap_all``: the same mean over every episode
   whose reference converged (successful or not). The percentiles ``gap_p50/p90/p95/max``
   are over the same set as ``mean_gap``.
-* ``mean_abs_terminal_error``: mean ``|terminal_error|`` per element over all episodes,
-  physical units (``a_km`` km, ``e``, angles in deg).
+* ``mean_abs_terminal_error``: mean ``|terminal_error|`` per Keplerian element over all
+  episodes, physical units (``a_km`` km, ``e``, angles in deg); read it with care at
+  circular and equatorial targets, where some of those angles are undefined.
+* ``mean_score_error``: mean score error (:mod:`orbit_env.score`, the quantities the
+  success test compares, defined at every target) over all episodes.
+* ``preset``: the scenario preset the episodes were drawn from (``None``: scenarios given).
 
 Episode ``j`` (counting scenario by scenario, repeats inside) is reset with
 ``seed = episode_seed(seed, j)``, independent of the policy, so every policy scored with the
@@ -42,15 +46,18 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs import ELEMENT_NAMES, OrbitRaisingEnv
+from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
+from orbit_env.score import SCORE_NAMES
 from orbit_env.validation import check_int
 
 from training.evaluation.loaders import load_policy
 
 FORMAT = "orbit-raising.evaluation/1"
-#: Baseline name -> DDPPolicy mode (``nominal``: the scenario's constant nominal thrust).
+#: Baseline name -> DDPPolicy mode (``nominal``: the scenario's constant nominal thrust;
+#: ``mpc``: receding-horizon DDP, :class:`training.experts.mpc.DDPMPCPolicy`).
 BASELINE_MODES = {"ddp-open-loop": "open_loop", "ddp-closed-loop": "closed_loop",
-                  "ddp-closed-loop-beta": "closed_loop_beta", "nominal": None}
+                  "ddp-closed-loop-beta": "closed_loop_beta", "ddp-mpc": "mpc", "nominal": None}
 BASELINES = tuple(BASELINE_MODES)
 COMPARE_WITH = ("ddp-open-loop", "ddp-closed-loop")
 SCENARIO_KINDS = ("paper", "random")
@@ -113,7 +120,8 @@ class Baseline:
 
     def policy_for(self, scenario: Scenario, reference: Any,
                    observed_scenario: Scenario | None = None) -> Predictor:
-        """The per-episode policy: ``DDPPolicy(reference, mode)`` or ``NominalPolicy(scenario)``.
+        """The per-episode policy: ``DDPPolicy(reference, mode)``, ``NominalPolicy(scenario)`` or
+        (``ddp-mpc``) ``DDPMPCPolicy(observed_scenario, reference)``.
 
         ``observed_scenario``: the scenario actually run (``info["scenario"]`` at reset, an
         initial-orbit dispersion of ``scenario`` under a perturbation); it fixes the units
@@ -124,6 +132,10 @@ class Baseline:
         if self.name == "nominal":
             return NominalPolicy(scenario)
         mode = BASELINE_MODES[self.name]
+        if mode == "mpc":
+            from training.experts.mpc import DDPMPCPolicy
+
+            return DDPMPCPolicy(observed_scenario or scenario, reference, dtype=np.float64)
         # float64 actions: the open loop then replays the DDP solution bit for bit (float32
         # rounding alone would move the cost by ~1e-7 relative).
         return DDPPolicy(reference, mode=mode, observation_scenario=observed_scenario, dtype=np.float64)
@@ -158,22 +170,34 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
 
 
-def scenarios_for(kind: str, episodes: int, seed: int) -> tuple[list[Scenario], int]:
+def check_preset(preset: Any) -> str:
+    """``preset`` if it is one of :data:`orbit_env.sampler.PRESET_NAMES`, else ``ValueError``."""
+    if not isinstance(preset, str) or preset not in PRESET_NAMES:
+        raise ValueError(f"preset must be one of {list(PRESET_NAMES)}, got {preset!r}")
+    return preset
+
+
+def scenarios_for(kind: str, episodes: int, seed: int, preset: str = "paper") -> tuple[list[Scenario], int]:
     """The CLI's scenario sets: ``(scenarios, episodes_per_scenario)``.
 
     ``"paper"``: the paper case, repeated ``episodes`` times (different reset seeds; this
-    matters only under a perturbation). ``"random"``: ``episodes`` held-out scenarios
-    (``scenario_set("random", episodes, seed, split="test")``; training uses ``"train"``),
-    one episode each.
+    matters only under a perturbation; ``preset`` must be ``"paper"``). ``"random"``:
+    ``episodes`` held-out scenarios of the sampler preset ``preset``
+    (``scenario_set("random", episodes, seed, split="test", preset=preset)``; references
+    and training use the other splits), one episode each.
     """
     from training.references.scenarios import scenario_set
 
     if kind not in SCENARIO_KINDS:
         raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
     check_int("episodes", episodes, 1)
+    check_preset(preset)
     if kind == "paper":
+        if preset != "paper":
+            raise ValueError(f"scenarios 'paper' is the paper case itself; preset {preset!r} needs "
+                             "scenarios 'random' (held-out draws of the preset)")
         return scenario_set("paper", 1, seed, split="test"), episodes
-    return scenario_set("random", episodes, seed, split="test"), 1
+    return scenario_set("random", episodes, seed, split="test", preset=preset), 1
 
 
 def resolve_perturbation(perturbation: Any) -> Any:
@@ -300,10 +324,12 @@ def run_episode(env: gym.Env, predictor_for: Callable[[dict[str, Any]], Predicto
         if steps > max_steps:
             raise RuntimeError(f"episode did not end after {steps} steps")
     err = np.asarray(info.get("terminal_error", np.full(6, np.nan)), dtype=float)
+    score = np.asarray(info.get("score_error", np.full(6, np.nan)), dtype=float)
     outcome = {
         "is_success": bool(info.get("is_success", False)),
         "end_reason": str(info.get("end_reason", "truncated")),
         "terminal_error": dict(zip(ELEMENT_NAMES, err.tolist())),
+        "score_error": dict(zip(SCORE_NAMES, score.tolist())),
         "cost_N2s": float(info["cost_N2s"]),
         "final_mass_kg": _final_mass_kg(env),
         "steps": steps,
@@ -335,6 +361,7 @@ def evaluate(
     trajectories: bool = False,
     ddp_options: Mapping[str, Any] | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    preset: str | None = None,
 ) -> dict[str, Any]:
     """Scores ``policy`` on ``scenarios`` (``episodes_per_scenario`` episodes each).
 
@@ -350,13 +377,17 @@ def evaluate(
             not written to JSON) for :mod:`training.evaluation.plots`.
         ddp_options: DDP options of the references (``None``: the defaults).
         progress: Called with every finished episode row (plus its ``policy`` name).
+        preset: The sampler preset the scenarios were drawn from, recorded in the
+            evaluation (``None``: not from a preset; :func:`evaluate_preset` draws them).
 
     Returns:
         The evaluation (see :func:`write_json` for the format): ``policy``, ``seed``,
         ``episodes_per_scenario``, ``perturbation`` (dict), ``env_kwargs``, ``scenarios``
         (``Scenario.to_dict`` list), ``episodes`` (rows), ``summary``, ``success_rate``,
-        ``mean_gap``, ``format``.
+        ``mean_gap``, ``preset``, ``format``.
     """
+    if preset is not None:
+        check_preset(preset)
     policy = resolve_policy(policy)
     scenarios = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
     if not scenarios:
@@ -393,6 +424,7 @@ def evaluate(
         "episodes_per_scenario": episodes_per_scenario,
         "perturbation": _perturbation_dict(perturbation),
         "perturbation_name": perturbation_name(perturbation),
+        "preset": preset,
         "env_kwargs": kwargs,
         "scenarios": [s.to_dict() for s in scenarios],
         "episodes": rows,
@@ -403,6 +435,15 @@ def evaluate(
     if trajectories:
         out["trajectories"] = histories
     return out
+
+
+def evaluate_preset(policy: str | Policy, preset: str = "paper", episodes: int = 100, seed: int = 0,
+                    **kwargs: Any) -> dict[str, Any]:
+    """Scores ``policy`` on ``episodes`` held-out scenarios of the sampler preset ``preset``
+    (:func:`scenarios_for` ``("random", episodes, seed, preset)``, one episode each);
+    ``kwargs`` are those of :func:`evaluate`. The evaluation records the preset."""
+    scenarios, per = scenarios_for("random", episodes, seed, check_preset(preset))
+    return evaluate(policy, scenarios, episodes_per_scenario=per, seed=seed, preset=preset, **kwargs)
 
 
 def _predictor_factory(policy: Policy, scenario: Scenario, reference: Any) -> Callable[[dict[str, Any]], Predictor]:
@@ -430,9 +471,16 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float | None = None) ->
     def stat(fn, values):
         return float(fn(values)) if len(values) else None
 
-    errors = {name: [abs(r["terminal_error"][name]) for r in rows
-                     if r["terminal_error"][name] is not None and math.isfinite(r["terminal_error"][name])]
-              for name in ELEMENT_NAMES}
+    def finite_abs(key: str, names: Sequence[str]) -> dict[str, list[float]]:
+        values = {name: [] for name in names}
+        for r in rows:
+            for name, v in (r.get(key) or {}).items():
+                if name in values and v is not None and math.isfinite(v):
+                    values[name].append(abs(v))
+        return values
+
+    errors = finite_abs("terminal_error", ELEMENT_NAMES)
+    scores = finite_abs("score_error", SCORE_NAMES)
     reasons: dict[str, int] = {}
     for r in rows:
         reasons[r["end_reason"]] = reasons.get(r["end_reason"], 0) + 1
@@ -450,6 +498,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float | None = None) ->
         "mean_cost_N2s": stat(np.mean, [r["cost_N2s"] for r in rows]),
         "mean_ddp_cost_N2s": stat(np.mean, [r["ddp_cost_N2s"] for r in rows]),
         "mean_abs_terminal_error": {k: stat(np.mean, v) for k, v in errors.items()},
+        "mean_score_error": {k: stat(np.mean, v) for k, v in scores.items()},
         "end_reasons": reasons,
         "wall_s": float(wall_s) if wall_s is not None else float(sum(r["wall_s"] for r in rows)),
     }
@@ -609,6 +658,9 @@ def _parse_episode_list(text: str | None, n: int) -> list[int]:
 
 
 def _cli(args: argparse.Namespace) -> int:
+    preset = check_preset(args.preset) if args.preset is not None else None
+    if args.scenarios is None:
+        args.scenarios = "paper" if preset is None else "random"
     if args.scenarios not in SCENARIO_KINDS:
         raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {args.scenarios!r}")
     if args.perturbation not in PERTURBATIONS:
@@ -620,7 +672,7 @@ def _cli(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(1)  # one observation a step: threads only fight the env for the cores
-    scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed)
+    scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed, preset or "paper")
     n_total = len(scenarios) * per
     plot_episodes = _parse_episode_list(args.plot_episodes, n_total) if args.plots else []
     others = [b for b in COMPARE_WITH if b != policy_name(policy)] if args.compare else []
@@ -630,14 +682,16 @@ def _cli(args: argparse.Namespace) -> int:
             print(f"  {row['policy']} episode {row['episode']}: success={row['is_success']} end={row['end_reason']} "
                   f"cost={row['cost_N2s']:.2f} N^2 s gap={100 * row['gap']:.3f}%", file=sys.stderr)
 
+    drawn_from = (preset or "paper") if args.scenarios == "random" else None
     common = {"episodes_per_scenario": per, "seed": args.seed, "perturbation": args.perturbation,
-              "cache_root": args.cache, "trajectories": bool(args.plots), "progress": progress}
+              "cache_root": args.cache, "trajectories": bool(args.plots), "progress": progress,
+              "preset": drawn_from}
     if others:
         result = compare([policy, *others], scenarios, **common)
     else:
         result = evaluate(policy, scenarios, **common)
     result["scenario_set"] = {"kind": args.scenarios, "episodes": args.episodes, "seed": args.seed,
-                              "split": "test"}
+                              "split": "test", "preset": drawn_from}
     write_json(result, args.json)
     report = to_markdown(result, episodes=not args.quiet)
     if args.markdown:
@@ -658,9 +712,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="trained run directory / model zip, an RLlib checkpoint directory (algo.save), "
                              "a packaged model (orbit-raising models), "
                              f"or a baseline: {', '.join(BASELINES)}")
-    parser.add_argument("--scenarios", default="paper",
+    parser.add_argument("--scenarios", default=None,
                         help="paper (the paper case, repeated --episodes times) or random "
-                             "(--episodes held-out scenarios, split 'test'); default paper")
+                             "(--episodes held-out scenarios of --preset, split 'test'); default "
+                             "paper, or random when --preset is given")
+    parser.add_argument("--preset", default=None, metavar="NAME",
+                        help=f"sampler preset of the held-out scenarios: {', '.join(PRESET_NAMES)} "
+                             "(default paper; implies --scenarios random)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes (see --scenarios); default 1")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the scenarios and episode resets")
     parser.add_argument("--json", required=True, metavar="FILE", help="write the evaluation JSON here")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 #: Modules that register the built-in trainers' loaders when imported.
-BUILTIN_LOADER_MODULES = ("training.rl.loaders",)
+BUILTIN_LOADER_MODULES = ("training.rl.loaders", "training.baselines.loaders")
 
 _LOADERS: list["PolicyLoader"] = []
 _BUILTIN_LOADED = False

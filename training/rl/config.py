@@ -25,6 +25,9 @@ Keys (top level):
 * ``scenario_preset``: the :class:`~orbit_env.ScenarioSampler` preset of the random
   scenarios (training envs, reference sets, DAgger validation): ``"paper"`` (default),
   ``"wide-leo"`` or ``"many-rev"`` (:data:`orbit_env.sampler.SAMPLER_PRESETS`).
+* ``presets``: the sampler presets the trained policy is meant for (a list of
+  :data:`orbit_env.sampler.PRESET_NAMES`, no repeats; default ``[scenario_preset]``): what
+  a shipped model claims, and the presets its tests and evaluations fly.
 * ``residual_scale`` (0 < s <= 1): residual action bound, fraction of ``u_max``.
 * ``perturbation``: a preset name of :class:`orbit_env.wrappers.Perturbation` or a table of
   its fields; applied during training.
@@ -107,6 +110,7 @@ class TrainConfig:
     vec_env: str = "subproc"
     scenarios: str = "random"
     scenario_preset: str = "paper"
+    presets: list[str] = field(default_factory=list)
     residual_scale: float = 0.1
     perturbation: str | dict[str, Any] = "none"
     checkpoint_every_steps: int = 50_000
@@ -123,6 +127,12 @@ class TrainConfig:
         _check_choice("vec_env", self.vec_env, VEC_ENVS)
         _check_choice("scenarios", self.scenarios, SCENARIO_SOURCES)
         _check_choice("scenario_preset", self.scenario_preset, PRESET_NAMES)
+        presets = self.presets
+        if not isinstance(presets, (list, tuple)) or len(set(map(str, presets))) != len(presets):
+            raise ValueError(f"presets must be a list of distinct names from {list(PRESET_NAMES)}, got {presets!r}")
+        for name in presets:
+            _check_choice("presets[]", name, PRESET_NAMES)
+        object.__setattr__(self, "presets", list(presets) or [self.scenario_preset])
         check_int("total_timesteps", self.total_timesteps, 0)  # 0: no RL (e.g. BC only)
         check_int("seed", self.seed, 0)
         check_int("n_envs", self.n_envs, 1)

@@ -20,6 +20,19 @@ optimiser nor anything beyond torch and SB3).
 Inputs of the multiplier network are standardised by fixed buffers ``input_shift`` and
 ``input_scale`` (set from data with :meth:`CostateGuidancePolicy.set_input_normalization`,
 saved with the weights), so no ``VecNormalize`` is needed (it would distort ``B~``).
+
+Two optional guards keep the correction from extrapolating (a network fitted on one family
+of transfers answers anything on another: on retrograde and ten-day transfers the
+standardised inputs reach hundreds and the correction many times the law):
+
+* ``trust_radius`` ``r``: the correction is multiplied by
+  ``clip(2 - max_j |z_j| / r, 0, 1)``, ``z`` the standardised inputs: whole where every
+  input is within ``r`` standard deviations of the training data, none beyond ``2 r``. Off
+  the training distribution the policy *is* the analytic law.
+* ``correction_bound`` ``c``: a correction whose norm exceeds ``c |lambda^|`` is faded
+  out, by ``clip(2 - |correction| / (c |lambda^|), 0, 1)`` (none from ``2 c`` on): the
+  correction that acts is never larger than ``c |lambda^|``, and one far larger than any
+  seen in training (the symptom of inputs it was not trained on) leaves the law alone.
 """
 
 from __future__ import annotations
@@ -42,6 +55,14 @@ N_MULTIPLIERS = 6
 TIME_TO_GO = 15  # observation entry: fraction of the time of flight left
 
 
+def _positive_or_none(name: str, value: Any) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
+    return float(value)
+
+
 def _mlp(sizes: list[int], activation: type[nn.Module], last_activation: bool) -> nn.Sequential:
     layers: list[nn.Module] = []
     for j in range(len(sizes) - 1):
@@ -62,14 +83,20 @@ class CostateExtractor(nn.Module):
         correction_fade: Fraction of the time of flight at the end over which the learned
             correction fades linearly to zero (0: no fade), so that the analytic law alone
             flies the end of the transfer, where its feedback meets the tolerances.
+        trust_radius: ``r > 0`` of the input gate (module docstring), or ``None`` (no gate).
+        correction_bound: ``c > 0``: the correction acting is at most ``c`` times the law
+            multipliers' norm, faded out beyond (module docstring), or ``None`` (unbounded).
     """
 
     def __init__(self, feature_dim: int, pi_arch: list[int], vf_arch: list[int],
-                 activation_fn: type[nn.Module], correction_fade: float = 0.0) -> None:
+                 activation_fn: type[nn.Module], correction_fade: float = 0.0,
+                 trust_radius: float | None = None, correction_bound: float | None = None) -> None:
         super().__init__()
         if not 0.0 <= float(correction_fade) <= 1.0:
             raise ValueError(f"correction_fade must be in [0, 1], got {correction_fade!r}")
         self.correction_fade = float(correction_fade)
+        self.trust_radius = _positive_or_none("trust_radius", trust_radius)
+        self.correction_bound = _positive_or_none("correction_bound", correction_bound)
         if feature_dim != GUIDANCE_SIZE:
             raise ValueError(
                 f"CostateGuidancePolicy needs the guidance observation ({GUIDANCE_SIZE} entries, "
@@ -91,7 +118,22 @@ class CostateExtractor(nn.Module):
         correction = self.multiplier_net(x)
         if self.correction_fade > 0.0:
             correction = correction * th.clamp(features[:, TIME_TO_GO:TIME_TO_GO + 1] / self.correction_fade, 0.0, 1.0)
-        return features[:, MULTIPLIERS:MULTIPLIERS + N_MULTIPLIERS] + correction
+        law = features[:, MULTIPLIERS:MULTIPLIERS + N_MULTIPLIERS]
+        # each guard judges the network's own answer, before either fades it, so that one
+        # cannot shrink a correction into the range the other would let through
+        trust = th.ones_like(correction[:, :1])
+        if self.correction_bound is not None:
+            # a correction larger than c |law| is one the network was not trained to give: it
+            # fades out (to none at 2 c), so what acts is never larger than c |law|
+            limit = th.clamp(self.correction_bound * law.norm(dim=1, keepdim=True), min=1e-30)
+            ratio = correction.norm(dim=1, keepdim=True) / limit
+            trust = trust * th.clamp(2.0 - ratio, 0.0, 1.0)
+        if self.trust_radius is not None:
+            reach = x.abs().amax(dim=1, keepdim=True) / self.trust_radius
+            trust = trust * th.clamp(2.0 - reach, 0.0, 1.0)
+        if self.correction_bound is not None or self.trust_radius is not None:
+            correction = correction * trust
+        return law + correction
 
     def forward_actor(self, features: th.Tensor) -> th.Tensor:
         sens = features[:, SENSITIVITY:SENSITIVITY + 18].reshape(-1, N_MULTIPLIERS, 3)
@@ -109,19 +151,24 @@ class CostateGuidancePolicy(ActorCriticPolicy):
 
     ``net_arch`` is ``dict(pi=[...], vf=[...])`` (or a list used for both); the action head
     is the identity (fixed), so the Gaussian's mean is ``B~^T lambda`` itself.
-    ``correction_fade``: see :class:`CostateExtractor`.
+    ``correction_fade``, ``trust_radius``, ``correction_bound``: see :class:`CostateExtractor`.
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, lr_schedule: Any,
                  net_arch: list[int] | dict[str, list[int]] | None = None, correction_fade: float = 0.0,
+                 trust_radius: float | None = None, correction_bound: float | None = None,
                  **kwargs: Any) -> None:
         kwargs.setdefault("ortho_init", False)
         self.correction_fade = correction_fade
+        self.trust_radius = trust_radius
+        self.correction_bound = correction_bound
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data["correction_fade"] = self.correction_fade
+        data["trust_radius"] = self.trust_radius
+        data["correction_bound"] = self.correction_bound
         return data
 
     def _build_mlp_extractor(self) -> None:
@@ -130,7 +177,8 @@ class CostateGuidancePolicy(ActorCriticPolicy):
             pi, vf = list(arch.get("pi", [256, 256])), list(arch.get("vf", [256, 256]))
         else:
             pi, vf = list(arch), list(arch)
-        self.mlp_extractor = CostateExtractor(self.features_dim, pi, vf, self.activation_fn, self.correction_fade)
+        self.mlp_extractor = CostateExtractor(self.features_dim, pi, vf, self.activation_fn, self.correction_fade,
+                                              self.trust_radius, self.correction_bound)
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)

@@ -1,0 +1,72 @@
+"""``linear-guidance``: the analytic law of the guidance observation, as a policy.
+
+The guidance observation (:mod:`orbit_env.envs.guidance`) carries the control sensitivities
+``B~`` (entries 16-33, ``(6, 3)`` row-major) and the multipliers ``lambda^`` of its
+minimum-energy linear-guidance law (entries 48-53). The law's action is their product,
+``B~^T lambda^`` ``(3,)``, projected by the environment onto the thrust ball. It is what the
+learned guidance policies correct (they fly it when their correction is zero), so it is
+the baseline a learned correction has to beat.
+
+This module imports neither the optimiser nor torch: the law runs on the observation alone.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from orbit_env.envs.guidance import GUIDANCE_SIZE, MULTIPLIERS, SENSITIVITY
+from orbit_env.validation import check_bool
+
+#: The name the scorer knows the law by (``orbit-raising evaluate --model linear-guidance``).
+NAME = "linear-guidance"
+
+
+def law_actions(observations: np.ndarray) -> np.ndarray:
+    """``B~^T lambda^`` ``(..., 3)`` (float64) for guidance observations ``(..., 54)``.
+
+    Raises:
+        ValueError: the last axis is not the guidance layout's, or an entry is not finite.
+    """
+    obs = np.asarray(observations, dtype=np.float64)
+    if obs.ndim == 0 or obs.shape[-1] != GUIDANCE_SIZE:
+        raise ValueError(f"observations must have shape (..., {GUIDANCE_SIZE}) (the guidance layout, "
+                         f"orbit_env/OrbitRaisingGuidance-v0), got {obs.shape}")
+    if not np.all(np.isfinite(obs)):
+        raise ValueError("observations must be finite")
+    sens = obs[..., SENSITIVITY:SENSITIVITY + 18].reshape(obs.shape[:-1] + (6, 3))
+    lam = obs[..., MULTIPLIERS:MULTIPLIERS + 6]
+    return np.einsum("...j,...jd->...d", lam, sens)
+
+
+class LinearGuidancePolicy:
+    """The analytic linear-guidance law as a policy (an :class:`~training.evaluation.evaluate.Agent`).
+
+    Args:
+        rendezvous: The episodes it flies score the true anomaly (the law then has its
+            phase term; it reads this from the observation, the flag sets the environment
+            the scorer builds for it).
+
+    Attributes:
+        name: ``"linear-guidance"`` (``"linear-guidance-slow"`` without rendezvous).
+        env_kwargs: ``{"observation": "guidance", "rendezvous": rendezvous}``.
+    """
+
+    def __init__(self, rendezvous: bool = True) -> None:
+        self.rendezvous = check_bool("rendezvous", rendezvous)
+        self.name = NAME if self.rendezvous else f"{NAME}-slow"
+        self.env_kwargs: dict[str, Any] = {"observation": "guidance", "rendezvous": self.rendezvous}
+
+    def __repr__(self) -> str:
+        return f"LinearGuidancePolicy(rendezvous={self.rendezvous})"
+
+    def wrap_env(self, env: gym.Env, reference_fn: Any = None) -> gym.Env:
+        return env
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """``(action, None)``: the law's action, ``(3,)`` for one observation or ``(n, 3)``
+        for a batch, float32 as the action space."""
+        return law_actions(observation).astype(np.float32), None
