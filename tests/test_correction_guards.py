@@ -96,3 +96,52 @@ def test_bad_guards_are_refused(field, value):
     env = _env()
     with pytest.raises(ValueError, match=f"{field} must be a finite number > 0 or None"):
         CostateGuidancePolicy(env.observation_space, env.action_space, lambda _: 1e-4, **{field: value})
+
+
+def _outside_every_preset():
+    """Two transfers no preset draws: 30 days (18,000 stages, about 300 revolutions) and a
+    24 h raise at i = 175 deg."""
+    from orbit_env import ScenarioSampler
+
+    rng = np.random.default_rng(77)
+    long = ScenarioSampler.preset("many-rev", base=Scenario.paper(tof_s=30 * 86400.0, n_stages=18000,
+                                                                 nominal_thrust_N=(0.1, 0.0, 0.0)),
+                                  target_altitude_km=(4500.0, 5500.0))
+    retro = ScenarioSampler.preset("wide-leo", initial_i_deg=(174.5, 175.5), delta_i_deg=(-0.5, 0.5),
+                                   circular_fraction=0.0, equatorial_fraction=0.0)
+    return [long.sample(rng), retro.sample(rng)]
+
+
+def test_shipped_guarded_policy_flies_the_law_outside_every_preset():
+    # the unguarded clone blows up on both (a overshoots, the episode ends early); guarded, the
+    # policy is the law there: the same decisions and the same cost to far below what any
+    # correction changes (the learned correction moves costs by tenths of a per cent)
+    from stable_baselines3 import PPO
+
+    from orbit_env.envs import EpisodeOptions
+    from orbit_env.score import score_error
+    from training.baselines.linear_guidance import law_actions
+    from training.imitation.rollout import rollout
+    from training.rl.packaged import resolve_model
+
+    options = EpisodeOptions(observation="guidance")
+
+    def flown(model):
+        def act(obs, steps, x):
+            with th.no_grad():
+                return model.policy.mean_actions(th.as_tensor(obs)).numpy()
+        return act
+
+    guarded = PPO.load(resolve_model("ppo_dagger_guarded") / "model.zip", device="cpu")
+    unguarded = PPO.load(resolve_model("ppo_dagger") / "model.zip", device="cpu")
+    for scenario in _outside_every_preset():
+        law = rollout(lambda obs, steps, x: law_actions(obs), [scenario], options)
+        assert law.success[0]
+        tol = options.tolerance_array
+        margin = 1.0 - np.max(score_error(law.terminal_error + scenario.target.as_array(),
+                                          scenario.target.as_array()) / tol)
+        assert margin > 0.01  # far from a decision round-off could flip
+        got = rollout(flown(guarded), [scenario], options)
+        assert got.success[0]
+        assert got.cost_N2s[0] == pytest.approx(law.cost_N2s[0], rel=1e-4)
+        assert not rollout(flown(unguarded), [scenario], options).success[0]
