@@ -221,6 +221,11 @@ def test_reachable_by_name_through_the_scorer(small, tmp_path, capsys):
     (row,) = result["episodes"]
     assert result["policy"] == "ddp-mpc" and row["ddp_converged"]
     assert math.isfinite(row["gap"]) and row["steps"] == SMALL.n_stages
+    # the episode's compute is in its row (a schedule of 12 solves on this scenario)
+    stats = row["policy_stats"]
+    assert set(stats) == {"n_solves", "n_failed", "solve_wall_s"}
+    assert stats["n_solves"] >= 1 and 0 <= stats["n_failed"] <= stats["n_solves"] and stats["solve_wall_s"] > 0.0
+    assert "policy_stats" not in ev.evaluate("nominal", SMALL, cache_root=str(tmp_path / "refs"))["episodes"][0]
     # the CLI (the paper case, 600 stages: about 14 solves)
     js = tmp_path / "mpc.json"
     rc = ev._cli(_parse(["--model", "ddp-mpc", "--episodes", "1", "--json", str(js),

@@ -23,6 +23,8 @@ Definitions (all costs ``J = sum_k |u_k|^2 dt`` in N^2 s, the paper's eq. 1):
 * ``mean_score_error``: mean score error (:mod:`orbit_env.score`, the quantities the
   success test compares, defined at every target) over all episodes.
 * ``preset``: the scenario preset the episodes were drawn from (``None``: scenarios given).
+* ``policy_stats`` (rows of a policy that keeps them, e.g. ``ddp-mpc``): the episode's
+  compute, ``n_solves``, ``n_failed`` and ``solve_wall_s`` of its DDP re-solves.
 
 Episode ``j`` (counting scenario by scenario, repeats inside) is reset with
 ``seed = episode_seed(seed, j)``, independent of the policy, so every policy scored with the
@@ -336,6 +338,9 @@ def run_episode(env: gym.Env, predictor_for: Callable[[dict[str, Any]], Predicto
         "return": total_reward,
         "wall_s": time.perf_counter() - t0,
     }
+    stats = getattr(predictor, "stats", None)
+    if isinstance(stats, Mapping):  # a policy that counts its own work (ddp-mpc's solves)
+        outcome["policy_stats"] = {k: v for k, v in stats.items() if k in ("n_solves", "n_failed", "solve_wall_s")}
     history = None
     if record:
         dt = scenario.stage_duration_s
