@@ -189,3 +189,33 @@ def test_cli_trains_on_the_batched_env_the_model_dummy_trains(tmp_path):
     # Same seeds, same episodes, same rollouts: the same model and normalisation.
     np.testing.assert_array_equal(params[0], params[2])
     np.testing.assert_array_equal(params[1], params[3])
+
+
+def test_attributes_are_validated():
+    from orbit_env import ScenarioSampler
+
+    batched = BatchedVecEnv(3, scenario=FAST)
+    batched.reset()
+    for name, value in (("num_envs", 7), ("autoreset_mode", "bogus"), ("_state", None), ("options", None)):
+        with pytest.raises(ValueError, match=rf"set_attr: '{name}' is not settable; settable: \['max_episode_steps', 'sampler'\]"):
+            batched.set_attr(name, value)
+    assert batched.venv_native.num_envs == 3
+    for bad in (-5, 0, 2.5, "abc", True):
+        with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1 or None"):
+            batched.set_attr("max_episode_steps", bad)
+    assert batched.venv_native.max_episode_steps is None
+    batched.set_attr("max_episode_steps", 4)
+    assert batched.get_attr("max_episode_steps") == [4, 4, 4]
+    with pytest.raises(ValueError, match="sampler must be an orbit_env.ScenarioSampler or None, got str"):
+        batched.set_attr("sampler", "paper")
+    batched.set_attr("sampler", ScenarioSampler())
+    with pytest.raises(ValueError, match=r"get_attr: indices must be integers in \[0, 3\), got \[9\]"):
+        batched.get_attr("scenario", indices=[9])
+    with pytest.raises(ValueError, match=r"indices must be integers in \[0, 3\), got \[-1\]"):
+        batched.env_is_wrapped(gym.Wrapper, indices=[-1])
+    with pytest.raises(AttributeError, match="not a public attribute"):
+        batched.get_attr("_state")
+    for bad in ("7", 1.5, -1, True):
+        with pytest.raises(ValueError, match="seed must be an integer >= 0 or None"):
+            batched.seed(bad)
+    assert batched.seed(7) == [7, 8, 9]

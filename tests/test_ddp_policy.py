@@ -196,3 +196,32 @@ def test_observation_scenario_fixes_the_observation_units(paper):
     # without it the semi-major axis would be read in the wrong unit
     _, wrong = DDPPolicy(res).state_deviation(obs)
     assert abs(wrong[0, 0] - expected[0]) > 1e-3
+
+
+@pytest.mark.parametrize("entry, value", [(3, np.nan), (15, np.inf), (40, -np.inf)])
+def test_non_finite_observations_are_refused_with_the_entries(paper, entry, value):
+    # the closed loop would turn them into NaN thrust (and a NaN stage index into a nonsense
+    # stage); every policy refuses them, naming the entries, as the env refuses NaN actions
+    from training.experts.sb3_expert import ExpertPolicy
+
+    scenario, res = paper
+    env = OrbitRaisingEnv(scenario=scenario, observation="guidance")
+    obs, _ = env.reset(seed=0)
+    bad = obs.copy()
+    bad[entry] = value
+    policies = [DDPPolicy(res, mode=m) for m in ("open_loop", "closed_loop", "closed_loop_beta")]
+    policies.append(NominalPolicy(scenario))
+    for policy in policies:
+        with pytest.raises(ValueError, match=rf"observation must be finite; entries \[{entry}\] \(of 54\)"):
+            policy.predict(bad)
+        with pytest.raises(ValueError, match=rf"entries \[{entry}\]"):
+            policy.predict(np.stack([obs, bad]))
+        policy.predict(obs)  # the finite one still flies
+    if entry < 16:
+        import torch as th
+
+        expert = ExpertPolicy.from_result(res)
+        with pytest.raises(ValueError, match=rf"entries \[{entry}\] \(of 16\)"):
+            expert.predict(bad[:16])
+        with pytest.raises(ValueError, match=rf"entries \[{entry}\]"):
+            expert(th.as_tensor(bad[None, :16]))

@@ -163,6 +163,27 @@ def test_interrupted_run_resumes_to_the_same_records(slice_run, tmp_path):
         suite.run_suite(n, SLICE["seed"] + 1, tmp_path, revolutions=SLICE["revolutions"], budget=None)
 
 
+def test_edited_records_are_solved_again_and_reported(slice_run, tmp_path, caplog):
+    out, _, results = slice_run
+    n = 4
+    (tmp_path / suite.SUITE_FILE).write_text((out / suite.SUITE_FILE).read_text())
+    lines = [json.loads(line) for line in (out / suite.CASES_FILE).read_text().splitlines()][:n]
+    assert all(rec["checksum"] == suite.checksum(rec) for rec in lines)
+    lines[0]["cost_N2s"] = -5.0  # an edited number
+    lines[1]["iterations"] = -7
+    lines[2]["scenario"]["initial"]["a_km"] += 1.0  # an edited orbit, checksum made to match
+    lines[2]["checksum"] = suite.checksum(lines[2])
+    (tmp_path / suite.CASES_FILE).write_text("".join(json.dumps(r) + "\n" for r in lines))
+    solved = []
+    with caplog.at_level("WARNING", logger="training.ddp_suite"):
+        suite.run_suite(n, SLICE["seed"], tmp_path, revolutions=SLICE["revolutions"], budget=SLICE["budget"],
+                        progress=lambda rec, done, total: solved.append(rec["index"]))
+    assert sorted(solved) == [0, 1, 2]  # the intact record 3 is kept
+    assert "3 finished case record(s) do not match their checksum or their draw" in caplog.text
+    again = json.loads((tmp_path / suite.RESULTS_FILE).read_text())["cases"]
+    assert [_solution(c) for c in again] == [_solution(c) for c in results["cases"][:n]]
+
+
 def test_report_of_a_partial_folder(slice_run, tmp_path):
     out, _, results = slice_run
     (tmp_path / suite.SUITE_FILE).write_text((out / suite.SUITE_FILE).read_text())
@@ -254,7 +275,9 @@ def test_compare_two_folders_case_by_case(slice_run, tmp_path):
     cases = results["cases"][:20]
     flipped = [{**c, "outcome": "infeasible", "status": "infeasible: test"} if c["outcome"] == "failed" else c
                for c in cases]
-    (other / suite.CASES_FILE).write_text("".join(json.dumps(c) + "\n" for c in flipped))
+    # another run's records, sealed as every run seals them
+    (other / suite.CASES_FILE).write_text("".join(json.dumps({**c, "checksum": suite.checksum(c)}) + "\n"
+                                                  for c in flipped))
     text = suite.compare(out, other)
     n_failed = sum(c["outcome"] == "failed" for c in cases)
     n_conv = sum(c["outcome"] == "converged" for c in cases)

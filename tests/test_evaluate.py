@@ -307,6 +307,27 @@ def test_cli_bad_input_names_the_field(argv, match, tmp_path, cache):
         _cli(["evaluate", *args, *argv])
 
 
+def test_cli_checks_its_outputs_before_the_episodes(tmp_path, cache, monkeypatch):
+    # an unusable output is refused up front: no episode is flown, nothing is lost
+    flown = []
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: flown.append(1) or pytest.fail("evaluated"))
+    folder, blocker = tmp_path / "folder", tmp_path / "file"
+    folder.mkdir()
+    blocker.write_text("x")
+    base = ["evaluate", "--model", "nominal", "--cache", cache]
+    cases = [
+        (["--json", str(folder)], r"--json .* is a folder; give a file name"),
+        (["--json", str(blocker / "e.json")], r"--json .* is a file, not a folder"),
+        (["--json", str(tmp_path / "e.json"), "--markdown", str(folder)], r"--markdown .* is a folder"),
+        (["--json", str(tmp_path / "e.json"), "--plots", str(blocker)], r"--plots .* is a file, not a folder"),
+        (["--json", str(tmp_path / "e.json"), "--cache", str(blocker)], r"--cache .* is a file, not a folder"),
+    ]
+    for argv, match in cases:
+        with pytest.raises(ValueError, match=match):
+            _cli(base + argv)
+    assert not flown and not (tmp_path / "e.json").exists()
+
+
 def test_orbit_raising_main_prints_the_error(tmp_path, capsys):
     pytest.importorskip("training.rl.train")
     from training.cli import main

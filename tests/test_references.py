@@ -395,6 +395,21 @@ def test_cli_bad_input_names_the_field(tmp_path, argv, message):
     assert not (tmp_path / "x").exists()
 
 
+def test_cli_refuses_a_file_where_its_folder_goes_before_solving(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for out, message in ((blocker, "is a file, not a folder"), (blocker / "set", "is a file, not a folder")):
+        args = _parser().parse_args(["references", "--out", str(out), "--n", "1"])
+        with pytest.raises(ValueError, match=rf"--out .*{message}"):
+            args.handler(args)
+    with pytest.raises(ValueError, match="reference set .* is a file, not a folder"):
+        ReferenceSet(blocker)
+    args = _parser().parse_args(["references", "--out", str(tmp_path / "y"), "--preset", "wide-leo"])
+    with pytest.raises(ValueError, match="--preset wide-leo draws random scenarios; it needs --scenarios random"):
+        args.handler(args)
+    assert blocker.read_text() == "x" and not (tmp_path / "y").exists()
+
+
 def test_cli_default_out_follows_the_options():
     args = _parser().parse_args(["references"])
     assert (args.scenarios, args.n, args.seed, args.split, args.backend) == ("paper", 16, 0,

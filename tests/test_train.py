@@ -33,6 +33,13 @@ def test_packaged_configs_load_and_round_trip(path):
     ({"total_timesteps": 2.5}, "total_timesteps"),
     ({"vec_env": "ray"}, "vec_env"), ({"perturbation": "storm"}, "preset"),
     ({"bc": {"epoch": 3}}, "bc"), ({"mode": "bc", "algo": "sac"}, "bc"),
+    ({"normalize": {"clip_obs": -1.0}}, r"normalize.clip_obs must be a finite number > 0, got -1.0"),
+    ({"normalize": {"clip_obs": 0}}, "normalize.clip_obs"), ({"normalize": {"clip_obs": float("inf")}}, "normalize.clip_obs"),
+    ({"normalize": {"obs": "yes"}}, "normalize.obs must be true or false"),
+    ({"presets": ["geo"]}, "presets"), ({"presets": ["paper", "paper"]}, "presets"),
+    ({"env": {"bogus_env": 1}}, r"\[env\] has unknown key\(s\) \['bogus_env'\]; allowed: \['elements'"),
+    ({"env": {"elements": "cartesian"}}, r"\[env\]: elements must be one of"),
+    ({"env": {"scenario": None}}, r"\[env\] has unknown key"),
 ])
 def test_bad_config_names_the_field(change, field):
     with pytest.raises(ValueError, match=field):
@@ -197,3 +204,57 @@ def test_off_policy_smoke_run_resumes_with_its_replay_buffer(tmp_path, algo):
     obs, _ = OrbitRaisingEnv().reset(seed=0)
     action, _ = agent.predict(obs)
     assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+
+
+def test_a_run_missing_or_with_a_wrong_normalisation_file_is_refused(tmp_path):
+    import shutil
+
+    from training.rl.packaged import resolve_model
+    from training.rl.train import initialise_from, load_agent
+
+    run = tmp_path / "residual"
+    shutil.copytree(resolve_model("ppo_residual"), run)
+    agent = load_agent(run)
+    assert agent.obs_normalizer is not None  # the intact copy loads with its statistics
+    (run / "vecnormalize.pkl").unlink()
+    with pytest.raises(ValueError, match=r"normalises observations \(\[normalize\] obs = true\) but .*vecnormalize.pkl is missing"):
+        load_agent(run)
+    with pytest.raises(ValueError, match="vecnormalize.pkl is missing"):
+        initialise_from(agent.model, None, run)
+    (run / "vecnormalize.pkl").write_bytes(b"\x80\x04not a pickle")
+    with pytest.raises(ValueError, match=r"vecnormalize.pkl is not a readable VecNormalize file"):
+        load_agent(run)
+    other = tmp_path / "other.pkl"
+    import pickle
+
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import gymnasium as gym
+    small = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
+    with open(other, "wb") as fh:
+        pickle.dump(small, fh)
+    shutil.copy(other, run / "vecnormalize.pkl")
+    with pytest.raises(ValueError, match=r"statistics of observations of shape \(3,\), the model's observations have shape"):
+        load_agent(run)
+
+
+@pytest.mark.parametrize("algo_kwargs, match", [
+    ({"learning_rate": "fast"}, "algo_kwargs.learning_rate must be a finite number, got 'fast'"),
+    ({"learning_rate": -1e-3}, "algo_kwargs.learning_rate must be a number > 0"),
+    ({"n_stepz": 8}, r"\[algo_kwargs\] has unknown key\(s\) \['n_stepz'\] for ppo"),
+    ({"n_steps": 2.5}, "algo_kwargs.n_steps must be an integer, got 2.5"),
+    ({"policy_kwargs": {"net_arch": "big"}}, "net_arch must be a list of positive integers"),
+    ({"policy_kwargs": {"net_arch": {"pi": [0]}}}, "net_arch must be a list of positive integers"),
+    ({"policy_kwargs": {"wat": 1}}, r"policy_kwargs has unknown key\(s\) \['wat'\]"),
+])
+def test_a_bad_algorithm_table_is_refused_before_anything_is_written(tmp_path, algo_kwargs, match):
+    from training.rl.train import train
+
+    config = TrainConfig(algo="ppo", mode="scratch", total_timesteps=16, n_envs=1, vec_env="dummy",
+                         algo_kwargs=algo_kwargs)
+    out = tmp_path / "run"
+    with pytest.raises(ValueError, match=match):
+        train(config, out, progress=False)
+    assert not (out / "config.toml").exists()  # the corrected rerun is not blocked
+    good = config.replace(algo_kwargs={"n_steps": 8, "batch_size": 8, "n_epochs": 1})
+    assert train(good, out, progress=False).exists()

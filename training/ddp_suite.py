@@ -68,7 +68,9 @@ Outputs (in ``--out``)
 * ``cases.jsonl``: one JSON line per finished case, appended (and flushed) as each case
   finishes, so an interrupted or failed run keeps what it finished; running the same
   command again solves only the missing cases (a torn last line is dropped). ``--n``
-  may grow between runs.
+  may grow between runs. Each line carries a ``checksum`` of its content; a record whose
+  checksum or whose case (the draw of its seed and index) does not match is solved again,
+  with a warning naming the cases.
 * ``results.json``: the summary and every case (sorted by index), rewritten at the end.
 * ``results.md``: the summary as markdown tables, for ``benchmarks/RESULTS.md`` (with the
   solver's folder and git commit when the report was written).
@@ -82,7 +84,9 @@ wall times depend on the load: compare within one run.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import logging
 import math
 import os
 import pathlib
@@ -95,6 +99,8 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from training.jobs.files import exclusive_lock
+
+logger = logging.getLogger(__name__)
 
 #: Lowest pericentre altitude [km] of a drawn orbit.
 PERIGEE_MIN_KM = 200.0
@@ -342,19 +348,46 @@ def _suite_params(seed: int, revolutions: Sequence[float], budget: Sequence[floa
     return params if solver == SOLVER else {**params, "solver": solver}
 
 
+def checksum(rec: dict[str, Any]) -> str:
+    """16 hex digits of the SHA-256 of a record's canonical JSON, its ``checksum`` left out."""
+    body = {k: v for k, v in rec.items() if k != "checksum"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def _sealed(rec: dict[str, Any]) -> dict[str, Any]:
+    return {**rec, "checksum": checksum(rec)}
+
+
 def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str, Any]]:
-    """The valid records of ``cases.jsonl`` by index (torn, foreign or duplicate lines dropped)."""
+    """The valid records of ``cases.jsonl`` by index (torn, foreign or duplicate lines dropped).
+
+    A record whose ``checksum`` does not match its content (an edited number), or whose case
+    is not the draw of its seed and index (an edited orbit), is dropped too, so that it is
+    solved again; how many were is logged as a warning.
+    """
     records: dict[int, dict[str, Any]] = {}
     if not path.exists():
         return records
+    tampered = []
     for line in path.read_text().splitlines():
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if (isinstance(rec, dict) and rec.get("version") == SUITE_VERSION and rec.get("seed") == params["seed"]
+        if not (isinstance(rec, dict) and rec.get("version") == SUITE_VERSION and rec.get("seed") == params["seed"]
                 and isinstance(rec.get("index"), int) and rec.get("outcome") in OUTCOMES):
-            records.setdefault(rec["index"], rec)
+            continue
+        if rec["index"] in records:
+            continue
+        drawn = draw_case(params["seed"], rec["index"], params["revolutions"]) if rec["index"] >= 0 else None
+        if (rec.get("checksum") != checksum(rec) or drawn is None
+                or any(json.dumps(rec.get(k), sort_keys=True) != json.dumps(drawn[k], sort_keys=True) for k in drawn)):
+            tampered.append(rec["index"])
+            continue
+        records[rec["index"]] = {k: v for k, v in rec.items() if k != "checksum"}
+    if tampered:
+        logger.warning("%s: %d finished case record(s) do not match their checksum or their draw and are "
+                       "solved again: cases %s", path, len(tampered), sorted(tampered))
     return records
 
 
@@ -379,7 +412,7 @@ def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str,
     records = _read_cases(out / CASES_FILE, params)
     # Rewrite without torn or foreign lines, so appends start on a clean line.
     tmp = out / (CASES_FILE + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for _, r in sorted(records.items())))
+    tmp.write_text("".join(json.dumps(_sealed(r)) + "\n" for _, r in sorted(records.items())))
     os.replace(tmp, out / CASES_FILE)
     return records
 
@@ -435,7 +468,7 @@ def _run_locked(n, seed, out, workers, params, progress, solver) -> dict[str, An
                 rec = _record(case, seed, budget_s=case_budget_s(case["revolutions"], params["budget"]),
                               status=f"error: {outcome.error}", outcome="failed", wall_s=outcome.wall_s,
                               error=outcome.error)
-            fh.write(json.dumps(rec) + "\n")
+            fh.write(json.dumps(_sealed(rec)) + "\n")
             fh.flush()
             records[rec["index"]] = rec
             if progress is not None:

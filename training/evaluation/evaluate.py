@@ -672,6 +672,16 @@ def _cli(args: argparse.Namespace) -> int:
         raise ValueError(f"perturbation must be one of {PERTURBATIONS}, got {args.perturbation!r}")
     check_int("episodes", args.episodes, 1)
     check_int("seed", args.seed, 0)
+    # every output is checked before the episodes fly, not found unusable after them
+    from training.jobs.files import check_output_dir, check_output_file
+
+    check_output_file(args.json, "--json")
+    if args.markdown:
+        check_output_file(args.markdown, "--markdown")
+    if args.plots:
+        check_output_dir(args.plots, "--plots")
+    if pathlib.Path(args.cache).exists() and not pathlib.Path(args.cache).is_dir():
+        raise ValueError(f"--cache {args.cache!r} is a file, not a folder")
     policy = resolve_policy(args.model)
     if not isinstance(policy, Baseline):
         import torch

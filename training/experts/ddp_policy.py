@@ -41,11 +41,16 @@ def _check_observation(observation: Any) -> tuple[np.ndarray, bool]:
     """
     obs = np.asarray(observation, dtype=np.float64)
     sizes = sorted(OBS_SIZES.values())
-    if obs.ndim == 1 and obs.shape[0] in sizes:
+    if not ((obs.ndim == 1 or obs.ndim == 2) and obs.shape[-1] in sizes):
+        raise ValueError(f"observation must have shape (n_obs,) or (n, n_obs) with n_obs in {sizes}, got {obs.shape}")
+    bad = ~np.isfinite(obs)
+    if bad.any():
+        # a non-finite entry would turn into a non-finite thrust (or a nonsense stage index)
+        entries = sorted(set(np.nonzero(bad)[-1].tolist()))
+        raise ValueError(f"observation must be finite; entries {entries} (of {obs.shape[-1]}) are NaN or inf")
+    if obs.ndim == 1:
         return obs[:OBS_SIZE].reshape(1, OBS_SIZE), True
-    if obs.ndim == 2 and obs.shape[1] in sizes:
-        return obs[:, :OBS_SIZE], False
-    raise ValueError(f"observation must have shape (n_obs,) or (n, n_obs) with n_obs in {sizes}, got {obs.shape}")
+    return obs[:, :OBS_SIZE], False
 
 
 def _u_max(scenario: Scenario, what: str) -> float:
@@ -254,6 +259,7 @@ class NominalPolicy(MemorylessPolicy):
 
     def actions(self, obs: np.ndarray) -> np.ndarray:
         """The nominal action for a batch ``(n, 16)`` -> ``(n, 3)``; zeros at the end."""
+        obs, _ = _check_observation(obs)
         _, stage = decode_observation(obs, self.scenario)
         stage = _stages(stage, self.n_stages)
         return np.where((stage < self.n_stages)[:, None], self._action, 0.0).astype(self.dtype)

@@ -11,6 +11,40 @@ import secrets
 from typing import Any, Iterator
 
 
+def check_output_dir(path: str | os.PathLike, what: str) -> pathlib.Path:
+    """``path`` as a directory a job can write into, created now if missing.
+
+    Raises:
+        ValueError: ``path`` (or a folder above it) is a file, or it cannot be created or
+            written (one line naming the path and ``what`` it is for).
+    """
+    path = pathlib.Path(path)
+    for part in (path, *path.parents):
+        if part.exists() and not part.is_dir():
+            raise ValueError(f"{what} {str(path)!r}: {str(part)!r} is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{what} {str(path)!r}: cannot create the folder ({exc.strerror})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {str(path)!r}: the folder is not writable")
+    return path
+
+
+def check_output_file(path: str | os.PathLike, what: str) -> pathlib.Path:
+    """``path`` as a file a job can write at its end: not a folder, its folder created now
+    and writable (so that a long job does not find out after its work).
+
+    Raises:
+        ValueError: as :func:`check_output_dir`, or ``path`` is a folder.
+    """
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise ValueError(f"{what} {str(path)!r} is a folder; give a file name")
+    check_output_dir(path.parent if str(path.parent) else pathlib.Path("."), what)
+    return path
+
+
 def temp_name(path: pathlib.Path, suffix: str) -> pathlib.Path:
     """A fresh hidden name next to ``path`` (same file system, so ``os.replace`` is atomic).
     Created with ``open(..., "x")`` rather than ``mkstemp`` so the umask sets the mode."""

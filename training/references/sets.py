@@ -361,8 +361,8 @@ class ReferenceSet:
             ``False`` raises ``FileNotFoundError`` instead.
 
     Raises:
-        ValueError: the index has another format or is not valid JSON (invalid entries
-            and bad result files do not raise: see :meth:`problems`).
+        ValueError: ``root`` is a file, or the index has another format or is not valid
+            JSON (invalid entries and bad result files do not raise: see :meth:`problems`).
 
     Attributes:
         root: The directory.
@@ -375,6 +375,8 @@ class ReferenceSet:
 
     def __init__(self, root: str | os.PathLike, create: bool = True) -> None:
         self.root = pathlib.Path(root)
+        if self.root.exists() and not self.root.is_dir():
+            raise ValueError(f"reference set {str(self.root)!r} is a file, not a folder")
         self.index_path = self.root / INDEX_NAME
         self.last_run: GenerationSummary | None = None
         self._invalid: dict[str, str] = {}
@@ -723,9 +725,15 @@ def run_cli(args: argparse.Namespace) -> int:
     """Handler of ``orbit-raising references``: 0 if no scenario failed, else 1."""
     from training.references.scenarios import scenario_set
 
+    from training.jobs.files import check_output_dir
+
     _check_cli(args)
     preset = getattr(args, "preset", "paper")
+    if args.scenarios == "paper" and preset != "paper":
+        raise ValueError(f"--preset {preset} draws random scenarios; it needs --scenarios random "
+                         "(--scenarios paper is the paper case itself)")
     out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed, preset)
+    check_output_dir(out, "--out")  # before the draws and the solves
     scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split, preset)
     t0 = time.perf_counter()
     refs = generate_references(

@@ -98,6 +98,38 @@ def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
 
 
+#: ``[env]`` keys the scorer and the trainer set themselves.
+_ENV_SET_BY_RUN = ("scenario", "sampler", "render_mode")
+
+
+def check_env_table(env: Any) -> None:
+    """Validates ``[env]``: every key an :class:`orbit_env.envs.OrbitRaisingEnv` keyword argument
+    (not ``scenario``, ``sampler``, ``render_mode``: the run sets them), every value as the
+    environment checks it.
+
+    Raises:
+        ValueError: naming the key and what is allowed.
+    """
+    import inspect
+
+    from orbit_env.envs import OrbitRaisingEnv
+    from orbit_env.envs.episode import configure
+
+    if not isinstance(env, dict):
+        raise ValueError(f"[env] must be a table, got {env!r}")
+    params = inspect.signature(OrbitRaisingEnv.__init__).parameters
+    allowed = sorted(k for k in params if k not in ("self", *_ENV_SET_BY_RUN))
+    unknown = sorted(set(env) - set(allowed))
+    if unknown:
+        raise ValueError(f"[env] has unknown key(s) {unknown}; allowed: {allowed}")
+    values = {k: params[k].default for k in allowed if k != "scenario"} | dict(env)
+    values.pop("render_mode", None)
+    try:
+        configure(None, None, **values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"[env]: {exc}") from None
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """A validated training configuration (see the module docstring for every key)."""
@@ -172,6 +204,16 @@ class TrainConfig:
             if self.normalize["obs"]:
                 raise ValueError("mode 'dagger' needs normalize.obs = false: VecNormalize would distort the "
                                  "sensitivities the policy multiplies (the policy standardises its own inputs)")
+        for key in ("obs", "reward"):
+            if not isinstance(self.normalize[key], bool):
+                raise ValueError(f"normalize.{key} must be true or false, got {self.normalize[key]!r}")
+        v = self.normalize["clip_obs"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0.0):
+            # VecNormalize clips to [-clip_obs, clip_obs]: at or below 0 every observation is one number
+            raise ValueError(f"normalize.clip_obs must be a finite number > 0, got {v!r}")
+        check_env_table(self.env)
+        if not isinstance(self.algo_kwargs, dict) or not isinstance(self.algo_kwargs.get("policy_kwargs", {}), dict):
+            raise ValueError("[algo_kwargs] and [algo_kwargs.policy_kwargs] must be tables")
         check_int("references.n_scenarios", self.references["n_scenarios"], 1)
         check_int("references.seed", self.references["seed"], 0)
         for key in ("epochs", "batch_size", "rollouts_per_reference"):

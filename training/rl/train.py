@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import copy
 import functools
+import math
 import pathlib
 import pickle
 import re
@@ -71,6 +72,67 @@ def reference_files(config: TrainConfig, workers: int | None = None, progress: b
     if not files:
         raise ValueError(f"no converged DDP reference in {root}: cannot train mode {config.mode!r}")
     return files
+
+
+#: Keyword arguments of the SB3 algorithms that the run sets itself.
+_ALGO_KWARGS_SET_BY_RUN = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log",
+                           "_init_setup_model")
+
+
+def _positive_int_list(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+
+
+def check_algo_kwargs(config: TrainConfig) -> None:
+    """Validates ``[algo_kwargs]`` and its ``policy_kwargs`` against the SB3 algorithm and
+    policy before a run writes anything: known keys only, numbers where the algorithm's
+    default is a number (integers where it is an integer), ``learning_rate > 0``, and
+    ``net_arch`` a list of positive integers or a table of such lists.
+
+    Raises:
+        ValueError: naming the key, what it got and what is allowed.
+    """
+    import inspect
+
+    cls = algo_class(config.algo)
+    params = inspect.signature(cls.__init__).parameters
+    allowed = sorted(k for k in params if k not in _ALGO_KWARGS_SET_BY_RUN)
+    kwargs = dict(config.algo_kwargs)
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"[algo_kwargs] has unknown key(s) {unknown} for {config.algo}; allowed: {allowed}")
+    for key, value in kwargs.items():
+        default = params[key].default
+        if key == "policy_kwargs" or default is inspect.Parameter.empty:
+            continue
+        if isinstance(default, bool):
+            ok, kind = isinstance(value, bool), "true or false"
+        elif isinstance(default, int):
+            ok, kind = isinstance(value, int) and not isinstance(value, bool), "an integer"
+        elif isinstance(default, float) or key == "learning_rate":
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            kind = "a finite number"
+        else:
+            continue
+        if ok and key == "learning_rate" and not value > 0:
+            ok, kind = False, "a number > 0"
+        if not ok:
+            raise ValueError(f"algo_kwargs.{key} must be {kind}, got {value!r}")
+    policy_kwargs = dict(kwargs.get("policy_kwargs") or {})
+    policy = policy_class(config)
+    if isinstance(policy, str):
+        policy = cls.policy_aliases[policy]
+    names = {k for c in inspect.getmro(policy) if "__init__" in vars(c)
+             for k in inspect.signature(c.__init__).parameters} - {"self", "observation_space", "action_space",
+                                                                  "lr_schedule", "args", "kwargs"}
+    unknown = sorted(set(policy_kwargs) - names)
+    if unknown:
+        raise ValueError(f"algo_kwargs.policy_kwargs has unknown key(s) {unknown}; allowed: {sorted(names)}")
+    arch = policy_kwargs.get("net_arch")
+    if arch is not None and not (_positive_int_list(arch) or (
+            isinstance(arch, dict) and arch and all(_positive_int_list(v) for v in arch.values()))):
+        raise ValueError("algo_kwargs.policy_kwargs.net_arch must be a list of positive integers or a table "
+                         f"of such lists (e.g. pi = [256, 256], vf = [128, 128]), got {arch!r}")
 
 
 def policy_class(config: TrainConfig) -> Any:
@@ -227,6 +289,7 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
     if resume and init_from is not None:
         raise ValueError("init_from starts a new run: it cannot be combined with resume")
     source = None if init_from is None else init_source(init_from, config)  # checked before writing
+    check_algo_kwargs(config)
     if resume:
         if not config_path.exists():
             raise ValueError(f"--resume: {run_dir} holds no run (no config.toml)")
@@ -236,7 +299,6 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
     elif config_path.exists():
         raise ValueError(f"{run_dir} already holds a run: pass --resume, or choose another --out")
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_path.write_text(config.to_toml())
     set_random_seed(config.seed)
     torch.set_num_threads(1)  # small MLPs: threads cost more than they give, and envs need the cores
 
@@ -264,6 +326,9 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
         kwargs = copy.deepcopy(config.algo_kwargs)  # SB3 writes into policy_kwargs
         model = cls(policy_class(config), env, seed=config.seed, device="cpu", verbose=0,
                     tensorboard_log=str(run_dir / "tb"), **kwargs)
+        # written once the run can start: a start that fails leaves nothing a corrected
+        # rerun would have to --resume (cloning and DAgger rounds resume from here on)
+        config_path.write_text(config.to_toml())
         if init_from is not None:
             initialise_from(model, env, source)
             info["init_from"] = str(source)
@@ -321,6 +386,37 @@ def init_source(spec: str | pathlib.Path, config: TrainConfig) -> pathlib.Path:
     return path
 
 
+def load_normalizer(run_dir: pathlib.Path, config: TrainConfig, observation_shape: tuple[int, ...],
+                    what: str) -> Any:
+    """The run's saved ``VecNormalize`` (``run_dir / "vecnormalize.pkl"``), or None when it
+    has none and its configuration does not normalise observations.
+
+    Raises:
+        ValueError: the configuration normalises observations (``[normalize] obs = true``)
+            but the file is missing (the policy would be fed raw observations), the file
+            cannot be read, or its statistics do not fit ``observation_shape``; the message
+            names the file.
+    """
+    vn_path = run_dir / "vecnormalize.pkl"
+    if not vn_path.exists():
+        if config.normalize["obs"]:
+            raise ValueError(f"{what} {str(run_dir)!r}: its config.toml normalises observations "
+                             f"([normalize] obs = true) but {vn_path} is missing; without it the "
+                             "policy would be fed raw observations")
+        return None
+    try:
+        with open(vn_path, "rb") as fh:
+            stats = pickle.load(fh)
+        shape = tuple(stats.obs_rms.mean.shape)
+    except Exception as exc:  # a truncated or foreign pickle: name the file
+        raise ValueError(f"{what} {str(run_dir)!r}: {vn_path} is not a readable VecNormalize file "
+                         f"({type(exc).__name__}: {exc})") from None
+    if shape != tuple(observation_shape):
+        raise ValueError(f"{what} {str(run_dir)!r}: {vn_path} holds statistics of observations of shape "
+                         f"{shape}, the model's observations have shape {tuple(observation_shape)}")
+    return stats
+
+
 def initialise_from(model: Any, env: Any, path: pathlib.Path) -> None:
     """Copies a trained model's weights (and optimiser state) into ``model`` and its saved
     VecNormalize statistics into ``env`` (``path``: from :func:`init_source`).
@@ -335,10 +431,9 @@ def initialise_from(model: Any, env: Any, path: pathlib.Path) -> None:
     except RuntimeError as exc:  # torch: state dict keys or shapes differ
         raise ValueError(f"init_from {str(path)!r}: its network does not fit the configuration's "
                          f"policy_kwargs: {exc}") from None
-    vn_path = run_dir / "vecnormalize.pkl"
-    if vn_path.exists():
-        with open(vn_path, "rb") as fh:
-            stats = pickle.load(fh)
+    source = TrainConfig.load(run_dir / "config.toml")
+    stats = load_normalizer(run_dir, source, model.observation_space.shape, "init_from")
+    if stats is not None:
         env.obs_rms, env.ret_rms = copy.deepcopy(stats.obs_rms), copy.deepcopy(stats.ret_rms)
 
 
@@ -392,11 +487,8 @@ def load_agent(path: str | pathlib.Path) -> Agent:
         raise ValueError(f"--model {str(path)!r}: no model file {model_path}")
     config = TrainConfig.load(run_dir / "config.toml")
     model = algo_class(config.algo).load(str(model_path), device="cpu")
-    vn_path = run_dir / "vecnormalize.pkl"
-    normalizer = None
-    if vn_path.exists():
-        with open(vn_path, "rb") as fh:
-            normalizer = pickle.load(fh)
+    normalizer = load_normalizer(run_dir, config, model.observation_space.shape, "--model")
+    if normalizer is not None:
         normalizer.training = False
     return Agent(name=run_dir.name, config=config, model=model, obs_normalizer=normalizer)
 

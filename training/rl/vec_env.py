@@ -26,6 +26,27 @@ from orbit_env.envs import OrbitRaisingVectorEnv
 PER_ENV_ATTRS = ("scenario", "np_random", "cost_scale_N2s")
 
 
+def _check_sampler(value: Any) -> Any:
+    from orbit_env.sampler import ScenarioSampler
+
+    if value is not None and not isinstance(value, ScenarioSampler):
+        raise ValueError(f"set_attr: sampler must be an orbit_env.ScenarioSampler or None, got {type(value).__name__}")
+    return value
+
+
+def _check_max_episode_steps(value: Any) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"set_attr: max_episode_steps must be an integer >= 1 or None, got {value!r}")
+    return int(value)
+
+
+#: The attributes :meth:`BatchedVecEnv.set_attr` may set (for every environment at once),
+#: each with its validator; the others are the native env's own state.
+SETTABLE_ATTRS = {"sampler": _check_sampler, "max_episode_steps": _check_max_episode_steps}
+
+
 class BatchedVecEnv(VecEnv):
     """``num_envs`` orbit-raising environments as one SB3 ``VecEnv``, stepped in one call.
 
@@ -41,7 +62,8 @@ class BatchedVecEnv(VecEnv):
     Observation and action spaces are the environment's (``single_*_space`` of the native
     env). ``get_attr`` returns per environment ``scenario`` (the current episode's),
     ``np_random`` and ``cost_scale_N2s``, and any other attribute of the native env (the
-    same for all); ``set_attr`` sets an attribute of the native env, so only for all
+    same for all; private attributes are refused); ``set_attr`` sets
+    :data:`SETTABLE_ATTRS` (``sampler``, ``max_episode_steps``, validated) for all
     environments at once; ``env_method`` offers ``get_wrapper_attr`` and
     ``has_wrapper_attr``. There are no rendering and no sub-environment wrappers
     (``env_is_wrapped`` is false).
@@ -101,9 +123,24 @@ class BatchedVecEnv(VecEnv):
         self.venv_native.close()
 
     # ------------------------------------------------------------------------------ attributes
+    def _indices(self, indices: VecEnvIndices, what: str) -> list[int]:
+        index = list(self._get_indices(indices))
+        bad = [i for i in index if isinstance(i, bool) or not isinstance(i, (int, np.integer))
+               or not 0 <= i < self.num_envs]
+        if bad:
+            raise ValueError(f"{what}: indices must be integers in [0, {self.num_envs}), got {bad}")
+        return [int(i) for i in index]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
+        return super().seed(None if seed is None else int(seed))
+
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         native = self.venv_native
-        index = list(self._get_indices(indices))
+        index = self._indices(indices, "get_attr")
+        if not isinstance(attr_name, str) or attr_name.startswith("_"):
+            raise AttributeError(f"get_attr: {attr_name!r} is not a public attribute of the batched env")
         if attr_name == "scenario":
             return [native.scenarios[i] for i in index]
         if attr_name == "np_random":
@@ -116,9 +153,12 @@ class BatchedVecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         if attr_name in PER_ENV_ATTRS:
             raise ValueError(f"set_attr: {attr_name!r} is per environment and set by reset(), not settable")
-        if sorted(self._get_indices(indices)) != list(range(self.num_envs)):
+        if attr_name not in SETTABLE_ATTRS:
+            raise ValueError(f"set_attr: {attr_name!r} is not settable; settable: {sorted(SETTABLE_ATTRS)} "
+                             "(the other attributes are the native env's own state)")
+        if sorted(self._indices(indices, "set_attr")) != list(range(self.num_envs)):
             raise ValueError("set_attr: the batched env shares its attributes, so indices must cover every env")
-        setattr(self.venv_native, attr_name, value)
+        setattr(self.venv_native, attr_name, SETTABLE_ATTRS[attr_name](value))
 
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
                    **method_kwargs: Any) -> list[Any]:
@@ -126,7 +166,7 @@ class BatchedVecEnv(VecEnv):
             return self.get_attr(*method_args, indices=indices, **method_kwargs)
         if method_name == "has_wrapper_attr":
             (name,) = method_args
-            return [self.has_attr(name) for _ in self._get_indices(indices)]
+            return [self.has_attr(name) for _ in self._indices(indices, "env_method")]
         raise AttributeError(f"env_method: the batched env offers 'get_wrapper_attr' and 'has_wrapper_attr', "
                              f"not {method_name!r} (its environments are not separate objects)")
 
@@ -134,7 +174,7 @@ class BatchedVecEnv(VecEnv):
         return attr_name in PER_ENV_ATTRS or hasattr(self.venv_native, attr_name)
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        return [False for _ in self._indices(indices, "env_is_wrapped")]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         raise NotImplementedError("the batched env does not render; render a single environment instead")
