@@ -347,6 +347,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
     if rendezvous and converged:
         f0 = float(res.states[-1, 5])
         nearest = nearest_revolution(f0, float(target[5]))
+        costs = {} if opts.revolution_search else None
         best = None
         for k in revolution_counts(nearest, opts.revolution_search):
             label = "" if k == nearest else f" (k = {k})"
@@ -355,8 +356,7 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
             history += leg.history
             attempts += leg.attempts
             iterations += leg.iterations
-            if opts.revolution_search:
-                costs = {} if costs is None else costs
+            if costs is not None:
                 costs[k] = float(leg.res.cost * scale) if leg.converged else None
             if best is None or (leg.converged and (not best[1].converged or leg.res.cost < best[1].res.cost)):
                 best = (k, leg)

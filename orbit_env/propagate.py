@@ -102,10 +102,15 @@ def states_to_kepler(states: np.ndarray, elements: str, reference: ReferenceQuan
     return out
 
 
+def wrap_deg(x: np.ndarray) -> np.ndarray:
+    """Angle differences [deg] wrapped into ``(-180, 180]``."""
+    return -np.mod(-np.asarray(x, dtype=float) + 180.0, 360.0) + 180.0
+
+
 def terminal_error(elements_phys: np.ndarray, target_phys: np.ndarray) -> np.ndarray:
     """Achieved minus target Keplerian elements (physical, as :func:`states_to_kepler`) ``(..., 6)``; angle errors wrapped into ``(-180, 180]`` deg."""
     err = np.asarray(elements_phys, dtype=float) - np.asarray(target_phys, dtype=float)
-    err[..., 3:] = -np.mod(-err[..., 3:] + 180.0, 360.0) + 180.0
+    err[..., 3:] = wrap_deg(err[..., 3:])
     return err
 
 

@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from .propagate import terminal_error
+from .propagate import terminal_error, wrap_deg
 
 #: Eccentricity below which the pericentre angle is faded out of the score.
 E_DEFINED = 0.005
@@ -54,7 +54,7 @@ SCORE_NAMES = ("a_km", "e", "i_deg", "node_deg", "periapsis_deg", "phase_deg")
 
 def _wrapped_abs(x: np.ndarray) -> np.ndarray:
     """``|x|`` of an angle difference [deg] wrapped as :func:`orbit_env.propagate.terminal_error` wraps."""
-    return np.abs(-np.mod(-x + 180.0, 360.0) + 180.0)
+    return np.abs(wrap_deg(x))
 
 
 def angle_weights(elements_phys: np.ndarray, target_phys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,20 +67,22 @@ def angle_weights(elements_phys: np.ndarray, target_phys: np.ndarray) -> tuple[n
     return w_e, w_i
 
 
-def score_error(elements_phys: np.ndarray, target_phys: np.ndarray) -> np.ndarray:
+def score_error(elements_phys: np.ndarray, target_phys: np.ndarray,
+                kepler_error: np.ndarray | None = None) -> np.ndarray:
     """The score errors ``(..., 6)`` (:data:`SCORE_NAMES`, all ``>= 0``) of the achieved
     osculating elements against the target.
 
     Args:
         elements_phys: Achieved ``(a_km, e, i_deg, raan_deg, argp_deg, nu_deg)`` ``(..., 6)``.
         target_phys: Target elements, same layout, broadcastable.
+        kepler_error: ``terminal_error(elements_phys, target_phys)`` if the caller has it.
     """
     el = np.asarray(elements_phys, dtype=float)
     tg = np.broadcast_to(np.asarray(target_phys, dtype=float), el.shape)
     w_e, w_i = angle_weights(el, tg)
     s = np.where(np.cos(np.radians(tg[..., 2])) >= 0.0, 1.0, -1.0)
     # the Keplerian error itself, so that with both weights 1 the scores are its |.| bit for bit
-    d = terminal_error(el, tg)
+    d = terminal_error(el, tg) if kepler_error is None else np.asarray(kepler_error, dtype=float)
     d_raan, d_argp, d_nu = d[..., 3], d[..., 4], d[..., 5]
     out = np.empty(el.shape)
     out[..., :3] = np.abs(d[..., :3])

@@ -242,11 +242,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = code != K.RUNNING
         if terminated:
             self._done = True
-            score = score_error(info["elements"], self._target)
+            err = terminal_error(info["elements"], self._target)
+            score = score_error(info["elements"], self._target, err)
             reward -= float(terminal_penalty(score, self.options))
             if code != K.FINAL_TIME:
                 reward -= self.options.failure_penalty
-            info["terminal_error"] = terminal_error(info["elements"], self._target)
+            info["terminal_error"] = err
             info["score_error"] = score
             info["is_success"] = bool(is_success(score, code, self.options))
         if self.render_mode:

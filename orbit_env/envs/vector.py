@@ -261,7 +261,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         if n_terminated:
             ended = np.flatnonzero(terminated)
             err[ended] = terminal_error(buf.elements_phys[ended], self._targets[ended])
-            score[ended] = score_error(buf.elements_phys[ended], self._targets[ended])
+            score[ended] = score_error(buf.elements_phys[ended], self._targets[ended], err[ended])
             rewards[ended] -= terminal_penalty(score[ended], self.options)
             rewards[ended] -= self.options.failure_penalty * (codes[ended] != K.FINAL_TIME)
             success[ended] = is_success(score[ended], codes[ended], self.options)

@@ -41,7 +41,7 @@ def check_output_file(path: str | os.PathLike, what: str) -> pathlib.Path:
     path = pathlib.Path(path)
     if path.is_dir():
         raise ValueError(f"{what} {str(path)!r} is a folder; give a file name")
-    check_output_dir(path.parent if str(path.parent) else pathlib.Path("."), what)
+    check_output_dir(path.parent, what)
     return path
 
 

@@ -122,8 +122,7 @@ def check_env_table(env: Any) -> None:
     unknown = sorted(set(env) - set(allowed))
     if unknown:
         raise ValueError(f"[env] has unknown key(s) {unknown}; allowed: {allowed}")
-    values = {k: params[k].default for k in allowed if k != "scenario"} | dict(env)
-    values.pop("render_mode", None)
+    values = {k: params[k].default for k in allowed} | dict(env)
     try:
         configure(None, None, **values)
     except (TypeError, ValueError) as exc:
