@@ -179,8 +179,17 @@ class DDPResult:
 
     # -------------------------------------------------------------------------------- I/O
     def save(self, path: str | pathlib.Path) -> pathlib.Path:
-        """Writes one ``.npz`` file (arrays + JSON metadata with scenario and options)."""
+        """Writes one ``.npz`` file (arrays + JSON metadata with scenario and options).
+
+        ``path`` gets the suffix ``.npz`` if it has another; the written path is returned.
+
+        Raises:
+            ValueError: ``path`` is an existing directory (name a file in it instead).
+        """
         path = pathlib.Path(path)
+        if path.is_dir():
+            raise ValueError(f"DDPResult.save: {str(path)!r} is a directory; give a file name, "
+                             f"for example {str(path / 'result.npz')!r}")
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
         path.parent.mkdir(parents=True, exist_ok=True)

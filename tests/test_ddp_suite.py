@@ -287,3 +287,14 @@ def test_compare_two_folders_case_by_case(slice_run, tmp_path):
     with pytest.raises(ValueError, match="share no finished case"):
         (other / suite.CASES_FILE).write_text("")
         suite.compare(out, other)
+
+
+def test_a_truncated_parameters_file_is_named_with_what_to_do(tmp_path):
+    suite.open_suite(tmp_path, {"seed": 0, "revolutions": [1, 2]})
+    assert not (tmp_path / (suite.SUITE_FILE + ".tmp")).exists()  # written whole, then moved
+    text = (tmp_path / suite.SUITE_FILE).read_text()
+    (tmp_path / suite.SUITE_FILE).write_text(text[: len(text) // 2])  # a torn write
+    with pytest.raises(ValueError, match=rf"{suite.SUITE_FILE} \(the suite's parameters\) is unreadable: .*"
+                                         r"delete it and run again .*use another --out") as info:
+        suite.open_suite(tmp_path, {"seed": 0, "revolutions": [1, 2]})
+    assert "None" not in str(info.value)

@@ -364,8 +364,8 @@ def test_cli_runs_and_prints_the_summary(tmp_path, monkeypatch, capsys):
 
     asked = []
 
-    def small_set(kind, n, seed, split, preset):
-        assert preset == "paper"  # the default preset
+    def small_set(kind, n, seed, split, preset, progress):
+        assert preset == "paper" and progress is False  # the default preset; --quiet
         asked.append((kind, n, seed, split))
         return [tiny(), not_converging()]
 
@@ -461,3 +461,27 @@ def test_references_search_the_revolutions_by_default_and_old_sets_keep_their_ke
     assert len(searched.revolution_costs) == 3 and searched.revolutions in searched.revolution_costs
     assert ReferenceSet(root).problems() == {} and set(ReferenceSet(root).entries()) == {KEY_BEFORE_THE_SEARCH,
                                                                                          scenario_key(s)}
+
+
+def test_cli_refuses_a_second_run_into_the_same_folder(tmp_path):
+    from training.jobs.files import exclusive_lock
+
+    out = tmp_path / "refs"
+    out.mkdir()
+    args = _parser().parse_args(["references", "--out", str(out), "--n", "1", "--backend", "serial", "--quiet"])
+    with exclusive_lock(out / refs_mod.RUN_LOCK_NAME, "held by this test"):
+        with pytest.raises(ValueError, match=r"another 'orbit-raising references' run is generating into .*"
+                                             r"wait for it to finish.*or use another --out"):
+            args.handler(args)
+    assert not (out / "index.json").exists()  # nothing solved beside the other run
+
+
+def test_large_draws_show_progress(monkeypatch, capsys):
+    import training.references.scenarios as scenarios
+
+    monkeypatch.setattr(scenarios, "PROGRESS_MIN_DRAWS", 3)
+    assert len(scenarios.random_scenarios(2, 0, progress=True)) == 2
+    assert "drawing scenarios" not in capsys.readouterr().err  # small sets: no bar
+    drawn = scenarios.random_scenarios(3, 0, progress=True)
+    assert "drawing scenarios" in capsys.readouterr().err
+    assert drawn == scenarios.random_scenarios(3, 0)  # the bar does not change the draws

@@ -151,3 +151,13 @@ def test_a_version_3_file_is_read_without_its_outcome_data(saved, tmp_path, stat
     assert back.attempts == []
     assert (None if back.certificate is None else back.certificate.kind) == kind
     assert back.outcome == ("converged" if status == "converged" else "infeasible" if kind else "failed")
+
+
+def test_save_into_a_directory_is_refused_and_writes_nothing(saved, tmp_path):
+    result = DDPResult.load(saved)
+    folder = tmp_path / "results"
+    folder.mkdir()
+    with pytest.raises(ValueError, match=r"is a directory; give a file name, for example .*results/result.npz"):
+        result.save(folder)
+    assert list(tmp_path.iterdir()) == [folder] and not any(folder.iterdir())
+    assert result.save(folder / "result").name == "result.npz"  # the suffix is added

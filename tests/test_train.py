@@ -258,3 +258,23 @@ def test_a_bad_algorithm_table_is_refused_before_anything_is_written(tmp_path, a
     assert not (out / "config.toml").exists()  # the corrected rerun is not blocked
     good = config.replace(algo_kwargs={"n_steps": 8, "batch_size": 8, "n_epochs": 1})
     assert train(good, out, progress=False).exists()
+
+
+def test_a_model_zip_without_its_run_config_and_a_resume_of_nothing_say_so(tmp_path, capsys):
+    import shutil
+
+    from training.cli import main
+    from training.rl.packaged import resolve_model
+    from training.rl.train import load_agent
+
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    shutil.copy(resolve_model("ppo_residual") / "model.zip", lone / "model.zip")
+    with pytest.raises(ValueError, match=r"--model .*model.zip'.*lone holds no trained run \(no config.toml there; "
+                                         r"a model zip is read with the config.toml of the run that trained it"):
+        load_agent(lone / "model.zip")
+    assert main(["train", "--resume", "--out", str(tmp_path / "new"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--resume: " in err and "new holds no trained run (no config.toml there; start a new run without --resume)" in err
+    assert "neither a file nor a packaged config" not in err
+    assert not (tmp_path / "new").exists()

@@ -332,3 +332,20 @@ def test_states_and_end_codes_for_batched_rollouts():
         if step.terminated[0]:
             break
     assert step.terminated[0] and step.end_code[0] != K.RUNNING
+
+
+@pytest.mark.parametrize("seed, message", [
+    (1.5, r"seed must be None, an integer >= 0 or a list of num_envs=2 such seeds, got 1.5 \(float\)"),
+    ("7", r"seed must be None, an integer >= 0 or a list of num_envs=2 such seeds, got '7' \(str\)"),
+    (True, r"got True \(bool\)"),
+    (-3, r"seed must be an integer >= 0, got -3"),
+    ([1, 2, 3], r"a list of num_envs=2 seeds, got a list of 3"),
+    ([1, -1], r"seed\[1\] must be None or an integer >= 0, got -1"),
+    ([1, 2.0], r"seed\[1\] must be None or an integer >= 0, got 2.0"),
+])
+def test_bad_reset_seeds_say_what_is_wrong(seed, message):
+    native = make_native(2, scenario=FAST)
+    with pytest.raises(ValueError, match=message):
+        native.reset(seed=seed)
+    native.reset(seed=np.int64(3))  # numpy integers are integers
+    native.reset(seed=[np.int64(1), None])

@@ -402,13 +402,17 @@ def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str,
     if meta.exists():
         try:
             stored = json.loads(meta.read_text())
-        except json.JSONDecodeError:
-            stored = None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{meta} (the suite's parameters) is unreadable: {exc}; if this folder was "
+                             f"started with the parameters given now, delete it and run again (finished cases "
+                             f"are kept); otherwise use another --out") from None
         if stored != params:
             raise ValueError(f"{out} holds a suite with parameters {stored}, not {params}; "
                              "use another --out, or the same seed, revolution range and budget")
-    else:
-        meta.write_text(json.dumps(params, indent=2) + "\n")
+    else:  # written whole or not at all
+        tmp_meta = out / (SUITE_FILE + ".tmp")
+        tmp_meta.write_text(json.dumps(params, indent=2) + "\n")
+        os.replace(tmp_meta, meta)
     records = _read_cases(out / CASES_FILE, params)
     # Rewrite without torn or foreign lines, so appends start on a clean line.
     tmp = out / (CASES_FILE + ".tmp")

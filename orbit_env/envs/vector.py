@@ -25,6 +25,34 @@ _REASON_NAMES = np.array([K.END_REASONS[c] for c in sorted(K.END_REASONS)], dtyp
 _AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
 
+def check_seeds(seed: Any, n: int) -> list[int | None]:
+    """The per-sub-environment seeds of ``reset(seed=...)``, or a ``ValueError`` saying what is wrong.
+
+    ``seed`` is ``None``, one integer ``>= 0`` (sub-environment ``i`` gets ``seed + i``) or a
+    sequence of ``n`` entries, each ``None`` or an integer ``>= 0``.
+    """
+    def is_int(value: Any) -> bool:
+        return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+    if seed is None:
+        return [None] * n
+    if is_int(seed):
+        if seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed}")
+        return [int(seed) + i for i in range(n)]
+    if isinstance(seed, (str, bytes)) or not isinstance(seed, (list, tuple, np.ndarray)):
+        raise ValueError(f"seed must be None, an integer >= 0 or a list of num_envs={n} such seeds, "
+                         f"got {seed!r} ({type(seed).__name__})")
+    seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"seed must be None, an integer >= 0 or a list of num_envs={n} seeds, "
+                         f"got a list of {len(seeds)}")
+    for i, value in enumerate(seeds):
+        if value is not None and not (is_int(value) and value >= 0):
+            raise ValueError(f"seed[{i}] must be None or an integer >= 0, got {value!r}")
+    return [None if value is None else int(value) for value in seeds]
+
+
 @dataclass
 class StepArrays:
     """One step of every spacecraft, before any autoreset (arrays over the batch, ``N``).
@@ -281,16 +309,9 @@ class OrbitRaisingVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed if isinstance(seed, (int, np.integer)) else None)
+        seeds = check_seeds(seed, self.num_envs)
         n = self.num_envs
-        if seed is None:
-            seeds: list[int | None] = [None] * n
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(n)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ValueError(f"seed must be None, an int or a list of num_envs={n} seeds, got {len(seeds)}")
+        super().reset(seed=int(seed) if isinstance(seed, (int, np.integer)) else None)
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:

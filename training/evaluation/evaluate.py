@@ -179,14 +179,16 @@ def check_preset(preset: Any) -> str:
     return preset
 
 
-def scenarios_for(kind: str, episodes: int, seed: int, preset: str = "paper") -> tuple[list[Scenario], int]:
+def scenarios_for(kind: str, episodes: int, seed: int, preset: str = "paper",
+                  progress: bool = False) -> tuple[list[Scenario], int]:
     """The CLI's scenario sets: ``(scenarios, episodes_per_scenario)``.
 
     ``"paper"``: the paper case, repeated ``episodes`` times (different reset seeds; this
     matters only under a perturbation; ``preset`` must be ``"paper"``). ``"random"``:
     ``episodes`` held-out scenarios of the sampler preset ``preset``
     (``scenario_set("random", episodes, seed, split="test", preset=preset)``; references
-    and training use the other splits), one episode each.
+    and training use the other splits), one episode each; ``progress``: a bar while a
+    large set is drawn.
     """
     from training.references.scenarios import scenario_set
 
@@ -199,7 +201,7 @@ def scenarios_for(kind: str, episodes: int, seed: int, preset: str = "paper") ->
             raise ValueError(f"scenarios 'paper' is the paper case itself; preset {preset!r} needs "
                              "scenarios 'random' (held-out draws of the preset)")
         return scenario_set("paper", 1, seed, split="test"), episodes
-    return scenario_set("random", episodes, seed, split="test", preset=preset), 1
+    return scenario_set("random", episodes, seed, split="test", preset=preset, progress=progress), 1
 
 
 def resolve_perturbation(perturbation: Any) -> Any:
@@ -687,7 +689,8 @@ def _cli(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(1)  # one observation a step: threads only fight the env for the cores
-    scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed, preset or "paper")
+    scenarios, per = scenarios_for(args.scenarios, args.episodes, args.seed, preset or "paper",
+                                   progress=not args.quiet)
     n_total = len(scenarios) * per
     plot_episodes = _parse_episode_list(args.plot_episodes, n_total) if args.plots else []
     others = [b for b in COMPARE_WITH if b != policy_name(policy)] if args.compare else []

@@ -94,7 +94,7 @@ from ddp_baseline.result_file import RESULT_FORMAT_V3
 from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
-from training.jobs.files import temp_name, waiting_lock, write_json_atomic
+from training.jobs.files import exclusive_lock, temp_name, waiting_lock, write_json_atomic
 from training.jobs.parallel import BACKENDS, Outcome, Task, check_backend, check_workers, run_tasks
 from training.references.index import CHECKSUM_FIELDS, check_entry, check_file, file_digest, result_file_name
 
@@ -107,6 +107,9 @@ ELEMENT_SETS = ("mee", "kepler")
 INDEX_NAME = "index.json"
 RESULTS_DIR = "results"
 LOCK_NAME = ".index.lock"
+#: Held by an ``orbit-raising references`` run for its whole duration: a second run into the same
+#: folder is refused at once instead of solving the same scenarios again beside it.
+RUN_LOCK_NAME = ".run.lock"
 
 #: ``solve_fn(scenario, elements, rendezvous, **ddp_options) -> DDPResult``.
 SolveFn = Callable[..., DDPResult]
@@ -734,12 +737,17 @@ def run_cli(args: argparse.Namespace) -> int:
                          "(--scenarios paper is the paper case itself)")
     out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed, preset)
     check_output_dir(out, "--out")  # before the draws and the solves
-    scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split, preset)
-    t0 = time.perf_counter()
-    refs = generate_references(
-        scenarios, out, elements=args.elements, rendezvous=not args.no_rendezvous,
-        workers=args.workers, backend=args.backend, progress=not args.quiet,
-        ray_address=args.ray_address)
+    busy = (f"another 'orbit-raising references' run is generating into {out} (it holds "
+            f"{out / RUN_LOCK_NAME}); wait for it to finish, then run again to add what it did not "
+            "solve, or use another --out")
+    with exclusive_lock(out / RUN_LOCK_NAME, busy):
+        scenarios = scenario_set(args.scenarios, args.n, args.seed, args.split, preset,
+                                 progress=not args.quiet)
+        t0 = time.perf_counter()
+        refs = generate_references(
+            scenarios, out, elements=args.elements, rendezvous=not args.no_rendezvous,
+            workers=args.workers, backend=args.backend, progress=not args.quiet,
+            ray_address=args.ray_address)
     print(format_summary(refs, scenarios, args.elements, not args.no_rendezvous,
                          time.perf_counter() - t0))
     return 0 if refs.last_run is None or refs.last_run.failed == 0 else 1

@@ -34,7 +34,8 @@ from training.jobs.interrupt import sigterm_raises
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
-from training.rl.config import VEC_ENVS, TrainConfig
+from training.rl.config import TrainConfig
+from training.rl.config_schema import VEC_ENVS
 from training.jobs.files import write_json_atomic
 
 RUN_FORMAT = "orbit-raising.run/1"
@@ -378,7 +379,7 @@ def init_source(spec: str | pathlib.Path, config: TrainConfig) -> pathlib.Path:
     from training.rl.packaged import resolve_model
 
     path = resolve_model(spec)
-    source = TrainConfig.load((path if path.is_dir() else path.parent) / "config.toml")
+    source = run_config(path if path.is_dir() else path.parent, f"init_from {str(spec)!r}")
     for key in ("algo", "mode", "residual_scale"):
         if getattr(source, key) != getattr(config, key):
             raise ValueError(f"init_from {str(spec)!r}: its {key} is {getattr(source, key)!r}, "
@@ -431,10 +432,25 @@ def initialise_from(model: Any, env: Any, path: pathlib.Path) -> None:
     except RuntimeError as exc:  # torch: state dict keys or shapes differ
         raise ValueError(f"init_from {str(path)!r}: its network does not fit the configuration's "
                          f"policy_kwargs: {exc}") from None
-    source = TrainConfig.load(run_dir / "config.toml")
+    source = run_config(run_dir, f"init_from {str(path)!r}")
     stats = load_normalizer(run_dir, source, model.observation_space.shape, "init_from")
     if stats is not None:
         env.obs_rms, env.ret_rms = copy.deepcopy(stats.obs_rms), copy.deepcopy(stats.ret_rms)
+
+
+def run_config(run_dir: pathlib.Path, what: str) -> TrainConfig:
+    """The configuration stored in a run directory's ``config.toml``.
+
+    Raises:
+        ValueError: the directory has no ``config.toml`` (a model zip is only usable beside the
+            configuration of the run that trained it), or the file is not a valid configuration.
+    """
+    path = pathlib.Path(run_dir) / "config.toml"
+    if not path.is_file():
+        hint = ("; a model zip is read with the config.toml of the run that trained it, in the same "
+                "folder" if what != "--resume" else "; start a new run without --resume")
+        raise ValueError(f"{what}: {run_dir} holds no trained run (no config.toml there{hint})")
+    return TrainConfig.load(path)
 
 
 # ---------------------------------------------------------------------------- trained agents
@@ -485,7 +501,7 @@ def load_agent(path: str | pathlib.Path) -> Agent:
     model_path = run_dir / "model.zip" if path.is_dir() else path
     if not model_path.exists():
         raise ValueError(f"--model {str(path)!r}: no model file {model_path}")
-    config = TrainConfig.load(run_dir / "config.toml")
+    config = run_config(run_dir, f"--model {str(path)!r}")
     model = algo_class(config.algo).load(str(model_path), device="cpu")
     normalizer = load_normalizer(run_dir, config, model.observation_space.shape, "--model")
     if normalizer is not None:
@@ -502,7 +518,7 @@ def _run(args: argparse.Namespace) -> int:
         config = config.replace(**changes)
     out = run_dir_of(args, config)
     if args.resume:
-        config = TrainConfig.load(out / "config.toml").replace(**changes)
+        config = run_config(out, "--resume").replace(**changes)
     t0 = time.time()
     final = train(config, out, resume=args.resume, progress=not args.no_progress, init_from=args.init_from)
     print(f"trained {config.algo} ({config.mode}) for {config.total_timesteps} steps in "
