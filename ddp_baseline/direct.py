@@ -46,29 +46,76 @@ def _casadi_rhs(elements: str, frame: str, j2c: float, cmass: float):
     return ca.Function("rhs", [x, u], [ca.vertcat(*rows)])
 
 
+_CASADI_MATH = {"sin": "sin", "cos": "cos", "sqrt": "sqrt", "asin": "asin", "acos": "acos", "atan2": "atan2",
+                "log": "log", "cosh": "cosh", "tanh": "tanh"}
+
+
+def _casadi_sunlit(elements: str, model: int):
+    """``nu(x, light)``: the smoothed sunlit fraction of :mod:`orbit_env.shadow` in CasADi, built
+    from the symbolic mirror of :mod:`ddp_baseline.codegen.generate_light` (with the same
+    saturation of the conical switch as orbit_env's)."""
+    import casadi as ca
+    import sympy as sp
+
+    from orbit_env.shadow import SATURATION_WIDTHS, SHADOW_CYLINDRICAL
+
+    from .codegen import generate_light as g
+
+    modules = [{k: getattr(ca, v) for k, v in _CASADI_MATH.items()}, "math"]
+    x = ca.SX.sym("x", 7)
+    light = ca.SX.sym("light", 7)
+    position = sp.lambdify(list(g.X), g.position_mee() if elements == "mee" else g.position_kepler(),
+                           modules=modules)
+    s = position(*[x[i] for i in range(6)])
+    params = (light[1], light[2], light[3], light[4], light[5], light[6])
+    symbols = (g.W, g.RE, g.RS, *g.SUN)
+    if model == SHADOW_CYLINDRICAL:
+        nu = sp.lambdify((*g.S, *symbols), g.sunlit_cylindrical(), modules=modules)(*s, *params)
+    else:
+        a, b, c = sp.lambdify((*g.S, *symbols), g.conical_geometry(), modules=modules)(*s, *params)
+        fraction = sp.lambdify((*g.ABC, g.W), g.conical_fraction(), modules=modules)(a, b, c, light[1])
+        z, wz = (c - b) / a, light[1] / a
+        nu = ca.if_else(z >= 1 + SATURATION_WIDTHS * wz, 1.0,
+                        ca.if_else(z <= -1 - SATURATION_WIDTHS * wz, 0.0, fraction))
+    return ca.Function("nu", [x, light], [nu])
+
+
 def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
                  print_level: int = 0) -> DirectResult:
-    """Solves ``problem`` by IPOPT from ``controls`` (adimensional ``(N, 3)``)."""
+    """Solves ``problem`` by IPOPT from ``controls`` (adimensional ``(N, 3)``). With a shadow the
+    thrust in each RK4 evaluation is scaled by the smoothed sunlit fraction under the stage's
+    light row, as in orbit_env's stage map."""
     import casadi as ca
 
     sm = problem.stage_map
     rhs = _casadi_rhs(sm.elements, sm.frame, sm.j2_coefficient, sm.mass_flow)
+    lit = sm.has_shadow
+    nu = _casadi_sunlit(sm.elements, int(sm.light[0, 0])) if lit else None
     x = ca.SX.sym("x", 7)
     u = ca.SX.sym("u", 3)
+    light = ca.SX.sym("light", 7)
+
+    def f(y):
+        if not lit:
+            return rhs(y, u)
+        # the mass row as nu |u| (= |nu u|, nu >= 0), whose derivative stays finite where nu = 0
+        fraction = nu(y, light)
+        return ca.vertcat(rhs(y, u * fraction)[:6], -sm.mass_flow * fraction * ca.sqrt(ca.sumsqr(u)))
+
     h = sm.dt / sm.n_substeps
     y = x
     for _ in range(sm.n_substeps):
-        k1 = rhs(y, u)
-        k2 = rhs(y + 0.5 * h * k1, u)
-        k3 = rhs(y + 0.5 * h * k2, u)
-        k4 = rhs(y + h * k3, u)
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        k4 = f(y + h * k3)
         y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    stage = ca.Function("F", [x, u], [y])
+    stage = ca.Function("F", [x, u, light], [y])
     n = problem.n_stages
     X = ca.MX.sym("X", 7, n)  # x_1 .. x_N
     U = ca.MX.sym("U", 3, n)
     x_start = ca.horzcat(ca.DM(problem.x0), X[:, :-1])
-    defects = stage.map(n)(x_start, U) - X
+    defects = stage.map(n)(x_start, U, ca.DM(sm.light[:n].T)) - X
     idx = list(problem.idx)
     g = [ca.vec(defects), X[idx, -1] - ca.DM(problem.target[idx])]
     lbg = [np.zeros(7 * n), np.zeros(len(idx))]

@@ -40,10 +40,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from orbit_env.dynamics import element_code, frame_code, rhs
+from orbit_env.dynamics import element_code, frame_code
+from orbit_env.shadow import SHADOW_CYLINDRICAL, rhs_in_light, sunlit_fraction_of_state
 from orbit_env.scenario import Scenario
 from orbit_env.stage_map import StageMap
 
+from . import _generated_light as genl
 from . import _generated_rhs as gen
 
 NX = 7
@@ -109,17 +111,146 @@ def _mass_row_jacobian(u, cmass, F, J):
 
 
 @njit(cache=True)
-def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second, xn, Fz, Fzz):
+def sunlit_derivatives(x, elements, light, gx, Hx, P, Px, Pxx, G, Hs, val):
+    """The sunlit fraction ``nu`` at state ``x`` (orbit_env's value) with its gradient ``gx (7,)``
+    and Hessian ``Hx (7, 7)`` w.r.t. the state (mass entries 0), by the chain rule through the
+    position: ``P (3,), Px (3, 6), Pxx (3, 6, 6), G (3,), Hs (3, 3), val (1,)`` are scratch.
+
+    Where the switch is saturated (``nu`` exactly 0 or 1) the derivatives are 0.
+    """
+    gx[:] = 0.0
+    Hx[:, :] = 0.0
+    nu = sunlit_fraction_of_state(x, elements, light)
+    if nu <= 0.0 or nu >= 1.0:
+        return nu
+    if elements == 1:
+        genl.position_mee(x, P, Px, Pxx)
+    else:
+        genl.position_kepler(x, P, Px, Pxx)
+    if light[0] == SHADOW_CYLINDRICAL:
+        genl.sunlit_cylindrical(P, light, val, G, Hs)
+    else:
+        _conical_derivatives(P, light, G, Hs)
+    chain_scalar(G, Hs, Px, Pxx, gx[:6], Hx[:6, :6])
+    return nu
+
+
+@njit(cache=True)
+def chain_scalar(g, h, Q, QQ, G, H):
+    """Gradient ``G (n,)`` and Hessian ``H (n, n)`` of ``phi(q(x))`` from ``phi``'s gradient
+    ``g (m,)`` and Hessian ``h (m, m)`` at ``q`` and ``q``'s Jacobian ``Q (m, n)`` and Hessians
+    ``QQ (m, n, n)`` at ``x``."""
+    m, n = Q.shape
+    for i in range(n):
+        acc = 0.0
+        for a in range(m):
+            acc += g[a] * Q[a, i]
+        G[i] = acc
+        for j in range(i, n):
+            acc = 0.0
+            for a in range(m):
+                acc += g[a] * QQ[a, i, j]
+                for b in range(m):
+                    acc += h[a, b] * Q[a, i] * Q[b, j]
+            H[i, j] = acc
+            H[j, i] = acc
+
+
+@njit(cache=True)
+def _conical_derivatives(P, light, G, Hs):
+    """Gradient ``G (3,)`` and Hessian ``Hs (3, 3)`` of the smoothed conical fraction w.r.t. the
+    position ``P``: the generated fraction of ``q = (a, b, c)`` chained with the generated
+    ``q(P)``."""
+    q = np.empty(3)
+    Q = np.empty((3, 3))
+    QQ = np.empty((3, 3, 3))
+    genl.conical_geometry(P, light, q, Q, QQ)
+    val = np.empty(1)
+    g = np.empty(3)
+    h = np.empty((3, 3))
+    genl.conical_fraction(q, light[1], val, g, h)
+    chain_scalar(g, h, Q, QQ, G, Hs)
+
+
+@njit(cache=True)
+def _compose_in_light(nu, gx, Hx, u, Jf, Hf, second, J, H):
+    """Derivatives of ``F(x, u) = f(x, nu(x) u)`` from those of ``f`` at ``(x, nu u)`` (``Jf``,
+    ``Hf``) and of ``nu`` (``gx``, ``Hx``), all 7 rows."""
+    for i in range(NX):
+        fu_u = 0.0
+        for j in range(NU):
+            fu_u += Jf[i, NX + j] * u[j]
+        for a in range(NX):
+            J[i, a] = Jf[i, a] + fu_u * gx[a]
+        for b in range(NU):
+            J[i, NX + b] = Jf[i, NX + b] * nu
+        if not second:
+            continue
+        huu_u = np.zeros(NU)
+        for b in range(NU):
+            for j in range(NU):
+                huu_u[b] += Hf[i, NX + j, NX + b] * u[j]
+        uhu = 0.0
+        for b in range(NU):
+            uhu += huu_u[b] * u[b]
+        hxu = np.zeros(NX)
+        for a in range(NX):
+            for j in range(NU):
+                hxu[a] += Hf[i, a, NX + j] * u[j]
+        for a in range(NX):
+            for b in range(NX):
+                H[i, a, b] = (Hf[i, a, b] + hxu[a] * gx[b] + hxu[b] * gx[a] + uhu * gx[a] * gx[b]
+                              + fu_u * Hx[a, b])
+            for b in range(NU):
+                v = nu * Hf[i, a, NX + b] + nu * huu_u[b] * gx[a] + Jf[i, NX + b] * gx[a]
+                H[i, a, NX + b] = v
+                H[i, NX + b, a] = v
+        for a in range(NU):
+            for b in range(NU):
+                H[i, NX + a, NX + b] = nu * nu * Hf[i, NX + a, NX + b]
+
+
+@njit(cache=True)
+def rhs_derivatives_in_light(x, u, elements, frame, j2c, cmass, light, second, F, J, H, scratch):
+    """:func:`rhs_derivatives` (``second``) or :func:`rhs_jacobian` of the dynamics with the thrust
+    scaled by the sunlit fraction (``light``: the stage's light row, not all zeros).
+
+    ``scratch``: a :class:`LightScratch`-shaped tuple of arrays (see :func:`light_scratch`).
+    """
+    w, Jf, Hf, gx, Hx, P, Px, Pxx, G, Hs, val = scratch
+    nu = sunlit_derivatives(x, elements, light, gx, Hx, P, Px, Pxx, G, Hs, val)
+    for j in range(NU):
+        w[j] = nu * u[j]
+    if second:
+        rhs_derivatives(x, w, elements, frame, j2c, cmass, F, Jf, Hf)
+    else:
+        rhs_jacobian(x, w, elements, frame, j2c, cmass, F, Jf)
+    _compose_in_light(nu, gx, Hx, u, Jf, Hf, second, J, H)
+
+
+@njit(cache=True)
+def light_scratch():
+    """Scratch arrays of :func:`rhs_derivatives_in_light`."""
+    return (np.empty(NU), np.zeros((NX, NZ)), np.zeros((NX, NZ, NZ)), np.zeros(NX), np.zeros((NX, NX)),
+            np.empty(3), np.empty((3, 6)), np.empty((3, 6, 6)), np.empty(3), np.empty((3, 3)), np.empty(1))
+
+
+@njit(cache=True)
+def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
     """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
-    ``Fzz (7, 10, 10)`` (the latter only if ``second``).
+    ``Fzz (7, 10, 10)`` (the latter only if ``second``); ``light``: the stage's light row.
 
     The sensitivities of an RK point ``y`` w.r.t. ``z = (x_k, u_k)`` are ``W = [Y; 0 I]``
     (the control is constant over the stage), so ``W' H W`` is formed from ``Y`` alone; the
     mass row's Hessian lives in the control block and its Jacobian has no state part, so it
     adds ``H_6`` as it is; the symmetric second-order sensitivities are carried as their
-    upper triangle (``j <= l``) and mirrored once at the end.
+    upper triangle (``j <= l``) and mirrored once at the end. In a shadow the sunlit fraction
+    depends on the state, so the mass row is then treated like the others.
     """
     h = dt / n_sub
+    lit = light[0] != 0.0
+    scratch = light_scratch()
+    uw = np.empty(NU)
     F = np.empty(NX)
     J = np.empty((NX, NZ))
     H = np.empty((NX, NZ, NZ))
@@ -139,6 +270,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
     Sacc = np.empty((NX, NZ))
     SSacc = np.zeros((NX, NZ, NZ))
     m = NX - 1  # the mass row
+    rows = NX if lit else m  # the rows whose second-order terms are chained in general
     for _ in range(n_sub):
         Sacc[:, :] = S
         if second:
@@ -155,12 +287,14 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
                     for j in range(NZ):
                         for l in range(j, NZ):
                             YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
-            if second:
+            if lit:
+                rhs_derivatives_in_light(y, u, elements, frame, j2c, cmass, light, second, F, J, H, scratch)
+            elif second:
                 rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
             else:
                 rhs_jacobian(y, u, elements, frame, j2c, cmass, F, J)
             # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
-            rhs(y, u, elements, frame, j2c, cmass, kp)
+            rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, kp)
             for i in range(NX):
                 kst[st, i] = kp[i]
             # first order: K = J_x Y + J_u [0 I]
@@ -173,7 +307,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
                         acc += J[i, j]
                     Kp[i, j] = acc
             if second:
-                for i in range(m):
+                for i in range(rows):
                     # T = H_i W, W = [Y; 0 I]
                     for a in range(NZ):
                         for l in range(NZ):
@@ -194,9 +328,10 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
                             for q in range(NX):
                                 acc += J[i, q] * YY[q, j, l]
                             KKp[i, j, l] = acc
-                for j in range(NZ):
-                    for l in range(j, NZ):
-                        KKp[m, j, l] = H[m, j, l]
+                if not lit:
+                    for j in range(NZ):
+                        for l in range(j, NZ):
+                            KKp[m, j, l] = H[m, j, l]
             wgt = _RK_W[st] * h
             for i in range(NX):
                 for j in range(NZ):
@@ -226,10 +361,10 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, second,
 
 
 @njit(cache=True, parallel=True)
-def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, second, xn, Fz, Fzz):
+def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
     for k in prange(us.shape[0]):
         _stage_derivatives_one(
-            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, second, xn[k], Fz[k], Fzz[k]
+            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k]
         )
 
 
@@ -250,7 +385,8 @@ class StageDerivatives:
 
 
 def stage_derivatives(
-    stage_map: StageMap, states: np.ndarray, controls: np.ndarray, second_order: bool = True
+    stage_map: StageMap, states: np.ndarray, controls: np.ndarray, second_order: bool = True,
+    stages: np.ndarray | None = None,
 ) -> StageDerivatives:
     """Exact first (and second) derivatives of the stage map of ``stage_map`` at every stage.
 
@@ -259,6 +395,8 @@ def stage_derivatives(
         states: ``(N, 7)`` or ``(N+1, 7)`` adimensional states; row ``k`` is the stage start.
         controls: ``(N, 3)`` adimensional controls in ``stage_map.frame``.
         second_order: Also compute ``fzz`` (full DDP); ``False`` for Gauss-Newton.
+        stages: The stage index of each row (with a shadow the map depends on it); default
+            ``0 .. N-1``.
 
     Returns:
         :class:`StageDerivatives`, batched over the ``N`` stages (numba, parallel).
@@ -272,6 +410,7 @@ def stage_derivatives(
     _stage_derivatives_batch(
         xs, us, stage_map.dt, stage_map.n_substeps, element_code(stage_map.elements),
         frame_code(stage_map.frame), stage_map.j2_coefficient, stage_map.mass_flow,
+        np.ascontiguousarray(stage_map.light[:n] if stages is None else stage_map.light[np.asarray(stages)]),
         bool(second_order), xn, fz, fzz,
     )
     return StageDerivatives(xn, fz, fzz if second_order else None)

@@ -20,7 +20,7 @@ class OrbitModel:
         self.problem = problem
         sm = problem.stage_map
         self._args = (sm.dt, sm.n_substeps, element_code(sm.elements), frame_code(sm.frame),
-                      sm.j2_coefficient, sm.mass_flow)
+                      sm.j2_coefficient, sm.mass_flow, np.ascontiguousarray(sm.light))
         self.weight = problem.weight
         self.u_max = problem.u_max
 

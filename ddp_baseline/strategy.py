@@ -153,8 +153,9 @@ def solve(
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
     element_code(elements)
     rendezvous = check_bool("rendezvous", rendezvous)
+    check_shadow(scenario)
     if half_turn is None:
-        half_turn = elements == "mee" and retrograde(scenario)
+        half_turn = elements == "mee" and retrograde(scenario) and scenario.shadow == "none"
     if check_bool("half_turn", half_turn):
         turned = solve(scenario.half_turned(), elements, rendezvous, callback, initial_thrust_N, first_guess,
                        half_turn=False, **options)
@@ -257,6 +258,20 @@ def solve(
 #: *Retrograde transfers*): below about 170 deg the frame changes a few outcomes either way
 #: and the CPU time not at all; within a degree of 180 deg it decides them.
 HALF_TURN_DEG = 170.0
+
+
+#: Narrowest shadow switch the optimiser differentiates [deg]: below it the switch is too steep
+#: for the stage map's RK4 steps and its derivatives overflow.
+MIN_SHADOW_SMOOTHING_DEG = 0.05
+
+
+def check_shadow(scenario: Scenario) -> None:
+    """Refuses a shadow the optimiser cannot differentiate (the exact switch, or one too steep)."""
+    if scenario.shadow != "none" and scenario.shadow_smoothing_deg < MIN_SHADOW_SMOOTHING_DEG:
+        raise ValueError(
+            f"the optimiser needs a smoothed shadow: shadow_smoothing_deg must be >= "
+            f"{MIN_SHADOW_SMOOTHING_DEG} with shadow {scenario.shadow!r}, got {scenario.shadow_smoothing_deg} "
+            "(the exact switch has no derivatives; 1-3 deg is a good start, and the env flies the same model)")
 
 
 def retrograde(scenario: Scenario) -> bool:

@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
-from orbit_env.stage_map import rk4_stage_work
+from orbit_env.stage_map import WORK_ROWS, rk4_stage_work
 
 from .model import _stage_derivatives_one
 
@@ -434,7 +434,7 @@ def _value_workspace(nx, nu, nc):
 @njit(cache=True)
 def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, vxb_stage, vbb_stage,
-                   glob, xbar, dt, n_sub, elements, frame, j2c, cmass):
+                   glob, xbar, dt, n_sub, elements, frame, j2c, cmass, light):
     """The backward sweep over all stages (sequential, in numba).
 
     Args:
@@ -470,7 +470,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
             ``F(x_bar_k, u*)``, and the gains and a Newton correction of ``u*`` come from that
             expansion. Stages where the bound is active keep the local expansion.
         xbar: ``(N+1, nx)`` nominal states (used only if ``glob``).
-        dt, n_sub, elements, frame, j2c, cmass: Orbit stage-map parameters (only if ``glob``).
+        dt, n_sub, elements, frame, j2c, cmass, light: Orbit stage-map parameters (only if
+            ``glob``; ``light``: the stages' light rows ``(N, 7)``).
 
     Returns:
         ``(code, stage, n_active)``: :data:`BACKWARD_OK` or :data:`BACKWARD_NOT_PD` (with the
@@ -557,7 +558,7 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
         if glob and not active:
             for i in range(nu):
                 ustar[i] = ubar[k, i] + sol[i, 0]
-            _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass,
+            _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass, light[k],
                                    second, xn_g, fz_g[0], fzz_g[0])
             d = xn_g - xbar[k + 1]
             Vxd = Vx + Vxx @ d
@@ -610,7 +611,7 @@ def _orbit_valid(x, elements):
 
 @njit(cache=True)
 def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
-                 dt, n_sub, elements, frame, j2c, cmass, xs, us):
+                 dt, n_sub, elements, frame, j2c, cmass, light, xs, us):
     """Applies ``u = u_bar + eps alpha + beta dx + eps gamma db`` on the true stage map.
 
     The state variation ``dx = x - x_bar`` is a plain difference also for the angles (they
@@ -625,7 +626,7 @@ def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
     nc = db.shape[0]
     xs[0] = x0
     dx = np.empty(nx)
-    work = np.empty((5, nx))  # the stage integrator's scratch, once per pass
+    work = np.empty((WORK_ROWS, nx))  # the stage integrator's scratch, once per pass
     n_proj = 0
     for k in range(n):
         for i in range(nx):
@@ -646,7 +647,7 @@ def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
             f = u_max / math.sqrt(s2)
             for i in range(nu):
                 us[k, i] *= f
-        rk4_stage_work(xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, xs[k + 1], work)
+        rk4_stage_work(xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], xs[k + 1], work)
         for i in range(nx):
             if not math.isfinite(xs[k + 1, i]):
                 return FORWARD_NOT_FINITE, k, n_proj

@@ -176,15 +176,21 @@ def rhs(x, u, elements, frame, j2c, cmass, out):
 
 def state_derivative(
     x: np.ndarray, u: np.ndarray, elements: str = "mee", frame: str = "tnh",
-    j2_coefficient: float = 0.0, mass_flow: float = 0.0,
+    j2_coefficient: float = 0.0, mass_flow: float = 0.0, light: np.ndarray | None = None,
 ) -> np.ndarray:
     """Python entry to the continuous dynamics: ``dx/dt`` for one state ``(7,)``, control ``(3,)``.
 
-    Arguments are adimensional (see :class:`orbit_env.ReferenceQuantities`).
+    Arguments are adimensional (see :class:`orbit_env.ReferenceQuantities`); ``light`` is a
+    stage's light row (:mod:`orbit_env.shadow`): the thrust is scaled by the sunlit fraction.
     """
     out = np.empty(STATE_SIZE)
-    rhs(
-        np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(u, dtype=float),
-        element_code(elements), frame_code(frame), float(j2_coefficient), float(mass_flow), out,
-    )
+    x = np.ascontiguousarray(x, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
+    if light is None:
+        rhs(x, u, element_code(elements), frame_code(frame), float(j2_coefficient), float(mass_flow), out)
+        return out
+    from .shadow import rhs_in_light
+
+    rhs_in_light(x, u, element_code(elements), frame_code(frame), float(j2_coefficient), float(mass_flow),
+                 np.ascontiguousarray(light, dtype=float), np.empty(3), out)
     return out

@@ -32,7 +32,7 @@ class ScenarioSampler:
     """Draws scenarios around a base case (by default the paper's), uniformly in each range.
 
     Named presets (:data:`SAMPLER_PRESETS`, :meth:`preset`): ``"paper"`` (the defaults
-    below), ``"wide-leo"`` and ``"many-rev"``; ``ScenarioSampler(...)`` with no preset is
+    below), ``"wide-leo"``, ``"many-rev"`` and ``"eclipse"``; ``ScenarioSampler(...)`` with no preset is
     ``"paper"``.
 
     Everything not drawn (mass, engine, time of flight, stages, J2, thrust bound, nominal
@@ -60,6 +60,11 @@ class ScenarioSampler:
         equatorial_fraction: Probability that the initial orbit is exactly equatorial
             (``i = 0``) instead of drawn from ``initial_i_deg``.
 
+    The date (default ``None``: the base's ``epoch_utc``; drawn first, so samplers that leave
+    it unset keep their stream):
+        epoch_range_utc: ``(start, end)`` ISO 8601 UTC strings: ``epoch_utc`` uniform between
+            them (to the second). With a shadow in ``base`` it sets the Sun of each draw.
+
     The target inclination is the initial one plus ``delta_i_deg``, clipped at 0 (so an
     equatorial initial orbit with a symmetric ``delta_i_deg`` has an equatorial target half
     the time) and reflected at 180 deg (``360 - i``: exactly retrograde equatorial orbits
@@ -78,6 +83,7 @@ class ScenarioSampler:
     delta_raan_deg: tuple[float, float] = (-0.2, 0.2)
     circular_fraction: float = 0.0
     equatorial_fraction: float = 0.0
+    epoch_range_utc: tuple[str, str] | None = None
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> "ScenarioSampler":
@@ -110,6 +116,16 @@ class ScenarioSampler:
                 _check_range(f.name, getattr(self, f.name), *limits[f.name])
         for name in ("circular_fraction", "equatorial_fraction"):
             _check_fraction(name, getattr(self, name))
+        if self.epoch_range_utc is not None:
+            from .sun import parse_epoch_utc
+
+            bounds = self.epoch_range_utc
+            if not (isinstance(bounds, (tuple, list)) and len(bounds) == 2):
+                raise ValueError(f"epoch_range_utc must be a (start, end) pair of ISO 8601 UTC strings, got {bounds!r}")
+            start, end = (parse_epoch_utc(b, "epoch_range_utc") for b in bounds)
+            if not start <= end:
+                raise ValueError(f"epoch_range_utc must have start <= end, got {bounds!r}")
+            object.__setattr__(self, "epoch_range_utc", tuple(bounds))
 
     def _special(self, rng: np.random.Generator, fraction: float) -> bool:
         # Draws only when the fraction is set: samplers without special orbits keep their stream.
@@ -122,6 +138,13 @@ class ScenarioSampler:
         def u(bounds: tuple[float, float]) -> float:
             return float(rng.uniform(bounds[0], bounds[1]))
 
+        base = self.base
+        if self.epoch_range_utc is not None:
+            from .sun import parse_epoch_utc, shift_epoch
+
+            start, end = (parse_epoch_utc(b) for b in self.epoch_range_utc)
+            seconds = round(u((0.0, (end - start) * 86_400.0)))
+            base = base.replace(epoch_utc=shift_epoch(self.epoch_range_utc[0], seconds))
         a_km = R_EARTH_KM + u(self.initial_altitude_km)
         e = 0.0 if self._special(rng, self.circular_fraction) else u(self.initial_e)
         i_deg = 0.0 if self._special(rng, self.equatorial_fraction) else u(self.initial_i_deg)
@@ -138,7 +161,7 @@ class ScenarioSampler:
             i_target = 360.0 - i_target
         # The node drifts under J2 (degrees a day at mid inclinations): aim the target node
         # relative to where the nominal control takes it, so every draw is reachable.
-        placeholder = self.base.replace(initial=initial, target=initial)
+        placeholder = base.replace(initial=initial, target=initial)
         raan_nominal = propagate(placeholder).kepler[-1, 3]
         target = KeplerianElements(
             a_km=R_EARTH_KM + u(self.target_altitude_km),
@@ -148,7 +171,7 @@ class ScenarioSampler:
             argp_deg=u((0.0, 360.0)),
             nu_deg=u((0.0, 360.0)),
         )
-        return self.base.replace(initial=initial, target=target)
+        return base.replace(initial=initial, target=target)
 
 
 _DAY_S = 86400.0
@@ -183,6 +206,15 @@ SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
         "fields": {
             "base": {"tof_s": 10.0 * _DAY_S, "n_stages": 6000, "nominal_thrust_N": (0.2, 0.0, 0.0)},
             "target_altitude_km": (2800.0, 3800.0),
+        },
+    },
+    "eclipse": {
+        "doc": "The paper preset's raises in the Earth's shadow: the conical shadow smoothed over "
+               "2 deg (orbit_env.shadow), the start drawn uniformly over 2025, so the Sun's angle to "
+               "the orbit (and the eclipse fraction, 0 to about 40 %) varies from draw to draw.",
+        "fields": {
+            "base": {"epoch_utc": "2025-01-01T00:00:00Z", "shadow": "conical", "shadow_smoothing_deg": 2.0},
+            "epoch_range_utc": ("2025-01-01T00:00:00Z", "2026-01-01T00:00:00Z"),
         },
     },
 }

@@ -55,6 +55,14 @@ class Scenario:
         n_substeps: Fixed Runge-Kutta (RK4) steps per stage, >= 1. Part of the problem's
             discretisation: the environment and the optimiser both integrate with it, so the
             discrete problem they solve is the same.
+        epoch_utc: Start of the transfer, an ISO 8601 UTC string (``"2024-06-20T20:51:00Z"``,
+            1950-2049), or ``None``: it places the Sun (:mod:`orbit_env.sun`). Needed by a
+            shadow.
+        shadow: The Earth's shadow on the solar-electric thrust: ``"none"`` (default),
+            ``"cylindrical"`` (umbra) or ``"conical"`` (umbra and penumbra); the thrust
+            applied is the commanded one times the sunlit fraction (:mod:`orbit_env.shadow`).
+        shadow_smoothing_deg: Half-width [deg] of the smoothed shadow switch, in ``[0, 30]``;
+            0 is the exact model. The optimiser needs it > 0.
     """
 
     m0_kg: float
@@ -68,6 +76,9 @@ class Scenario:
     nominal_thrust_N: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mass_divisor: float = 1.0
     n_substeps: int = 4
+    epoch_utc: str | None = None
+    shadow: str = "none"
+    shadow_smoothing_deg: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("m0_kg", "isp_s", "tof_s", "mass_divisor"):
@@ -88,6 +99,7 @@ class Scenario:
         object.__setattr__(self, "j2", check_bool("j2", self.j2))
         _check_orbit("initial", self.initial)
         _check_orbit("target", self.target)
+        self._check_light()
         raw = self.nominal_thrust_N
         if isinstance(raw, (str, bytes)) or not all(is_real(v) for v in np.ravel(np.asarray(raw, dtype=object))):
             raise ValueError(f"nominal_thrust_N must hold 3 real numbers (u_t, u_n, u_h) [N], got {raw!r}")
@@ -104,6 +116,21 @@ class Scenario:
                 f"u_max_N = {self.u_max_N} N"
             )
         object.__setattr__(self, "nominal_thrust_N", tuple(float(v) for v in nominal))
+
+    def _check_light(self) -> None:
+        from .shadow import SHADOW_CODES
+        from .sun import parse_epoch_utc
+
+        if self.epoch_utc is not None:
+            parse_epoch_utc(self.epoch_utc)
+        if self.shadow not in SHADOW_CODES:
+            raise ValueError(f"shadow must be one of {tuple(SHADOW_CODES)}, got {self.shadow!r}")
+        if self.shadow != "none" and self.epoch_utc is None:
+            raise ValueError(f"shadow {self.shadow!r} needs epoch_utc (the date places the Sun), got None")
+        width = finite_float("shadow_smoothing_deg", self.shadow_smoothing_deg)
+        if not 0.0 <= width <= 30.0:
+            raise ValueError(f"shadow_smoothing_deg must be in [0, 30], got {width}")
+        object.__setattr__(self, "shadow_smoothing_deg", width)
 
     # ------------------------------------------------------------------------------------
     @classmethod
@@ -160,6 +187,9 @@ class Scenario:
         so a control sequence flies both to the same physical trajectory; a retrograde
         transfer's half-turned copy is prograde, where the modified equinoctial elements are
         well conditioned. Its own inverse."""
+        if self.shadow != "none":
+            raise ValueError("half_turned: a scenario with a shadow has its Sun in the J2000 frame; "
+                             "the half-turned frame has none (solve it in its own frame)")
         return replace(self, initial=self.initial.half_turned(), target=self.target.half_turned())
 
     @property
@@ -178,6 +208,11 @@ class Scenario:
         out["initial"] = dict(zip(KeplerianElements.FIELDS, self.initial.as_array().tolist()))
         out["target"] = dict(zip(KeplerianElements.FIELDS, self.target.as_array().tolist()))
         out["nominal_thrust_N"] = list(self.nominal_thrust_N)
+        # Left out at their defaults, so that a scenario without a Sun keeps the description
+        # (and the reference-set key) it had before these fields existed.
+        for key, default in (("epoch_utc", None), ("shadow", "none"), ("shadow_smoothing_deg", 0.0)):
+            if out[key] == default:
+                del out[key]
         return out
 
     @classmethod

@@ -20,11 +20,16 @@ import numpy as np
 import numba
 from numba import njit, prange
 
-from .dynamics import CONTROL_SIZE, STATE_SIZE, element_code, frame_code, rhs
+from .dynamics import CONTROL_SIZE, STATE_SIZE, element_code, frame_code
 from .scenario import ReferenceQuantities, Scenario
+from .shadow import LIGHT_SIZE, rhs_in_light, stage_light
 
 #: Batches at least this large are advanced by the multi-threaded kernel.
 PARALLEL_BATCH_THRESHOLD = 64
+#: Rows of the RK4 scratch array (:func:`rk4_stage_work`).
+WORK_ROWS = 6
+#: The light row of a stage without a shadow.
+NO_LIGHT = np.zeros(LIGHT_SIZE)
 
 
 def parallel_chunks(n: int) -> int:
@@ -33,11 +38,13 @@ def parallel_chunks(n: int) -> int:
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, work):
+def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, light, out, work):
     """Integrates one stage from ``x`` (7,) with control ``u`` (3,) into ``out`` (7,).
 
-    ``work`` is a scratch array ``(5, 7)``: the hot loops pass one per thread so no memory
-    is allocated per stage (allocation serialises numba's threads).
+    ``light`` is the stage's light row (:data:`orbit_env.shadow.LIGHT_SIZE`; all zeros: no
+    shadow). ``work`` is a scratch array ``(WORK_ROWS, 7)``: the hot loops pass one per thread
+    so no memory is allocated per stage (allocation serialises numba's threads); its last row's
+    entries 3-5 hold the thrust scaled by the sunlit fraction.
     """
     h = dt / n_sub
     k1 = work[0]
@@ -45,46 +52,47 @@ def rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, work):
     k3 = work[2]
     k4 = work[3]
     y = work[4]
+    uw = work[5, 3:6]
     for j in range(STATE_SIZE):
         out[j] = x[j]
     for _ in range(n_sub):
-        rhs(out, u, elements, frame, j2c, cmass, k1)
+        rhs_in_light(out, u, elements, frame, j2c, cmass, light, uw, k1)
         for j in range(STATE_SIZE):
             y[j] = out[j] + 0.5 * h * k1[j]
-        rhs(y, u, elements, frame, j2c, cmass, k2)
+        rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, k2)
         for j in range(STATE_SIZE):
             y[j] = out[j] + 0.5 * h * k2[j]
-        rhs(y, u, elements, frame, j2c, cmass, k3)
+        rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, k3)
         for j in range(STATE_SIZE):
             y[j] = out[j] + h * k3[j]
-        rhs(y, u, elements, frame, j2c, cmass, k4)
+        rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, k4)
         for j in range(STATE_SIZE):
             out[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
 @njit(cache=True, error_model="numpy")
-def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, out):
+def rk4_stage(x, u, dt, n_sub, elements, frame, j2c, cmass, light, out):
     """:func:`rk4_stage_work` with its own scratch space (convenient, not for hot loops)."""
-    rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, out, np.empty((5, STATE_SIZE)))
+    rk4_stage_work(x, u, dt, n_sub, elements, frame, j2c, cmass, light, out, np.empty((WORK_ROWS, STATE_SIZE)))
 
 
 @njit(cache=True, error_model="numpy")
-def _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, out):
-    work = np.empty((5, STATE_SIZE))
+def _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, light, out):
+    work = np.empty((WORK_ROWS, STATE_SIZE))
     for b in range(x.shape[0]):
-        rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b], work)
+        rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], light[b], out[b], work)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out, n_chunks):
+def _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, light, out, n_chunks):
     n = x.shape[0]
     for c in prange(n_chunks):
-        work = np.empty((5, STATE_SIZE))
+        work = np.empty((WORK_ROWS, STATE_SIZE))
         for b in range(c * n // n_chunks, (c + 1) * n // n_chunks):
-            rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], out[b], work)
+            rk4_stage_work(x[b], u[b], dt[b], n_sub, elements, frame, j2c[b], cmass[b], light[b], out[b], work)
 
 
-def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None):
+def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None, light=None):
     """Advances a batch of spacecraft by one stage.
 
     Args:
@@ -97,36 +105,43 @@ def stage_map_batch(x, u, dt, j2c, cmass, n_sub, elements, frame, out=None):
         elements: Element-set code (:data:`orbit_env.dynamics.ELEMENTS_MEE` or ``_KEPLER``).
         frame: Thrust-frame code.
         out: Optional output array ``(B, 7)``.
+        light: The stage's light rows ``(B, LIGHT_SIZE)`` (:mod:`orbit_env.shadow`); ``None``:
+            no shadow.
 
     Returns:
         The states at the end of the stage, ``(B, 7)``.
     """
     if out is None:
         out = np.empty_like(x)
+    if light is None:
+        light = np.zeros((x.shape[0], LIGHT_SIZE))
     if x.shape[0] >= PARALLEL_BATCH_THRESHOLD:
-        _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, out, parallel_chunks(x.shape[0]))
+        _stage_map_parallel(x, u, dt, j2c, cmass, n_sub, elements, frame, light, out, parallel_chunks(x.shape[0]))
     else:
-        _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, out)
+        _stage_map_serial(x, u, dt, j2c, cmass, n_sub, elements, frame, light, out)
     return out
 
 
 @njit(cache=True, error_model="numpy")
-def rollout_kernel(x0, controls, dt, n_sub, elements, frame, j2c, cmass):
-    """States ``(N+1, 7)`` from ``x0`` under the stage controls ``(N, 3)``."""
+def rollout_kernel(x0, controls, dt, n_sub, elements, frame, j2c, cmass, light):
+    """States ``(N+1, 7)`` from ``x0`` under the stage controls ``(N, 3)`` and the stages' light
+    rows ``light`` ``(N, LIGHT_SIZE)``."""
     n = controls.shape[0]
     states = np.empty((n + 1, STATE_SIZE))
-    work = np.empty((5, STATE_SIZE))
+    work = np.empty((WORK_ROWS, STATE_SIZE))
     states[0] = x0
     for k in range(n):
-        rk4_stage_work(states[k], controls[k], dt, n_sub, elements, frame, j2c, cmass, states[k + 1], work)
+        rk4_stage_work(states[k], controls[k], dt, n_sub, elements, frame, j2c, cmass, light[k], states[k + 1],
+                       work)
     return states
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class StageMap:
     """The discrete dynamics of one scenario in one state representation.
 
-    Build it with :meth:`from_scenario`; all quantities are adimensional.
+    Build it with :meth:`from_scenario`; all quantities are adimensional. With a shadow the
+    map depends on the stage (the Sun moves): stage ``k`` uses ``light[k]``.
 
     Attributes:
         elements: ``"mee"`` or ``"kepler"``.
@@ -136,6 +151,8 @@ class StageMap:
         j2_coefficient: ``J2 (R_E / L_ref)^2`` or 0.
         mass_flow: ``c`` in ``dm/dt = -c |u|``.
         reference: The reference quantities used.
+        light: The stages' light rows ``(n_stages, LIGHT_SIZE)`` (:func:`orbit_env.shadow.
+            stage_light`; zeros without a shadow).
     """
 
     elements: str
@@ -145,6 +162,7 @@ class StageMap:
     j2_coefficient: float
     mass_flow: float
     reference: ReferenceQuantities
+    light: np.ndarray
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, elements: str = "mee", frame: str = "tnh") -> "StageMap":
@@ -159,14 +177,20 @@ class StageMap:
             j2_coefficient=ref.j2_coefficient,
             mass_flow=ref.mass_flow,
             reference=ref,
+            light=stage_light(scenario),
         )
 
     @property
     def _codes(self) -> tuple[int, int]:
         return element_code(self.elements), frame_code(self.frame)
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One stage: ``x (7,)`` or ``(B, 7)``, ``u (3,)`` or ``(B, 3)`` -> next state(s)."""
+    @property
+    def has_shadow(self) -> bool:
+        """Whether a shadow scales the thrust (the map then depends on the stage)."""
+        return bool(self.light.shape[0] and self.light[0, 0] != 0.0)
+
+    def step(self, x: np.ndarray, u: np.ndarray, stage: int = 0) -> np.ndarray:
+        """Stage ``stage``: ``x (7,)`` or ``(B, 7)``, ``u (3,)`` or ``(B, 3)`` -> next state(s)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         single = x.ndim == 1
@@ -174,16 +198,23 @@ class StageMap:
         ub = np.ascontiguousarray(np.broadcast_to(np.atleast_2d(u), (xb.shape[0], CONTROL_SIZE)))
         b = xb.shape[0]
         el, fr = self._codes
+        light = np.ascontiguousarray(np.broadcast_to(self.light[stage], (b, LIGHT_SIZE)))
         out = stage_map_batch(
             xb, ub, np.full(b, self.dt), np.full(b, self.j2_coefficient), np.full(b, self.mass_flow),
-            self.n_substeps, el, fr,
+            self.n_substeps, el, fr, light=light,
         )
         return out[0] if single else out
 
-    def rollout(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """States ``(N+1, 7)`` from ``x0 (7,)`` under adimensional controls ``(N, 3)``."""
+    def rollout(self, x0: np.ndarray, controls: np.ndarray, first_stage: int = 0) -> np.ndarray:
+        """States ``(N+1, 7)`` from ``x0 (7,)`` under adimensional controls ``(N, 3)``, the first
+        being stage ``first_stage``'s."""
         el, fr = self._codes
+        controls = np.ascontiguousarray(controls, dtype=float)
+        light = np.ascontiguousarray(self.light[first_stage:first_stage + controls.shape[0]])
+        if light.shape[0] < controls.shape[0]:
+            raise ValueError(f"rollout: {controls.shape[0]} controls from stage {first_stage} run past the "
+                             f"scenario's {self.light.shape[0]} stages")
         return rollout_kernel(
-            np.ascontiguousarray(x0, dtype=float), np.ascontiguousarray(controls, dtype=float),
-            self.dt, self.n_substeps, el, fr, self.j2_coefficient, self.mass_flow,
+            np.ascontiguousarray(x0, dtype=float), controls,
+            self.dt, self.n_substeps, el, fr, self.j2_coefficient, self.mass_flow, light,
         )

@@ -17,6 +17,8 @@ stage map, and uses no element set at all. Units are the adimensional ones of
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -159,3 +161,68 @@ def kepler_to_rv(a, e, i, raan, argp, nu, mu=1.0):
 
     rot = r3(raan) @ r1(i) @ r3(argp)
     return np.concatenate([rot @ r_pf, rot @ v_pf])
+
+
+# ------------------------------------------------------------------------------ the shadow
+def sunlit_reference(r: np.ndarray, sun: np.ndarray, model: str, w: float, r_earth: float,
+                     r_sun: float) -> float:
+    """The sunlit fraction at position ``r`` with the Sun at ``sun`` (same units), written from
+    Montenbruck & Gill sec. 3.4.2 without orbit_env: ``model`` ``"cylindrical"`` or
+    ``"conical"``, ``w`` the smoothing half-width [rad] (0: exact)."""
+    rn = np.linalg.norm(r)
+    b = np.arcsin(r_earth / rn)
+    if model == "cylindrical":
+        e = sun / np.linalg.norm(sun)
+        c = np.arccos(np.clip(-(r @ e) / rn, -1.0, 1.0))
+        if w == 0.0:
+            return float(c >= b)
+        return float(0.5 + 0.5 * np.tanh((c - b) / w))
+    d = sun - r
+    dn = np.linalg.norm(d)
+    a = np.arcsin(r_sun / dn)
+    c = np.arccos(np.clip(-(r @ d) / (rn * dn), -1.0, 1.0))
+    if w > 0.0:
+        wz = w / a
+        z = (c - b) / a
+
+        def lc(x):
+            return np.logaddexp(x, -x) - np.log(2.0)
+
+        c = b + a * 0.5 * wz * (lc((z + 1.0) / wz) - lc((z - 1.0) / wz))
+    if c >= a + b:
+        return 1.0
+    if c <= b - a:
+        return 0.0
+    # The lens where the discs overlap, by the law of cosines in the triangle of the two centres
+    # and a crossing point of the rims (half-angles alpha at the Sun's centre, beta at the Earth's),
+    # each angle from a half-angle formula that stays accurate for slivers.
+    s = 0.5 * (a + b + c)
+    alpha = 2.0 * np.arctan2(np.sqrt(max((s - a) * (s - c), 0.0)), np.sqrt(max(s * (s - b), 0.0)))
+    beta = 2.0 * np.arctan2(np.sqrt(max((s - b) * (s - c), 0.0)), np.sqrt(max(s * (s - a), 0.0)))
+
+    def seg(t):  # t - sin t cos t, by its series for small t
+        return t - 0.5 * np.sin(2 * t) if t > 0.1 else sum(
+            (-1) ** n * 2 ** (2 * n + 2) * t ** (2 * n + 3) / math.factorial(2 * n + 3) for n in range(8))
+
+    if alpha <= 0.5 * np.pi:
+        return float(1.0 - (a * a * seg(alpha) + b * b * seg(beta)) / (np.pi * a * a))
+    return float(max(a * a * seg(np.pi - alpha) - b * b * seg(beta), 0.0) / (np.pi * a * a))
+
+
+def propagate_cartesian_lit(y0, controls, dt, suns, model, w, r_earth, r_sun, frame="tnh", j2c=0.0, c=0.0,
+                            rtol=RTOL, atol=ATOL):
+    """:func:`propagate_cartesian` with the thrust scaled by :func:`sunlit_reference`, the Sun at
+    ``suns[k]`` during stage ``k``."""
+    controls = np.atleast_2d(np.asarray(controls, dtype=float))
+    out = np.empty((controls.shape[0] + 1, 7))
+    out[0] = y0
+
+    def f(t, y, u, sun):
+        nu = sunlit_reference(y[:3], sun, model, w, r_earth, r_sun)
+        return cartesian_rhs(t, y, nu * u, frame, j2c, c)
+
+    for k, u in enumerate(controls):
+        sol = solve_ivp(f, (0.0, dt), out[k], method="DOP853", rtol=rtol, atol=atol, args=(u, suns[k]))
+        assert sol.success, sol.message
+        out[k + 1] = sol.y[:, -1]
+    return out

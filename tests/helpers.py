@@ -98,7 +98,7 @@ class LinearModel:
 
     def global_args(self, glob, states):
         # linear dynamics: the re-expansion of the "global" variant changes nothing
-        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0)
+        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)))
 
     def rollout(self, controls):
         xs = np.empty((self.n_stages + 1, self.A.shape[0]))

@@ -58,6 +58,18 @@ def test_small_scenario_ddp_converges(cache):
     assert ref.converged and ref.thrust_N.shape == (60, 3)
 
 
+def test_closed_loop_without_neighbouring_gains_flies_the_ddp_gains(cache):
+    """A reference without neighbouring-optimal gains (an infeasible target certified by the
+    restoration has none) is flown with the DDP's own gains instead of failing the evaluation."""
+    import dataclasses
+
+    ref = references.reference_for(SMALL, cache)
+    bare = dataclasses.replace(ref, feedback_neighbouring=None)
+    policy = ev.Baseline("ddp-closed-loop").policy_for(SMALL, bare)
+    assert policy.mode == "closed_loop_beta"
+    assert ev.Baseline("ddp-closed-loop").policy_for(SMALL, ref).mode == "closed_loop"
+
+
 def test_open_loop_replays_the_ddp_on_the_paper_case(cache):
     out = ev.evaluate("ddp-open-loop", PAPER, cache_root=cache)
     row = out["episodes"][0]
@@ -272,7 +284,7 @@ def test_presets_draw_their_own_held_out_split():
     assert per == 1 and scenarios == scenario_set("random", 3, 5, split="test", preset="many-rev")
     assert scenarios != scenario_set("random", 3, 5, split="train", preset="many-rev")
     assert all(s.n_stages == 6000 for s in scenarios)
-    with pytest.raises(ValueError, match=r"preset must be one of \['paper', 'wide-leo', 'many-rev'\]"):
+    with pytest.raises(ValueError, match=r"preset must be one of \['paper', 'wide-leo', 'many-rev', 'eclipse'\]"):
         ev.scenarios_for("random", 3, 5, preset="geo")
     with pytest.raises(ValueError, match="preset 'wide-leo' needs scenarios 'random'"):
         ev.scenarios_for("paper", 3, 5, preset="wide-leo")
@@ -295,7 +307,7 @@ def test_cli_preset_scores_held_out_draws_of_the_preset(cache, tmp_path):
     (["--scenarios", "all"], r"scenarios must be one of \('paper', 'random'\)"),
     (["--perturbation", "wind"], r"perturbation must be one of \('none', 'missed-thrust'"),
     (["--episodes", "0"], "episodes must be an integer >= 1"),
-    (["--preset", "geo"], r"preset must be one of \['paper', 'wide-leo', 'many-rev'\]"),
+    (["--preset", "geo"], r"preset must be one of \['paper', 'wide-leo', 'many-rev', 'eclipse'\]"),
     (["--preset", "wide-leo", "--scenarios", "paper"], "preset 'wide-leo' needs scenarios 'random'"),
     (["--model", "missing-run"], "model must be .*a path to a trained run"),
     (["--plots", "p", "--plot-episodes", "3"], r"plot-episodes must be .* in \[0, 1\)"),

@@ -17,7 +17,8 @@ from orbit_env.envs.kernels import OBS_SIZES
 
 
 def test_sizes_and_registration():
-    assert OBS_SIZES == {"standard": 16, "guidance": G.GUIDANCE_SIZE}
+    assert OBS_SIZES == {"standard": 16, "guidance": G.GUIDANCE_SIZE, "standard-light": 19,
+                         "guidance-light": G.GUIDANCE_SIZE + 3}
     env = gym.make(orbit_env.GUIDANCE_ENV_ID)
     assert env.observation_space.shape == (G.GUIDANCE_SIZE,)
     obs, _ = env.reset(seed=0)
@@ -168,7 +169,7 @@ def test_gramian_is_the_integral_over_the_time_to_go():
         T = revs * 2 * math.pi / n
         M = np.empty((5, 5))
         W = np.empty((5, 5))
-        G.guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, T, M, W)
+        G.guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, T, M, W, np.zeros(7))
         t = (np.arange(4000) + 0.5) * T / 4000
         expected = np.zeros((5, 5))
         e, peri = math.hypot(f, g), math.atan2(g, f)

@@ -56,7 +56,7 @@ def test_it_is_what_an_untrained_guidance_actor_flies():
 
 
 @pytest.mark.parametrize("bad, match", [
-    (np.zeros(16), r"shape \(\.\.\., 54\)"),
+    (np.zeros(16), r"shape \(\.\.\., n\), n in \(54, 57\)"),
     (np.full(54, np.nan), "must be finite"),
 ])
 def test_bad_observations_are_refused(bad, match):
@@ -66,7 +66,7 @@ def test_bad_observations_are_refused(bad, match):
 
 def test_scored_by_name_in_the_guidance_environment(tmp_path):
     result = ev.evaluate("linear-guidance", SHORT, cache_root=str(tmp_path / "refs"))
-    assert result["policy"] == "linear-guidance" and result["env_kwargs"]["observation"] == "guidance"
+    assert result["policy"] == "linear-guidance" and result["env_kwargs"]["observation"] == "guidance-light"
     row = result["episodes"][0]
     assert row["end_reason"] == "final_time" and row["ddp_converged"]
     slow = ev.resolve_policy("linear-guidance-slow")

@@ -39,7 +39,7 @@ def test_the_default_draws_are_unchanged(sampler):
 
 
 def test_unknown_preset_names_the_allowed_ones():
-    with pytest.raises(ValueError, match=r"unknown scenario preset 'leo'; allowed: \['paper', 'wide-leo', 'many-rev'\]"):
+    with pytest.raises(ValueError, match=r"unknown scenario preset 'leo'; allowed: \['paper', 'wide-leo', 'many-rev', 'eclipse'\]"):
         ScenarioSampler.preset("leo")
     with pytest.raises(ValueError, match="unknown ScenarioSampler field"):
         ScenarioSampler.preset("wide-leo", inclination=(0, 1))

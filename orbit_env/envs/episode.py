@@ -14,6 +14,7 @@ from ..elements import KeplerianElements
 from ..validation import check_bool, finite_float, is_real
 from ..propagate import check_kepler_regular, initial_state, target_state
 from ..scenario import Scenario
+from ..shadow import LIGHT_PARAMS, light_params
 from . import kernels as K
 
 #: Order of the per-element arrays ``elements`` and ``terminal_error`` in ``info``.
@@ -50,7 +51,8 @@ class EpisodeOptions:
         observation: Observation layout: ``"standard"`` (16 entries) or ``"guidance"``
             (54: the standard ones plus control sensitivities, errors per time to go, the
             predicted phase and final errors and an analytic law's multipliers;
-            :mod:`orbit_env.envs.guidance`).
+            :mod:`orbit_env.envs.guidance`); ``"standard-light"`` and ``"guidance-light"``
+            append the sunlit fraction and the next shadow entry and exit (3 entries).
     """
 
     elements: str = "mee"
@@ -183,6 +185,7 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     params[K.P_E_MAX] = options.max_eccentricity
     params[K.P_OBS_MODE] = K.OBSERVATIONS[options.observation]
     params[K.P_RENDEZVOUS] = 1.0 if options.rendezvous else 0.0
+    params[K.P_LIGHT:K.P_LIGHT + LIGHT_PARAMS] = light_params(scenario)
     return x0, params, scenario.target.as_array()
 
 

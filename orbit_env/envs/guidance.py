@@ -47,6 +47,11 @@ at least ``PHASE_FLOOR_REVS``), which leaves the last revolution to ``a``. ``B~^
 is thus an analytic feedback law; a policy can learn the correction that makes it optimal.
 Each multiplier is clipped so that its own thrust stays within ``LAW_BOUND u_max``.
 
+In the Earth's shadow (``Scenario.shadow``) the law plans for the thrust the shadow leaves:
+the Gramian weighs each point of the orbit by the squared sunlit fraction (the stage's Sun
+held over the time to go) and the phase term by its orbit mean, so the minimum-energy thrust
+is ``nu B~^T lambda^``; ``nu`` now is entry 54 of ``observation="guidance-light"``.
+
 Measured (``training/RESULTS.md``): on held-out scenarios of ``ScenarioSampler()`` the law
 alone flies most transfers within the default tolerances, at a cost within about 1 % of
 the DDP optimum.
@@ -60,6 +65,7 @@ import numpy as np
 from numba import njit
 
 from ..dynamics import ELEMENTS_MEE, FRAME_TNH, rhs_mee
+from ..shadow import position_mee, sunlit_fraction
 from ..elements import angle_difference, kepler_to_mee_scalar
 
 SENSITIVITY = 16  # first index of the 6 x 3 sensitivity block
@@ -74,6 +80,7 @@ SOFT_STAGES = 0.25  # stages of orbit-averaged authority regularising the Gramia
 PHASE_FLOOR_REVS = 2.0  # least time to go of the phase correction [revolutions]
 PHASE_MARGIN_REVS = 1.0  # the phase correction plans to end this long before the final time
 LAW_BOUND = 3.0  # largest thrust of one multiplier's term [u_max]
+MIN_MEAN_SUNLIT_SQUARED = 0.1  # floor of the orbit's mean nu^2 that scales the phase term
 CLIP = 30.0
 ERR_SCALE = 10.0
 
@@ -218,9 +225,10 @@ def sensitivities(p, f, g, h, k, L, m, umax, j2c, out):
 
 
 @njit(cache=True, error_model="numpy")
-def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, rendezvous, obs):
-    """Writes entries ``16..42`` of the guidance observation into ``obs`` (see the module docstring).
+def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, rendezvous, light, obs):
+    """Writes entries ``16..53`` of the guidance observation into ``obs`` (see the module docstring).
 
+    ``light``: the stage's light row (:mod:`orbit_env.shadow`; code 0 without a shadow).
     ``obs[:16]`` must hold the standard entries already; ``target`` is the target MEE.
     Without ``rendezvous`` the phase is free: the phase error (39-42) is 0 (its cosine 1)
     and the linear-guidance law has no phase term.
@@ -278,7 +286,7 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     pred[3] = ERR_SCALE * (th - tan_half_i * math.cos(raan_f))
     pred[4] = ERR_SCALE * (tk - tan_half_i * math.sin(raan_f))
     lam = obs[MULTIPLIERS:MULTIPLIERS + 6]
-    linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, lam)
+    linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, light, lam)
 
 
 @njit(cache=True, error_model="numpy")
@@ -325,49 +333,71 @@ def _add_outer(W, weight, u, v):
 
 
 @njit(cache=True, error_model="numpy")
-def guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, W):
-    """The slow elements' orbit average ``M (5, 5)`` and Gramian ``W (5, 5)`` (written in place).
+def guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, W, light):
+    """The slow elements' orbit average ``M (5, 5)`` and Gramian ``W (5, 5)`` (written in place);
+    returns the orbit average of the squared sunlit fraction (1 without a shadow).
 
     ``M = <B~ B~^T>``, the time average over a revolution of the current orbit; ``W = int
-    B~ B~^T dt / tof`` over the time to go on the current orbit (``B~`` the observation's
-    scaled sensitivities): the partial revolution flown first, then whole revolutions, each
-    ``M`` times a period. Both are sampled uniformly in mean longitude (``N_AVERAGE``,
-    ``N_PARTIAL`` points).
+    nu^2 B~ B~^T dt / tof`` over the time to go on the current orbit (``B~`` the observation's
+    scaled sensitivities, ``nu`` the sunlit fraction under ``light``, the stage's light row,
+    held: the thrust the shadow leaves): the partial revolution flown first, then whole
+    revolutions, each the lit average times a period. All are sampled uniformly in mean
+    longitude (``N_AVERAGE``, ``N_PARTIAL`` points).
     """
     sens = np.empty((6, 3))
     M[:, :] = 0.0
+    lit = light[0] != 0.0
+    Mw = np.zeros((5, 5)) if lit else M
+    nu2_mean = 0.0
     lon0 = mean_longitude(f, g, L)
     for q in range(N_AVERAGE):
         Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * q / N_AVERAGE)
         _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
         for d in range(3):
             _add_outer(M, 1.0 / N_AVERAGE, sens[:5, d], sens[:5, d])
+        if lit:
+            nu2 = _sunlit_squared(p, f, g, h, k, Lq, light)
+            nu2_mean += nu2 / N_AVERAGE
+            for d in range(3):
+                _add_outer(Mw, nu2 / N_AVERAGE, sens[:5, d], sens[:5, d])
     period = 2.0 * math.pi * (p / (1.0 - f * f - g * g)) ** 1.5
     revs = time_to_go / period
     full = math.floor(revs)
-    W[:, :] = M * (full * period / tof)
+    W[:, :] = Mw * (full * period / tof)
     if revs > full:
         w = (revs - full) * period / tof / N_PARTIAL
         for q in range(N_PARTIAL):
             Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * (revs - full) * (q + 0.5) / N_PARTIAL)
             _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
+            wq = w * _sunlit_squared(p, f, g, h, k, Lq, light) if lit else w
             for d in range(3):
-                _add_outer(W, w, sens[:5, d], sens[:5, d])
+                _add_outer(W, wq, sens[:5, d], sens[:5, d])
+    return nu2_mean if lit else 1.0
 
 
 @njit(cache=True, error_model="numpy")
-def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, lam):
+def _sunlit_squared(p, f, g, h, k, L, light):
+    rx, ry, rz = position_mee(p, f, g, h, k, L)
+    nu = sunlit_fraction(rx, ry, rz, light)
+    return nu * nu
+
+
+@njit(cache=True, error_model="numpy")
+def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, light, lam):
     """Multipliers ``lam (6,)`` of the linear-guidance law (module docstring).
 
     ``pred (5,)``: the predicted final errors of the slow elements; ``dphi``: the predicted
-    phase error [rad] (0 without rendezvous). Times are adimensional.
+    phase error [rad] (0 without rendezvous); ``light``: the stage's light row (with a shadow
+    the law is the minimum-energy one for the thrust the shadow leaves, ``u = nu B~^T lam``:
+    its Gramian weights each point by ``nu^2``, its phase term by the orbit's mean ``nu^2``).
+    Times are adimensional.
     """
     e2 = f * f + g * g
     a = p / (1.0 - e2)
     period = 2.0 * math.pi * a ** 1.5
     M = np.empty((5, 5))
     A = np.empty((5, 5))
-    guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, A)
+    nu2_mean = guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, A, light)
     for j in range(5):
         A[j, j] += M[j, j] * SOFT_STAGES * dt / tof
     sol = np.empty(5)
@@ -378,7 +408,7 @@ def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_g
     a_mid = 0.5 * (a + a_target)
     b = 2.0 * a_mid ** 1.5 * umax / m
     n_prime = -1.5 * a_mid ** -2.5
-    du_t = 6.0 * dphi / (b * n_prime * T * T)
+    du_t = 6.0 * dphi / (b * n_prime * T * T) / max(nu2_mean, MIN_MEAN_SUNLIT_SQUARED)
     lam[0] += du_t / math.sqrt(M[0, 0])
     lam[5] = 0.0
     for j in range(5):

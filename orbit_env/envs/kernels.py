@@ -16,7 +16,9 @@ from numba import njit, prange
 
 from ..dynamics import ELEMENTS_MEE, FRAME_TNH, STATE_SIZE
 from ..elements import angle_difference, kepler_to_mee_scalar, mee_to_kepler_scalar
-from ..stage_map import parallel_chunks, rk4_stage_work
+from ..shadow import (LIGHT_PARAMS, LIGHT_SIZE, light_at, position_mee, sunlit_fraction,
+                      sunlit_fraction_of_state)
+from ..stage_map import WORK_ROWS, parallel_chunks, rk4_stage_work
 from .guidance import GUIDANCE_SIZE, observe_guidance_extra
 
 # Columns of the per-spacecraft parameter rows.
@@ -35,14 +37,27 @@ P_R_MIN = 16  # minimum perigee radius [L_ref]
 P_E_MAX = 17  # eccentricity at which the orbit counts as escaping
 P_OBS_MODE = 18  # observation layout: OBS_STANDARD or OBS_GUIDANCE
 P_RENDEZVOUS = 19  # 1 if the true anomaly is a terminal target, else 0
-N_PARAMS = 20
+P_LIGHT = 20  # LIGHT_PARAMS columns: the shadow model and the Sun's epoch (orbit_env.shadow)
+N_PARAMS = P_LIGHT + LIGHT_PARAMS
+#: Rows of a step's scratch array: the stage integrator's, then the stage's light row.
+STEP_WORK_ROWS = WORK_ROWS + 1
 
 OBS_SIZE = 16
+#: Entries the ``-light`` layouts append: the sunlit fraction now, and the fractions of a
+#: revolution (true longitude along the osculating orbit) to the next shadow entry and exit.
+LIGHT_OBS_SIZE = 3
 #: Observation layouts (the ``observation`` keyword argument of the environments).
 OBS_STANDARD = 0
 OBS_GUIDANCE = 1
-OBSERVATIONS = {"standard": OBS_STANDARD, "guidance": OBS_GUIDANCE}
-OBS_SIZES = {"standard": OBS_SIZE, "guidance": GUIDANCE_SIZE}
+OBS_STANDARD_LIGHT = 2
+OBS_GUIDANCE_LIGHT = 3
+OBSERVATIONS = {"standard": OBS_STANDARD, "guidance": OBS_GUIDANCE, "standard-light": OBS_STANDARD_LIGHT,
+                "guidance-light": OBS_GUIDANCE_LIGHT}
+OBS_SIZES = {"standard": OBS_SIZE, "guidance": GUIDANCE_SIZE, "standard-light": OBS_SIZE + LIGHT_OBS_SIZE,
+             "guidance-light": GUIDANCE_SIZE + LIGHT_OBS_SIZE}
+#: True-longitude step [rad] of the scan for the next shadow entry and exit (then bisected).
+LIGHT_SCAN_STEP = 2.0 * math.pi / 36.0
+LIGHT_SCAN_BISECTIONS = 5
 #: Scale factors of the observation (documented in the environment's docstring).
 ECC_SCALE = 10.0
 ERR_SCALE = 10.0
@@ -78,11 +93,12 @@ def _as_mee(x, elements):
 
 
 @njit(cache=True, error_model="numpy")
-def observe(x, params, step, elements, obs):
+def observe(x, params, step, elements, obs, light):
     """Writes the observation of state ``x`` at stage ``step`` into ``obs``.
 
     ``(16,)`` for the standard layout, ``(GUIDANCE_SIZE,)`` for the guidance layout
-    (``params[P_OBS_MODE]``; :mod:`orbit_env.envs.guidance`).
+    (``params[P_OBS_MODE]``; :mod:`orbit_env.envs.guidance`), 3 more with ``-light``.
+    ``light``: scratch ``(LIGHT_SIZE,)``, left holding stage ``step``'s light row.
     """
     p, f, g, h, k, L = _as_mee(x, elements)
     a = p / (1.0 - f * f - g * g)
@@ -104,9 +120,66 @@ def observe(x, params, step, elements, obs):
     obs[13] = math.cos(dL)
     obs[14] = x[6] / params[P_M0]
     obs[15] = (params[P_N_STAGES] - step) / params[P_N_STAGES]
-    if params[P_OBS_MODE] == OBS_GUIDANCE:
+    mode = params[P_OBS_MODE]
+    if mode == OBS_STANDARD:
+        return
+    light_at(params[P_LIGHT:P_LIGHT + LIGHT_PARAMS], (step + 0.5) * params[P_DT], light)
+    if mode == OBS_GUIDANCE or mode == OBS_GUIDANCE_LIGHT:
         observe_guidance_extra(x, elements, params[P_A_TARGET], t, params[P_UMAX], params[P_J2C], params[P_DT],
-                               params[P_N_STAGES], step, params[P_RENDEZVOUS] != 0.0, obs)
+                               params[P_N_STAGES], step, params[P_RENDEZVOUS] != 0.0, light, obs)
+    if mode == OBS_STANDARD_LIGHT or mode == OBS_GUIDANCE_LIGHT:
+        at = OBS_SIZE if mode == OBS_STANDARD_LIGHT else GUIDANCE_SIZE
+        observe_light(p, f, g, h, k, L, light, obs, at)
+
+
+@njit(cache=True, error_model="numpy")
+def _lit_at(p, f, g, h, k, L, light):
+    rx, ry, rz = position_mee(p, f, g, h, k, L)
+    return sunlit_fraction(rx, ry, rz, light) >= 0.5
+
+
+@njit(cache=True, error_model="numpy")
+def _next_change(p, f, g, h, k, L, light, lit_now):
+    """Fraction of a revolution of true longitude to the next change of ``lit`` along the
+    osculating orbit (the Sun held), 1 if none within a revolution."""
+    step = LIGHT_SCAN_STEP
+    n = int(round(2.0 * math.pi / step))
+    for j in range(1, n + 1):
+        if _lit_at(p, f, g, h, k, L + j * step, light) != lit_now:
+            lo = (j - 1) * step
+            hi = j * step
+            for _ in range(LIGHT_SCAN_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                if _lit_at(p, f, g, h, k, L + mid, light) != lit_now:
+                    hi = mid
+                else:
+                    lo = mid
+            return 0.5 * (lo + hi) / (2.0 * math.pi)
+    return 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def observe_light(p, f, g, h, k, L, light, obs, at):
+    """The ``-light`` entries at ``obs[at:at + 3]``: the sunlit fraction now and the fractions of
+    a revolution to the next shadow entry (``nu`` falls below 0.5) and exit (rises above it).
+    Without a shadow: ``1, 1, 1``."""
+    rx, ry, rz = position_mee(p, f, g, h, k, L)
+    nu = sunlit_fraction(rx, ry, rz, light)
+    obs[at] = nu
+    if light[0] == 0.0:
+        obs[at + 1] = 1.0
+        obs[at + 2] = 1.0
+        return
+    lit = nu >= 0.5
+    first = _next_change(p, f, g, h, k, L, light, lit)
+    if first >= 1.0:
+        obs[at + 1] = 1.0
+        obs[at + 2] = 1.0
+        return
+    second = first + _next_change(p, f, g, h, k, L + 2.0 * math.pi * first, light, not lit)
+    entry, exit_ = (first, min(second, 1.0)) if lit else (min(second, 1.0), first)
+    obs[at + 1] = entry
+    obs[at + 2] = exit_
 
 
 @njit(cache=True, error_model="numpy")
@@ -150,7 +223,7 @@ def _end_code(x, elements, params):
 
 
 @njit(cache=True, error_model="numpy")
-def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_out, elem_out, work):
+def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_out, elem_out, sunlit_out, work):
     # Thrust: the action in [-1, 1]^3 scaled by u_max, then projected onto |u| <= u_max.
     umax = params[P_UMAX]
     u = work[5, :3]
@@ -179,10 +252,15 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
         thrust_out[j] = u[j] * params[P_UREF_N]
     # The kernels use numba's numpy error model: a blown-up state that meets a zero
     # denominator gives inf / nan (caught by _end_code), never a ZeroDivisionError.
-    rk4_stage_work(x, u, params[P_DT], n_sub, elements, FRAME_TNH, params[P_J2C], params[P_CMASS], x_out, work)
+    light = work[WORK_ROWS]
+    light_at(params[P_LIGHT:P_LIGHT + LIGHT_PARAMS], (step + 0.5) * params[P_DT], light)
+    rk4_stage_work(x, u, params[P_DT], n_sub, elements, FRAME_TNH, params[P_J2C], params[P_CMASS], light, x_out,
+                   work)
+    # the light of the stage just flown, at its end (what the thrust was scaled by there)
+    sunlit_out[0] = sunlit_fraction_of_state(x_out, elements, light)
     code = _end_code(x_out, elements, params)
     if code == RUNNING or code == REENTRY or code == ESCAPE:
-        observe(x_out, params, step + 1, elements, obs_out)
+        observe(x_out, params, step + 1, elements, obs_out, light)
         for j in range(obs_out.shape[0]):
             # Finite as float32 too: the environments return the observation in float32.
             if not abs(obs_out[j]) <= FLOAT32_MAX:
@@ -192,7 +270,7 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
         # Keep the last valid state so the observation stays finite and meaningful.
         for j in range(STATE_SIZE):
             x_out[j] = x[j]
-        observe(x, params, step, elements, obs_out)
+        observe(x, params, step, elements, obs_out, light)
     elif step + 1 >= params[P_N_STAGES] and code == RUNNING:
         code = FINAL_TIME
     kepler_physical(x_out, params, elements, elem_out)
@@ -201,24 +279,26 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
 
 
 @njit(cache=True, error_model="numpy")
-def _step_serial(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, codes, costs):
-    work = np.empty((6, STATE_SIZE))
+def _step_serial(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, sunlit, codes, costs):
+    work = np.empty((STEP_WORK_ROWS, STATE_SIZE))
     for b in range(x.shape[0]):
         codes[b], costs[b] = _step_one(
-            x[b], actions[b], params[b], steps[b], n_sub, elements, x_out[b], obs[b], thrust[b], elem[b], work
+            x[b], actions[b], params[b], steps[b], n_sub, elements, x_out[b], obs[b], thrust[b], elem[b],
+            sunlit[b:b + 1], work
         )
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _step_parallel(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, codes, costs, n_chunks):
+def _step_parallel(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, sunlit, codes, costs,
+                   n_chunks):
     # One scratch array per chunk of spacecraft, a few chunks per thread.
     n = x.shape[0]
     for c in prange(n_chunks):
-        work = np.empty((6, STATE_SIZE))
+        work = np.empty((STEP_WORK_ROWS, STATE_SIZE))
         for b in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             codes[b], costs[b] = _step_one(
                 x[b], actions[b], params[b], steps[b], n_sub, elements, x_out[b], obs[b], thrust[b], elem[b],
-                work,
+                sunlit[b:b + 1], work,
             )
 
 
@@ -232,7 +312,7 @@ def step_batch(x, actions, params, steps, n_sub, elements, out, parallel):
         parallel: use the multi-threaded kernel.
     """
     args = (x, actions, params, steps, n_sub, elements, out.x, out.obs, out.thrust_N, out.elements_phys,
-            out.codes, out.stage_cost_N2s)
+            out.sunlit, out.codes, out.stage_cost_N2s)
     if parallel:
         _step_parallel(*args, parallel_chunks(x.shape[0]))
     else:
@@ -242,8 +322,9 @@ def step_batch(x, actions, params, steps, n_sub, elements, out, parallel):
 @njit(cache=True, error_model="numpy")
 def observe_batch(x, params, steps, elements, obs, elem):
     """Observations ``(B, obs_size)`` and physical elements ``(B, 6)`` of a batch of states."""
+    light = np.empty(LIGHT_SIZE)
     for b in range(x.shape[0]):
-        observe(x[b], params[b], steps[b], elements, obs[b])
+        observe(x[b], params[b], steps[b], elements, obs[b], light)
         kepler_physical(x[b], params[b], elements, elem[b])
 
 
@@ -255,5 +336,6 @@ class StepBuffers:
         self.obs = np.empty((n, obs_size))
         self.thrust_N = np.empty((n, 3))
         self.elements_phys = np.empty((n, 6))
+        self.sunlit = np.ones(n)
         self.codes = np.empty(n, dtype=np.int64)
         self.stage_cost_N2s = np.empty(n)

@@ -28,7 +28,8 @@ def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
 
 
 def observation_space(size: int = K.OBS_SIZE) -> spaces.Box:
-    """The observation space: 16 entries (standard) or 54 (guidance; see the environment docstring)."""
+    """The observation space: 16 entries (standard), 54 (guidance), 3 more with ``-light``
+    (see the environment docstring)."""
     return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
 
@@ -81,6 +82,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     J2 drift (5) and the multipliers of an analytic linear-guidance law (6); the layout and
     its reasons are in :mod:`orbit_env.envs.guidance`.
 
+    ``observation="standard-light"`` and ``"guidance-light"`` append 3 entries about the
+    Earth's shadow (:mod:`orbit_env.shadow`; a scenario with ``shadow`` set): the sunlit
+    fraction now, and the fractions of a revolution (in true longitude along the osculating
+    orbit, the Sun held) to the next shadow entry and exit (where the fraction crosses 0.5;
+    1 when there is none within a revolution, and ``1, 1, 1`` without a shadow).
+
     ## Rewards
 
     Each step: ``-|u|^2 dt / (u_max_N^2 tof_s)``, the stage's share of the paper's cost
@@ -91,6 +98,11 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     score errors of ``a, e, i``, the node, the pericentre and, with ``rendezvous=True``, the
     phase (see *Score* below); an episode that ends early (re-entry, escape, non-finite or
     singular state) also loses ``failure_penalty``.
+
+    In the Earth's shadow (``Scenario.shadow``) the thrust *applied* is the commanded thrust
+    times the sunlit fraction, and the mass flow follows it; the reward (like the optimiser's
+    cost) counts the *commanded* thrust, so that a policy, like the optimum, learns not to
+    command thrust it cannot use, and a DDP control replayed here gives the DDP's cost.
 
     ## Score
 
@@ -125,7 +137,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ``info`` holds at every step ``cost_N2s`` (cost so far), ``elements`` (osculating
     ``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``, shape ``(6,)``), ``thrust_N`` (TNH,
-    ``(3,)``) and ``end_reason``; at the end also ``terminal_error`` (achieved minus target
+    ``(3,)``, commanded), ``sunlit_fraction`` (at the end of the stage; 1 without a shadow)
+    and ``end_reason``; at the end also ``terminal_error`` (achieved minus target
     Keplerian elements, same order and units, angles wrapped into ``(-180, 180]``; for
     reading: some of those angles are arbitrary at circular and equatorial orbits),
     ``score_error`` (the six score errors, :data:`orbit_env.score.SCORE_NAMES`, ``>= 0``) and
@@ -144,7 +157,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``terminal_weight`` (0.1), ``failure_penalty`` (10.0), ``success_tolerance`` (dict of
       overrides, keys ``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``: see *Score*), ``min_perigee_altitude_km`` (100), ``max_eccentricity`` (0.95).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
-    * ``observation`` (``"standard"``, the default, or ``"guidance"``): the layout.
+    * ``observation`` (``"standard"``, the default, ``"guidance"``, ``"standard-light"`` or
+      ``"guidance-light"``): the layout.
 
     ``orbit_env/OrbitRaisingGuidance-v0`` is this environment with ``observation="guidance"``;
     ``OrbitRaising-v0`` keeps the standard layout.
@@ -237,6 +251,7 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
             "cost_N2s": self._cost_N2s,
             "elements": buf.elements_phys[0].copy(),
             "thrust_N": buf.thrust_N[0].copy(),
+            "sunlit_fraction": float(buf.sunlit[0]),
             "end_reason": K.END_REASONS[code],
         }
         terminated = code != K.RUNNING

@@ -63,7 +63,10 @@ class StepArrays:
         terminated, truncated: ``(N,)`` bool (``truncated``: the ``max_episode_steps`` limit).
         cost_N2s: Episode cost so far ``(N,)`` [N^2 s].
         elements: Osculating elements ``(N, 6)`` (``a_km, e, i_deg, raan_deg, argp_deg, nu_deg``).
-        thrust_N: Applied thrust ``(N, 3)`` [N], TNH.
+        thrust_N: Commanded thrust ``(N, 3)`` [N], TNH (the thrust applied is it times the
+            sunlit fraction along the stage).
+        sunlit_fraction: ``(N,)`` the sunlit fraction at the end of the stage (1 without a
+            shadow).
         end_reason: ``(N,)`` object array of ``str``.
         end_code: ``(N,)`` the same as :data:`orbit_env.envs.kernels.END_REASONS` codes.
         terminal_error: ``(N, 6)`` Keplerian, valid where ``terminated`` (zero elsewhere).
@@ -80,6 +83,7 @@ class StepArrays:
     cost_N2s: np.ndarray
     elements: np.ndarray
     thrust_N: np.ndarray
+    sunlit_fraction: np.ndarray
     end_reason: np.ndarray
     end_code: np.ndarray
     terminal_error: np.ndarray
@@ -302,6 +306,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         return StepArrays(
             obs=obs, rewards=rewards, terminated=terminated, truncated=truncated,
             cost_N2s=self._cost_N2s.copy(), elements=buf.elements_phys.copy(), thrust_N=buf.thrust_N.copy(),
+            sunlit_fraction=buf.sunlit.copy(),
             end_reason=_REASON_NAMES[codes], end_code=codes.copy(), terminal_error=err, score_error=score, is_success=success, n_terminated=n_terminated,
         )
 
@@ -376,6 +381,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         """``thrust_N``, ``end_reason`` and the end entries of the sub-environments ``mask``
         (``count`` of them) that stepped."""
         add_masked(info, "thrust_N", r.thrust_N, mask, count, copy=False)
+        add_masked(info, "sunlit_fraction", r.sunlit_fraction, mask, count, copy=False)
         add_masked(info, "end_reason", r.end_reason, mask, count, copy=False)
         if r.n_terminated:
             ended = mask & r.terminated

@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs.guidance import GUIDANCE_SIZE, MULTIPLIERS, SENSITIVITY
+from orbit_env.envs.kernels import LIGHT_OBS_SIZE
 from orbit_env.validation import check_bool
 
 #: The name the scorer knows the law by (``orbit-raising evaluate --model linear-guidance``).
@@ -25,20 +26,26 @@ NAME = "linear-guidance"
 
 
 def law_actions(observations: np.ndarray) -> np.ndarray:
-    """``B~^T lambda^`` ``(..., 3)`` (float64) for guidance observations ``(..., 54)``.
+    """``nu B~^T lambda^`` ``(..., 3)`` (float64) for guidance observations ``(..., 54)`` (``nu =
+    1``) or ``guidance-light`` ones ``(..., 57)`` (``nu``: the sunlit fraction now, entry 54:
+    the law commands only the thrust the shadow leaves, which is what its multipliers plan for).
 
     Raises:
-        ValueError: the last axis is not the guidance layout's, or an entry is not finite.
+        ValueError: the last axis is neither layout's, or an entry is not finite.
     """
     obs = np.asarray(observations, dtype=np.float64)
-    if obs.ndim == 0 or obs.shape[-1] != GUIDANCE_SIZE:
-        raise ValueError(f"observations must have shape (..., {GUIDANCE_SIZE}) (the guidance layout, "
-                         f"orbit_env/OrbitRaisingGuidance-v0), got {obs.shape}")
+    sizes = (GUIDANCE_SIZE, GUIDANCE_SIZE + LIGHT_OBS_SIZE)
+    if obs.ndim == 0 or obs.shape[-1] not in sizes:
+        raise ValueError(f"observations must have shape (..., n), n in {sizes} (the guidance layouts, "
+                         f"orbit_env/OrbitRaisingGuidance-v0 or observation='guidance-light'), got {obs.shape}")
     if not np.all(np.isfinite(obs)):
         raise ValueError("observations must be finite")
     sens = obs[..., SENSITIVITY:SENSITIVITY + 18].reshape(obs.shape[:-1] + (6, 3))
     lam = obs[..., MULTIPLIERS:MULTIPLIERS + 6]
-    return np.einsum("...j,...jd->...d", lam, sens)
+    action = np.einsum("...j,...jd->...d", lam, sens)
+    if obs.shape[-1] == GUIDANCE_SIZE:
+        return action
+    return action * obs[..., GUIDANCE_SIZE:GUIDANCE_SIZE + 1]
 
 
 class LinearGuidancePolicy:
@@ -51,13 +58,15 @@ class LinearGuidancePolicy:
 
     Attributes:
         name: ``"linear-guidance"`` (``"linear-guidance-slow"`` without rendezvous).
-        env_kwargs: ``{"observation": "guidance", "rendezvous": rendezvous}``.
+        env_kwargs: ``{"observation": "guidance-light", "rendezvous": rendezvous}`` (the
+            light entries are 1 without a shadow, so the law's actions are then those of the
+            plain guidance layout bit for bit).
     """
 
     def __init__(self, rendezvous: bool = True) -> None:
         self.rendezvous = check_bool("rendezvous", rendezvous)
         self.name = NAME if self.rendezvous else f"{NAME}-slow"
-        self.env_kwargs: dict[str, Any] = {"observation": "guidance", "rendezvous": self.rendezvous}
+        self.env_kwargs: dict[str, Any] = {"observation": "guidance-light", "rendezvous": self.rendezvous}
 
     def __repr__(self) -> str:
         return f"LinearGuidancePolicy(rendezvous={self.rendezvous})"

@@ -123,7 +123,9 @@ class Baseline:
     def policy_for(self, scenario: Scenario, reference: Any,
                    observed_scenario: Scenario | None = None) -> Predictor:
         """The per-episode policy: ``DDPPolicy(reference, mode)``, ``NominalPolicy(scenario)`` or
-        (``ddp-mpc``) ``DDPMPCPolicy(observed_scenario, reference)``.
+        (``ddp-mpc``) ``DDPMPCPolicy(observed_scenario, reference)``. ``ddp-closed-loop`` on a
+        reference without neighbouring-optimal gains (an infeasible target certified by the
+        restoration) uses the DDP's own gains (``ddp-closed-loop-beta``).
 
         ``observed_scenario``: the scenario actually run (``info["scenario"]`` at reset, an
         initial-orbit dispersion of ``scenario`` under a perturbation); it fixes the units
@@ -138,6 +140,11 @@ class Baseline:
             from training.experts.mpc import DDPMPCPolicy
 
             return DDPMPCPolicy(observed_scenario or scenario, reference, dtype=np.float64)
+        if mode == "closed_loop" and reference.feedback_neighbouring is None:
+            # a reference that ended without a backward sweep at its last control (an
+            # infeasible target certified by the restoration) has no neighbouring-optimal
+            # gains: the closed loop then uses the DDP's own gains
+            mode = "closed_loop_beta"
         # float64 actions: the open loop then replays the DDP solution bit for bit (float32
         # rounding alone would move the cost by ~1e-7 relative).
         return DDPPolicy(reference, mode=mode, observation_scenario=observed_scenario, dtype=np.float64)

@@ -23,6 +23,7 @@ import numpy as np
 
 from orbit_env.elements import KeplerianElements, mee_to_kepler_scalar
 from orbit_env.scenario import Scenario
+from orbit_env.sun import shift_epoch
 
 #: Half-widths of the trust box of the linear labels, per MEE component (p [km], f, g,
 #: h, k, L [rad], m [kg]).
@@ -138,7 +139,8 @@ class ExpertBank:
 def scenario_from_state(scenario: Scenario, stage: int, state: np.ndarray) -> Scenario:
     """The rest of ``scenario``'s transfer from physical MEE ``state`` at ``stage``.
 
-    Same spacecraft, target and final time; ``n_stages - stage`` stages of the same length.
+    Same spacecraft, target and final time; ``n_stages - stage`` stages of the same length,
+    starting ``stage`` stages after the scenario's epoch (the Sun of a shadow moves on).
     Raises ``ValueError`` (from :class:`Scenario`) if the state is not a valid orbit.
     """
     p, f, g, h, k, L, m = (float(v) for v in state)
@@ -149,5 +151,6 @@ def scenario_from_state(scenario: Scenario, stage: int, state: np.ndarray) -> Sc
     remaining = scenario.n_stages - int(stage)
     if remaining < 1:
         raise ValueError(f"stage must be < n_stages = {scenario.n_stages}, got {stage}")
+    epoch = None if scenario.epoch_utc is None else shift_epoch(scenario.epoch_utc, stage * scenario.stage_duration_s)
     return scenario.replace(initial=initial, m0_kg=m, n_stages=remaining,
-                            tof_s=scenario.stage_duration_s * remaining)
+                            tof_s=scenario.stage_duration_s * remaining, epoch_utc=epoch)

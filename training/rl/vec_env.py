@@ -103,9 +103,10 @@ class BatchedVecEnv(VecEnv):
         dones = r.terminated | r.truncated
         time_limit = (r.truncated & ~r.terminated).tolist()
         infos = [
-            {"cost_N2s": c, "elements": e, "thrust_N": t, "end_reason": reason, "TimeLimit.truncated": tl}
-            for c, e, t, reason, tl in zip(r.cost_N2s.tolist(), r.elements, r.thrust_N, r.end_reason.tolist(),
-                                           time_limit)
+            {"cost_N2s": c, "elements": e, "thrust_N": t, "sunlit_fraction": lit, "end_reason": reason,
+             "TimeLimit.truncated": tl}
+            for c, e, t, lit, reason, tl in zip(r.cost_N2s.tolist(), r.elements, r.thrust_N,
+                                                r.sunlit_fraction.tolist(), r.end_reason.tolist(), time_limit)
         ]
         if dones.any():
             index = np.flatnonzero(dones)
