@@ -117,7 +117,8 @@ class OrbitRaisingVectorEnv(VectorEnv):
       reset observation and info, the last ones in ``info["final_obs"]`` /
       ``info["final_info"]``).
     * ``info`` at reset: ``cost_N2s`` ``(N,)``, ``elements`` ``(N, 6)``, ``scenario``
-      ``(N,)`` object; at a step also ``thrust_N`` ``(N, 3)`` and ``end_reason`` ``(N,)``
+      ``(N,)`` object; at a step also ``thrust_N`` ``(N, 3)``, ``sunlit_fraction`` ``(N,)`` and
+      ``end_reason`` ``(N,)``
       object, and where an episode terminated ``terminal_error`` ``(N, 6)``,
       ``score_error`` ``(N, 6)`` and ``is_success`` ``(N,)``; every key ``k`` with its mask ``_k``, zero / ``None`` where
       the mask is false.
