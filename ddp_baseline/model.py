@@ -215,7 +215,7 @@ def rhs_derivatives_in_light(x, u, elements, frame, j2c, cmass, light, second, F
     """:func:`rhs_derivatives` (``second``) or :func:`rhs_jacobian` of the dynamics with the thrust
     scaled by the sunlit fraction (``light``: the stage's light row, not all zeros).
 
-    ``scratch``: a :class:`LightScratch`-shaped tuple of arrays (see :func:`light_scratch`).
+    ``scratch``: the tuple of arrays of :func:`light_scratch`.
     """
     w, Jf, Hf, gx, Hx, P, Px, Pxx, G, Hs, val = scratch
     nu = sunlit_derivatives(x, elements, light, gx, Hx, P, Px, Pxx, G, Hs, val)
@@ -229,10 +229,13 @@ def rhs_derivatives_in_light(x, u, elements, frame, j2c, cmass, light, second, F
 
 
 @njit(cache=True)
-def light_scratch():
-    """Scratch arrays of :func:`rhs_derivatives_in_light`."""
-    return (np.empty(NU), np.zeros((NX, NZ)), np.zeros((NX, NZ, NZ)), np.zeros(NX), np.zeros((NX, NX)),
-            np.empty(3), np.empty((3, 6)), np.empty((3, 6, 6)), np.empty(3), np.empty((3, 3)), np.empty(1))
+def light_scratch(lit):
+    """Scratch arrays of :func:`rhs_derivatives_in_light` (of size 0 when not ``lit``: a stage
+    without a shadow allocates nothing it does not use)."""
+    n = 1 if lit else 0
+    return (np.empty(NU * n), np.zeros((NX * n, NZ)), np.zeros((NX * n, NZ, NZ)), np.zeros(NX * n),
+            np.zeros((NX * n, NX)), np.empty(3 * n), np.empty((3 * n, 6)), np.empty((3 * n, 6, 6)),
+            np.empty(3 * n), np.empty((3 * n, 3)), np.empty(n))
 
 
 @njit(cache=True)
@@ -249,8 +252,8 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
     """
     h = dt / n_sub
     lit = light[0] != 0.0
-    scratch = light_scratch()
-    uw = np.empty(NU)
+    scratch = light_scratch(lit)
+    uw = scratch[0]
     F = np.empty(NX)
     J = np.empty((NX, NZ))
     H = np.empty((NX, NZ, NZ))
