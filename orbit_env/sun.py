@@ -68,14 +68,21 @@ def shift_epoch(epoch_utc: str, seconds: float) -> str:
 
 
 @njit(cache=True, error_model="numpy")
-def sun_position_km(days):
-    """Geocentric Sun ``(x, y, z)`` [km] in EME2000 at ``days`` from J2000.0."""
+def _ecliptic_of_date(days):
+    """The Almanac's apparent ecliptic longitude of date [rad] and distance [AU] at ``days``."""
     deg = math.pi / 180.0
     g = (357.528 + 0.9856003 * days) * deg
-    lam = (280.460 + 0.9856474 * days + 1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)
-           - 1.3970 * days / 36525.0) * deg
-    dist = (1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2.0 * g)) * AU_KM
-    eps = _OBLIQUITY_J2000_DEG * deg
+    lam = (280.460 + 0.9856474 * days + 1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * deg
+    return lam, 1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2.0 * g)
+
+
+@njit(cache=True, error_model="numpy")
+def sun_position_km(days):
+    """Geocentric Sun ``(x, y, z)`` [km] in EME2000 at ``days`` from J2000.0."""
+    lam_of_date, dist_au = _ecliptic_of_date(days)
+    lam = lam_of_date - 1.3970 * days / 36525.0 * (math.pi / 180.0)
+    dist = dist_au * AU_KM
+    eps = _OBLIQUITY_J2000_DEG * (math.pi / 180.0)
     return (dist * math.cos(lam), dist * math.cos(eps) * math.sin(lam), dist * math.sin(eps) * math.sin(lam))
 
 
@@ -92,11 +99,8 @@ def sun_of_date(days: float) -> tuple[float, float, float, float]:
     """Apparent ecliptic longitude [deg], right ascension [deg] and declination [deg] of the Sun
     referred to the *equinox of date*, and its distance [AU] (the Almanac's formulas before the
     reduction to J2000: what almanacs tabulate)."""
-    deg = math.pi / 180.0
-    g = (357.528 + 0.9856003 * days) * deg
-    lam = (280.460 + 0.9856474 * days + 1.915 * math.sin(g) + 0.020 * math.sin(2.0 * g)) * deg
-    eps = (23.439 - 0.0000004 * days) * deg
+    lam, dist = _ecliptic_of_date(days)
+    eps = math.radians(23.439 - 0.0000004 * days)
     ra = math.atan2(math.cos(eps) * math.sin(lam), math.cos(lam))
     dec = math.asin(math.sin(eps) * math.sin(lam))
-    dist = 1.00014 - 0.01671 * math.cos(g) - 0.00014 * math.cos(2.0 * g)
     return math.degrees(lam) % 360.0, math.degrees(ra) % 360.0, math.degrees(dec), dist

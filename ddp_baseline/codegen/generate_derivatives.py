@@ -147,6 +147,14 @@ def _expansion(exprs):
     return outputs, repl, reduced, hess_pairs
 
 
+def assignments(repl, outputs) -> list[str]:
+    """The body lines of a generated function: the common subexpressions ``repl``, then the
+    ``(target, expr)`` outputs, as Python."""
+    printer = sp.printing.pycode
+    return ([f"    {sym} = {printer(expr, fully_qualified_modules=True)}" for sym, expr in repl]
+            + [f"    {target} = {printer(expr, fully_qualified_modules=True)}" for target, expr in outputs])
+
+
 def _emit(name: str, expansion, hessian: bool = True) -> str:
     """The numba function ``name`` of an :func:`_expansion`.
 
@@ -176,11 +184,7 @@ def _emit(name: str, expansion, hessian: bool = True) -> str:
     ]
     if hessian:
         lines.append("    H[:, :, :] = 0.0")
-    printer = sp.printing.pycode
-    for sym, expr in repl:
-        lines.append(f"    {sym} = {printer(expr, fully_qualified_modules=True)}")
-    for target, expr in kept:
-        lines.append(f"    {target} = {printer(expr, fully_qualified_modules=True)}")
+    lines += assignments(repl, kept)
     for i, j, l in hess_pairs:
         lines.append(f"    H[{i}, {l}, {j}] = H[{i}, {j}, {l}]")
     print(f"{name}: {len(kept)} outputs, {len(repl)} subexpressions")

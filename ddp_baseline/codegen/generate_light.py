@@ -8,7 +8,7 @@ Run from the repository root::
 The sunlit fraction depends on the state only through the spacecraft's geocentric position
 ``s``, so its derivatives are generated in two parts that :mod:`ddp_baseline.model` chains:
 
-* ``position_<elements>(x, P, Px, Pxx)``: ``s`` ``(3,)``, ``ds/dx`` ``(3, 6)`` and
+* ``position_<elements>(x, out, G, Hs)``: ``s`` ``(3,)``, ``ds/dx`` ``(3, 6)`` and
   ``d^2 s/dx^2`` ``(3, 6, 6)`` for Keplerian and modified equinoctial states (a mirror of
   ``orbit_env.shadow.position_of_state``);
 * ``sunlit_cylindrical(s, light, out, G, Hs)``: the smoothed cylindrical sunlit fraction
@@ -31,6 +31,8 @@ from __future__ import annotations
 import pathlib
 
 import sympy as sp
+
+from .generate_derivatives import assignments
 
 X = sp.symbols("x0:6", real=True)
 S = sp.symbols("s0:3", real=True)
@@ -95,36 +97,6 @@ def conical_fraction():
     return 1 - covered / (sp.pi * a**2)
 
 
-def _code(lines, repl, outputs):
-    printer = sp.printing.pycode
-    for sym, expr in repl:
-        lines.append(f"    {sym} = {printer(expr, fully_qualified_modules=True)}")
-    for target, expr in outputs:
-        lines.append(f"    {target} = {printer(expr, fully_qualified_modules=True)}")
-
-
-def emit_position(name, exprs):
-    outputs = []
-    for i, e in enumerate(exprs):
-        outputs.append((f"P[{i}]", e))
-        for a in range(6):
-            da = sp.diff(e, X[a])
-            outputs.append((f"Px[{i}, {a}]", da))
-            for b in range(a, 6):
-                outputs.append((f"Pxx[{i}, {a}, {b}]", sp.diff(da, X[b])))
-    repl, reduced = sp.cse([e for _, e in outputs], symbols=sp.numbered_symbols("c"), optimizations="basic")
-    lines = ["@njit(cache=True, fastmath=False)", f"def {name}(x, P, Px, Pxx):",
-             f'    """Generated: position, its Jacobian and Hessian w.r.t. the six elements ({name})."""',
-             "    x0 = x[0]; x1 = x[1]; x2 = x[2]; x3 = x[3]; x4 = x[4]; x5 = x[5]"]
-    _code(lines, repl, [(t, e) for (t, _), e in zip(outputs, reduced)])
-    for i in range(3):
-        for a in range(6):
-            for b in range(a + 1, 6):
-                lines.append(f"    Pxx[{i}, {b}, {a}] = Pxx[{i}, {a}, {b}]")
-    print(f"{name}: {len(outputs)} outputs, {len(repl)} subexpressions")
-    return "\n".join(lines) + "\n"
-
-
 def emit_derivatives(name, exprs, variables, args, unpack, scalar=False):
     """A numba function ``name(args, out, G, Hs)`` with the values ``out (m,)``, Jacobian
     ``G (m, n)`` and Hessians ``Hs (m, n, n)`` of ``exprs`` w.r.t. ``variables``; ``scalar``:
@@ -144,7 +116,7 @@ def emit_derivatives(name, exprs, variables, args, unpack, scalar=False):
     repl, reduced = sp.cse([e for _, e in outputs], symbols=sp.numbered_symbols("c"), optimizations="basic")
     lines = ["@njit(cache=True, fastmath=False)", f"def {name}({args}, out, G, Hs):",
              f'    """Generated: values, first and second derivatives ({name})."""'] + [f"    {u}" for u in unpack]
-    _code(lines, repl, [(t, e) for (t, _), e in zip(outputs, reduced)])
+    lines += assignments(repl, [(t, e) for (t, _), e in zip(outputs, reduced)])
     for k in range(len(exprs)):
         for i in range(n):
             for j in range(i + 1, n):
@@ -174,7 +146,9 @@ from numba import njit
 '''
     light = ["s0 = s[0]; s1 = s[1]; s2 = s[2]",
              "w = light[1]; re = light[2]; rs = light[3]; q0 = light[4]; q1 = light[5]; q2 = light[6]"]
-    body = [emit_position("position_kepler", position_kepler()), emit_position("position_mee", position_mee()),
+    elements = ["x0 = x[0]; x1 = x[1]; x2 = x[2]; x3 = x[3]; x4 = x[4]; x5 = x[5]"]
+    body = [emit_derivatives("position_kepler", position_kepler(), X, "x", elements),
+            emit_derivatives("position_mee", position_mee(), X, "x", elements),
             emit_derivatives("sunlit_cylindrical", [sunlit_cylindrical()], S, "s, light", light, scalar=True),
             emit_derivatives("conical_geometry", conical_geometry(), S, "s, light", light),
             emit_derivatives("conical_fraction", [conical_fraction()], ABC, "abc, w",
