@@ -1,9 +1,20 @@
-"""Environment throughput: single environment, native vector environment, SyncVectorEnv.
+"""Environment throughput: single environment, native vector environment, SyncVectorEnv,
+the guidance observation, a policy flown on it, and the first run's compilation.
 
 Run by hand on a quiet machine (not a test)::
 
     python benchmarks/env_speed.py            # ~1 s per cell, idle then loaded phase
     python benchmarks/env_speed.py --quick    # ~0.3 s per cell, a smoke run
+    python benchmarks/env_speed.py --phases idle --first-run   # also a fresh `orbit-raising paper`
+
+Peers in the same run: Gymnasium's ``Pendulum-v1`` (a single env), ``SyncVectorEnv`` of the
+standard env. "Flying" rows step the guidance env under a policy: the packaged ``ppo_dagger``
+(SB3 ``predict`` + ``step``) and the analytic law it was cloned from, one episode at a time
+(``run_episode``) and 16 episodes at once with one batched ``predict`` a step
+(``run_episodes``, what the scorer does for a policy that predicts batches). ``--first-run``
+runs ``orbit-raising paper`` twice in subprocesses with an empty numba cache
+(``NUMBA_CACHE_DIR``): the first compiles what the job needs, as on a fresh install; the
+difference of the two is the one-off compilation.
 
 The loaded phase repeats every cell with ``--load`` busy-loop processes (default 1, the
 other core of a 2-core machine) started by the benchmark itself, to show what the serial
@@ -83,13 +94,76 @@ def busy_loops(n: int) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
-def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario) -> list[tuple[str, int, float]]:
+def pendulum_rate(seconds: float) -> float:
+    """Steps per second of Gymnasium's ``Pendulum-v1`` (a peer: a light classic-control env)."""
+    env = gym.make("Pendulum-v1")
+    env.reset(seed=0)
+    action = np.array([0.5], dtype=np.float32)
+
+    def step():
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+
+    for _ in range(200):
+        step()
+    return _timed(step, seconds, 1)
+
+
+def flying_rates(scenario: Scenario, episodes: int = 16) -> list[tuple[str, int, float]]:
+    """Rows of a policy flown on the guidance env: steps per second of whole episodes, one at a
+    time and ``episodes`` at once (batched ``predict``)."""
+    import torch
+
+    from training.baselines.linear_guidance import LinearGuidancePolicy
+    from training.evaluation.evaluate import run_episode, run_episodes
+    from training.rl.train import load_agent
+
+    torch.set_num_threads(1)
+    sampler = orbit_env.ScenarioSampler()
+    scenarios = [sampler.sample(np.random.default_rng(k)) for k in range(episodes)]
+    rows = []
+    for label, policy in (("`ppo_dagger`", load_agent("ppo_dagger")), ("the analytic law", LinearGuidancePolicy())):
+        kwargs = dict(policy.env_kwargs)
+        envs = [OrbitRaisingEnv(scenario=sc, **kwargs) for sc in scenarios]
+        run_episode(envs[0], lambda info: policy, scenarios[0], 0)  # warm-up (compiles, loads)
+        t0 = time.perf_counter()
+        steps = sum(run_episode(env, lambda info: policy, sc, k)[0]["steps"]
+                    for k, (env, sc) in enumerate(zip(envs, scenarios)))
+        rows.append((f"flying {label} (predict + step), one episode at a time", 1,
+                     steps / (time.perf_counter() - t0)))
+        t0 = time.perf_counter()
+        results = run_episodes(envs, policy, scenarios, list(range(episodes)))
+        steps = sum(outcome["steps"] for outcome, _ in results)
+        rows.append((f"flying {label}, {episodes} episodes at once (batched predict)", episodes,
+                     steps / (time.perf_counter() - t0)))
+    return rows
+
+
+def first_run_seconds() -> tuple[float, float]:
+    """Wall seconds of ``orbit-raising paper`` with an empty numba cache, then with it filled."""
+    import tempfile
+
+    times = []
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+        for _ in range(2):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "training.cli", "paper", "--out", out], env=env, check=True,
+                           stdout=subprocess.DEVNULL)
+            times.append(time.perf_counter() - t0)
+    return times[0], times[1]
+
+
+def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario,
+            flying: bool = True) -> list[tuple[str, int, float]]:
     """Rows ``(label, spacecraft, spacecraft-steps/s)`` of one phase."""
     rows = [("single env, raw `OrbitRaisingEnv`", 1, single_env_rate(OrbitRaisingEnv(scenario=scenario), seconds)),
             ("single env, `gymnasium.make`", 1,
              single_env_rate(gym.make(orbit_env.ENV_ID, scenario=scenario), seconds)),
             ("single env, raw, guidance observation", 1,
-             single_env_rate(OrbitRaisingEnv(scenario=scenario, observation="guidance"), seconds))]
+             single_env_rate(OrbitRaisingEnv(scenario=scenario, observation="guidance"), seconds)),
+            ("peer: `Pendulum-v1`, `gymnasium.make`", 1, pendulum_rate(seconds))]
     for n in counts:
         for parallel in (False, True):
             if parallel and n < PARALLEL_BATCH_THRESHOLD:
@@ -99,14 +173,20 @@ def measure(counts: list[int], sync_max: int, seconds: float, scenario: Scenario
             label = "native, threaded kernel (`parallel=True`)" if parallel else "native, serial kernel (default)"
             rows.append((label, n, vector_rate(native, n, seconds)))
             native.close()
-        guidance = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                                scenario=scenario)
-        rows.append(("native, serial kernel, guidance observation", n, vector_rate(guidance, n, seconds)))
-        guidance.close()
+        for parallel in (False, True):
+            if parallel and n < PARALLEL_BATCH_THRESHOLD:
+                continue
+            guidance = gym.make_vec(orbit_env.GUIDANCE_ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                                    scenario=scenario, parallel=parallel)
+            label = "guidance observation, " + ("threaded kernel" if parallel else "serial kernel")
+            rows.append((f"native, {label}", n, vector_rate(guidance, n, seconds)))
+            guidance.close()
         if n <= sync_max:
             sync = gym.vector.SyncVectorEnv([lambda: gym.make(orbit_env.ENV_ID, scenario=scenario) for _ in range(n)])
             rows.append(("`SyncVectorEnv` of `gymnasium.make`", n, vector_rate(sync, n, seconds)))
             sync.close()
+    if flying:
+        rows += flying_rates(scenario)
     return rows
 
 
@@ -133,16 +213,20 @@ def main(argv=None) -> int:
     parser.add_argument("--load", type=int, default=1,
                         help="busy-loop processes of the loaded phase (default 1: the other core of 2)")
     parser.add_argument("--phases", choices=("both", "idle", "loaded"), default="both")
+    parser.add_argument("--no-flying", action="store_true", help="leave out the rows of a policy flown on the env")
+    parser.add_argument("--first-run", action="store_true",
+                        help="also time `orbit-raising paper` from an empty numba cache (about a minute)")
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (0.3 if args.quick else 1.0)
     scenario = Scenario.paper()
     phases = []
     if args.phases in ("both", "idle"):
-        phases.append(("as found (no load added)", measure(args.counts, args.sync_max, seconds, scenario)))
+        phases.append(("as found (no load added)",
+                       measure(args.counts, args.sync_max, seconds, scenario, not args.no_flying)))
     if args.phases in ("both", "loaded"):
         procs = busy_loops(args.load)
         try:
-            rows = measure(args.counts, args.sync_max, seconds, scenario)
+            rows = measure(args.counts, args.sync_max, seconds, scenario, not args.no_flying)
         finally:
             for p in procs:
                 p.kill()
@@ -159,6 +243,11 @@ def main(argv=None) -> int:
           f"nominal action; {seconds:g} s per cell after warm-up")
     for title, rows in phases:
         print_phase(title, rows)
+    if args.first_run:
+        cold, warm = first_run_seconds()
+        print(f"\n## first `orbit-raising paper` (empty numba cache)\n\n"
+              f"{cold:.1f} s with an empty cache, {warm:.1f} s with it filled: "
+              f"{cold - warm:.1f} s of one-off compilation")
     return 0
 
 

@@ -39,14 +39,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
+from numba.extending import overload
 
 from orbit_env.dynamics import element_code, frame_code
 from orbit_env.shadow import SHADOW_CYLINDRICAL, rhs_in_light, sunlit_fraction_of_state
 from orbit_env.scenario import Scenario
-from orbit_env.stage_map import StageMap
+from orbit_env.stage_map import NO_LIGHT, StageMap
 
 from . import _generated_light as genl
 from . import _generated_rhs as gen
+from .variants import VARIANT_SPECS, derivative_variant, variant_of_codes
 
 NX = 7
 NU = 3
@@ -58,20 +60,75 @@ _RK_C = (0.0, 0.5, 0.5, 1.0)
 _RK_W = (1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0)
 
 
+def stage_rhs_derivatives(variant, x, u, elements, j2c, cmass, light, second, F, J, H, scratch):
+    """Continuous RHS ``F (7,)``, Jacobian ``J (7, 10)`` and (if ``second``) Hessian ``H (7, 10, 10)``
+    w.r.t. ``z = (x, u)`` at one point (adimensional), of the dynamics of ``variant``
+    (:mod:`ddp_baseline.variants`): with a shadow, the thrust scaled by the sunlit fraction
+    under ``light`` (the stage's light row; ``scratch``: :func:`light_scratch`).
+
+    Compiled code only (an ``overload``: the variant's type selects the generated functions,
+    so a problem compiles its own variant alone); ``elements`` is the variant's element code.
+    """
+    raise NotImplementedError("stage_rhs_derivatives is called from compiled code only")
+
+
+@overload(stage_rhs_derivatives, jit_options={"cache": True})
+def _stage_rhs_derivatives(variant, x, u, elements, j2c, cmass, light, second, F, J, H, scratch):
+    el, fr, shadowed = VARIANT_SPECS[variant.instance_class]
+    derivs = getattr(gen, f"derivs_{el}_{fr}")
+    jacobian = getattr(gen, f"jacobian_{el}_{fr}")
+
+    @njit(inline="always")  # inlined by numba: no library of its own to link (and re-optimise)
+    def rows(x, u, j2c, cmass, second, F, J, H):
+        if second:
+            derivs(x, u, j2c, F[:6], J[:6], H[:6])
+            _mass_row_hessian(u, cmass, F, J, H)
+        else:
+            jacobian(x, u, j2c, F[:6], J[:6])
+            _mass_row_jacobian(u, cmass, F, J)
+
+    if not shadowed:
+        def plain(variant, x, u, elements, j2c, cmass, light, second, F, J, H, scratch):
+            rows(x, u, j2c, cmass, second, F, J, H)
+        return plain
+
+    def in_light(variant, x, u, elements, j2c, cmass, light, second, F, J, H, scratch):
+        # F(x, u) = f(x, nu(x) u): f's derivatives at (x, nu u) composed with nu's
+        w, Jf, Hf, gx, Hx, P, Px, Pxx, G, Hs, val = scratch
+        nu = sunlit_derivatives(x, elements, light, gx, Hx, P, Px, Pxx, G, Hs, val)
+        for j in range(NU):
+            w[j] = nu * u[j]
+        rows(x, w, j2c, cmass, second, F, Jf, Hf)
+        _compose_in_light(nu, gx, Hx, u, Jf, Hf, second, J, H)
+    return in_light
+
+
 @njit(cache=True)
-def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H):
+def _rhs_derivatives_of(variant, x, u, elements, j2c, cmass, light, second, F, J, H):
+    stage_rhs_derivatives(variant, x, u, elements, j2c, cmass, light, second, F, J, H,
+                          light_scratch(light[0] != 0.0))
+
+
+def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H, light=None):
     """Continuous RHS ``F (7,)``, Jacobian ``J (7, 10)`` and Hessian ``H (7, 10, 10)`` w.r.t.
-    ``z = (x, u)`` at one point (adimensional)."""
-    if elements == 1:
-        if frame == 0:
-            gen.derivs_mee_tnh(x, u, j2c, F[:6], J[:6], H[:6])
-        else:
-            gen.derivs_mee_rtn(x, u, j2c, F[:6], J[:6], H[:6])
-    else:
-        if frame == 0:
-            gen.derivs_kepler_tnh(x, u, j2c, F[:6], J[:6], H[:6])
-        else:
-            gen.derivs_kepler_rtn(x, u, j2c, F[:6], J[:6], H[:6])
+    ``z = (x, u)`` at one point (adimensional; ``elements``, ``frame``: the kernels' codes;
+    ``light``: a stage's light row, ``None`` for no shadow): :func:`stage_rhs_derivatives`."""
+    row = NO_LIGHT if light is None else np.ascontiguousarray(light, dtype=float)
+    _rhs_derivatives_of(variant_of_codes(elements, frame, row[0] != 0.0), x, u, elements, j2c, cmass, row, True,
+                        F, J, H)
+
+
+def rhs_jacobian(x, u, elements, frame, j2c, cmass, F, J, light=None):
+    """Continuous RHS ``F (7,)`` and Jacobian ``J (7, 10)`` alone: the same values as
+    :func:`rhs_derivatives` without the Hessian's work."""
+    row = NO_LIGHT if light is None else np.ascontiguousarray(light, dtype=float)
+    _rhs_derivatives_of(variant_of_codes(elements, frame, row[0] != 0.0), x, u, elements, j2c, cmass, row, False,
+                        F, J, np.empty((NX, 1, 1)))
+
+
+@njit(cache=True)
+def _mass_row_hessian(u, cmass, F, J, H):
+    """The mass row ``-c |u|`` of ``F``, ``J`` and ``H``."""
     n = _mass_row_jacobian(u, cmass, F, J)
     H[6, :, :] = 0.0
     if n > U_NORM_FLOOR:
@@ -79,23 +136,6 @@ def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H):
             for j in range(3):
                 d = 1.0 if i == j else 0.0
                 H[6, 7 + i, 7 + j] = -cmass * (d - u[i] * u[j] / (n * n)) / n
-
-
-@njit(cache=True)
-def rhs_jacobian(x, u, elements, frame, j2c, cmass, F, J):
-    """Continuous RHS ``F (7,)`` and Jacobian ``J (7, 10)`` alone (adimensional): the same
-    values as :func:`rhs_derivatives` without the Hessian's work."""
-    if elements == 1:
-        if frame == 0:
-            gen.jacobian_mee_tnh(x, u, j2c, F[:6], J[:6])
-        else:
-            gen.jacobian_mee_rtn(x, u, j2c, F[:6], J[:6])
-    else:
-        if frame == 0:
-            gen.jacobian_kepler_tnh(x, u, j2c, F[:6], J[:6])
-        else:
-            gen.jacobian_kepler_rtn(x, u, j2c, F[:6], J[:6])
-    _mass_row_jacobian(u, cmass, F, J)
 
 
 @njit(cache=True)
@@ -211,26 +251,8 @@ def _compose_in_light(nu, gx, Hx, u, Jf, Hf, second, J, H):
 
 
 @njit(cache=True)
-def rhs_derivatives_in_light(x, u, elements, frame, j2c, cmass, light, second, F, J, H, scratch):
-    """:func:`rhs_derivatives` (``second``) or :func:`rhs_jacobian` of the dynamics with the thrust
-    scaled by the sunlit fraction (``light``: the stage's light row, not all zeros).
-
-    ``scratch``: the tuple of arrays of :func:`light_scratch`.
-    """
-    w, Jf, Hf, gx, Hx, P, Px, Pxx, G, Hs, val = scratch
-    nu = sunlit_derivatives(x, elements, light, gx, Hx, P, Px, Pxx, G, Hs, val)
-    for j in range(NU):
-        w[j] = nu * u[j]
-    if second:
-        rhs_derivatives(x, w, elements, frame, j2c, cmass, F, Jf, Hf)
-    else:
-        rhs_jacobian(x, w, elements, frame, j2c, cmass, F, Jf)
-    _compose_in_light(nu, gx, Hx, u, Jf, Hf, second, J, H)
-
-
-@njit(cache=True)
 def light_scratch(lit):
-    """Scratch arrays of :func:`rhs_derivatives_in_light` (of size 0 when not ``lit``: a stage
+    """Scratch arrays of the shadow's :func:`stage_rhs_derivatives` (of size 0 when not ``lit``: a stage
     without a shadow allocates nothing it does not use)."""
     n = 1 if lit else 0
     return (np.empty(NU * n), np.zeros((NX * n, NZ)), np.zeros((NX * n, NZ, NZ)), np.zeros(NX * n),
@@ -239,9 +261,10 @@ def light_scratch(lit):
 
 
 @njit(cache=True)
-def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant):
     """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
-    ``Fzz (7, 10, 10)`` (the latter only if ``second``); ``light``: the stage's light row.
+    ``Fzz (7, 10, 10)`` (the latter only if ``second``); ``light``: the stage's light row;
+    ``variant``: the problem's :mod:`ddp_baseline.variants` instance (its shadow that of ``light``).
 
     The sensitivities of an RK point ``y`` w.r.t. ``z = (x_k, u_k)`` are ``W = [Y; 0 I]``
     (the control is constant over the stage), so ``W' H W`` is formed from ``Y`` alone; the
@@ -275,9 +298,9 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
     m = NX - 1  # the mass row
     rows = NX if lit else m  # the rows whose second-order terms are chained in general
     for _ in range(n_sub):
-        Sacc[:, :] = S
+        _copy2(S, Sacc)
         if second:
-            SSacc[:, :, :] = SS
+            _copy3(SS, SSacc)
         for st in range(4):
             c = _RK_C[st] * h
             for i in range(NX):
@@ -290,12 +313,7 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
                     for j in range(NZ):
                         for l in range(j, NZ):
                             YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
-            if lit:
-                rhs_derivatives_in_light(y, u, elements, frame, j2c, cmass, light, second, F, J, H, scratch)
-            elif second:
-                rhs_derivatives(y, u, elements, frame, j2c, cmass, F, J, H)
-            else:
-                rhs_jacobian(y, u, elements, frame, j2c, cmass, F, J)
+            stage_rhs_derivatives(variant, y, u, elements, j2c, cmass, light, second, F, J, H, scratch)
             # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
             rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, kp)
             for i in range(NX):
@@ -346,15 +364,16 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
                             SSacc[i, j, l] += wgt * KKp[i, j, l]
         for i in range(NX):
             s[i] += h / 6.0 * (kst[0, i] + 2.0 * kst[1, i] + 2.0 * kst[2, i] + kst[3, i])
-        S[:, :] = Sacc
+        _copy2(Sacc, S)
         if second:
-            SS[:, :, :] = SSacc
+            _copy3(SSacc, SS)
         kp[:] = 0.0
         Kp[:, :] = 0.0
         if second:
             KKp[:, :, :] = 0.0
-    xn[:] = s
-    Fz[:, :] = S
+    for i in range(NX):
+        xn[i] = s[i]
+    _copy2(S, Fz)
     if second:
         for i in range(NX):
             for j in range(NZ):
@@ -363,11 +382,28 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
                     Fzz[i, l, j] = SS[i, j, l]
 
 
+@njit(cache=True)
+def _copy2(src, dst):
+    # element by element: an array assignment would compile numba's shape-mismatch error
+    # formatting into every kernel (seconds of compilation for a message never raised)
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True)
+def _copy3(src, dst):
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            for k in range(src.shape[2]):
+                dst[i, j, k] = src[i, j, k]
+
+
 @njit(cache=True, parallel=True)
-def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant):
     for k in prange(us.shape[0]):
         _stage_derivatives_one(
-            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k]
+            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k], variant
         )
 
 
@@ -385,6 +421,11 @@ class StageDerivatives:
     x_next: np.ndarray
     fz: np.ndarray
     fzz: np.ndarray | None
+
+
+def stage_variant(stage_map: StageMap):
+    """The :mod:`ddp_baseline.variants` instance of ``stage_map``'s element set, frame and shadow."""
+    return derivative_variant(stage_map.elements, stage_map.frame, stage_map.has_shadow)
 
 
 def stage_derivatives(
@@ -414,7 +455,7 @@ def stage_derivatives(
         xs, us, stage_map.dt, stage_map.n_substeps, element_code(stage_map.elements),
         frame_code(stage_map.frame), stage_map.j2_coefficient, stage_map.mass_flow,
         np.ascontiguousarray(stage_map.light[:n] if stages is None else stage_map.light[np.asarray(stages)]),
-        bool(second_order), xn, fz, fzz,
+        bool(second_order), xn, fz, fzz, stage_variant(stage_map),
     )
     return StageDerivatives(xn, fz, fzz if second_order else None)
 

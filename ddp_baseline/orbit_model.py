@@ -9,7 +9,7 @@ import numpy as np
 from orbit_env.dynamics import element_code, frame_code
 from orbit_env.propagate import first_unphysical
 
-from .model import Problem, stage_derivatives
+from .model import Problem, stage_derivatives, stage_variant
 from .sweeps import forward_pass
 
 
@@ -36,7 +36,7 @@ class OrbitModel:
 
     def global_args(self, glob: bool, states: np.ndarray) -> tuple:
         """Extra arguments of the backward sweep for the "global" variant."""
-        return (glob, states) + self._args
+        return (glob, states) + self._args + (stage_variant(self.problem.stage_map),)
 
     def derivatives(self, states, controls, second):
         d = stage_derivatives(self.problem.stage_map, states, controls, second)

@@ -434,7 +434,7 @@ def _value_workspace(nx, nu, nc):
 @njit(cache=True)
 def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, vxb_stage, vbb_stage,
-                   glob, xbar, dt, n_sub, elements, frame, j2c, cmass, light):
+                   glob, xbar, dt, n_sub, elements, frame, j2c, cmass, light, variant):
     """The backward sweep over all stages (sequential, in numba).
 
     Args:
@@ -470,8 +470,9 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
             ``F(x_bar_k, u*)``, and the gains and a Newton correction of ``u*`` come from that
             expansion. Stages where the bound is active keep the local expansion.
         xbar: ``(N+1, nx)`` nominal states (used only if ``glob``).
-        dt, n_sub, elements, frame, j2c, cmass, light: Orbit stage-map parameters (only if
-            ``glob``; ``light``: the stages' light rows ``(N, 7)``).
+        dt, n_sub, elements, frame, j2c, cmass, light, variant: Orbit stage-map parameters (only
+            if ``glob``; ``light``: the stages' light rows ``(N, 7)``; ``variant``: the
+            :mod:`ddp_baseline.variants` instance of the stage map).
 
     Returns:
         ``(code, stage, n_active)``: :data:`BACKWARD_OK` or :data:`BACKWARD_NOT_PD` (with the
@@ -559,7 +560,7 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
             for i in range(nu):
                 ustar[i] = ubar[k, i] + sol[i, 0]
             _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass, light[k],
-                                   second, xn_g, fz_g[0], fzz_g[0])
+                                   second, xn_g, fz_g[0], fzz_g[0], variant)
             d = xn_g - xbar[k + 1]
             Vxd = Vx + Vxx @ d
             dV0 = weight * (ustar @ ustar - ubar[k] @ ubar[k]) + Vx @ d + 0.5 * (d @ (Vxx @ d))
@@ -575,8 +576,10 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
             for i in range(nu):
                 alpha[k, i] = sol[i, 0]
         # Qu, Quu of the expansion the gains come from (on the ball: the Lagrangian's, + 2 lam)
-        Qu_eff[:] = Qu
-        Quu_eff[:, :] = Quu
+        for i in range(nu):
+            Qu_eff[i] = Qu[i]
+            for j in range(nu):
+                Quu_eff[i, j] = Quu[i, j]
         if active:
             for i in range(nu):
                 Qu_eff[i] += 2.0 * lam * ubar[k, i]
@@ -591,8 +594,11 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
                                Vx, Vb, Vxx, Vxb, Vbb, work)
         dV1 += d1 + dV0
         dV2 += d2
-        vxb_stage[k] = Vxb
-        vbb_stage[k] = Vbb
+        for i in range(nc):
+            for j in range(nx):
+                vxb_stage[k, j, i] = Vxb[j, i]
+            for j in range(nc):
+                vbb_stage[k, j, i] = Vbb[j, i]
     value0[0] = dV1
     value0[1] = dV2
     for i in range(nc):
@@ -624,7 +630,8 @@ def forward_pass(x0, xbar, ubar, alpha, beta, gamma, db, eps, u_max,
     nx = xbar.shape[1]
     nu = ubar.shape[1]
     nc = db.shape[0]
-    xs[0] = x0
+    for i in range(nx):  # element by element: no shape-mismatch error code compiled in
+        xs[0, i] = x0[i]
     dx = np.empty(nx)
     work = np.empty((WORK_ROWS, nx))  # the stage integrator's scratch, once per pass
     n_proj = 0

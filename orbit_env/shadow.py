@@ -63,8 +63,12 @@ SATURATION_WIDTHS = 14.0
 @njit(cache=True, error_model="numpy")
 def position_mee(p, f, g, h, k, L):
     """Geocentric position ``(x, y, z)`` [L_ref] of modified equinoctial elements."""
-    cL = math.cos(L)
-    sL = math.sin(L)
+    return position_mee_cs(p, f, g, h, k, math.cos(L), math.sin(L))
+
+
+@njit(cache=True, error_model="numpy")
+def position_mee_cs(p, f, g, h, k, cL, sL):
+    """:func:`position_mee` from the cosine and sine of the true longitude."""
     r = p / (1.0 + f * cL + g * sL)
     s2 = 1.0 + h * h + k * k
     al2 = h * h - k * k

@@ -129,7 +129,8 @@ def rollout_kernel(x0, controls, dt, n_sub, elements, frame, j2c, cmass, light):
     n = controls.shape[0]
     states = np.empty((n + 1, STATE_SIZE))
     work = np.empty((WORK_ROWS, STATE_SIZE))
-    states[0] = x0
+    for j in range(STATE_SIZE):  # element by element: no shape-mismatch error code compiled in
+        states[0, j] = x0[j]
     for k in range(n):
         rk4_stage_work(states[k], controls[k], dt, n_sub, elements, frame, j2c, cmass, light[k], states[k + 1],
                        work)

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from ddp_baseline.sweeps import FORWARD_OK
+from ddp_baseline.variants import derivative_variant
 from orbit_env import KeplerianElements, Scenario
 from orbit_env.constants import R_EARTH_KM
 
@@ -98,7 +99,7 @@ class LinearModel:
 
     def global_args(self, glob, states):
         # linear dynamics: the re-expansion of the "global" variant changes nothing
-        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)))
+        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)), derivative_variant("kepler", "tnh", False))
 
     def rollout(self, controls):
         xs = np.empty((self.n_stages + 1, self.A.shape[0]))

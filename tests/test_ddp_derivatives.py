@@ -3,6 +3,8 @@ derivatives vs finite differences."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -151,3 +153,25 @@ def test_zero_thrust_is_finite():
         d = stage_derivatives(sm, x, np.zeros((5, 3)))
         assert np.all(np.isfinite(d.fz)) and np.all(np.isfinite(d.fzz))
         np.testing.assert_array_equal(d.fz[:, 6, 7:], 0.0)
+
+
+def test_a_problem_compiles_its_own_variant_alone(tmp_path):
+    """From an empty numba cache, the derivatives of one element set and frame without a shadow
+    compile that variant's generated functions and none of the others' or the shadow's."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        import numpy as np
+        from ddp_baseline import _generated_light as genl, _generated_rhs as gen
+        from ddp_baseline.model import NX, NZ, rhs_derivatives
+        rhs_derivatives(np.array([1.1, 0.01, 0.02, 0.1, 0.05, 1.0, 1.0]), np.array([1e-3, 0, 0]), 1, 1, 1e-3, 0.1,
+                        np.empty(NX), np.empty((NX, NZ)), np.empty((NX, NZ, NZ)))
+        compiled = sorted(name for mod in (gen, genl) for name in dir(mod)
+                          if getattr(getattr(mod, name), "signatures", None))
+        print(" ".join(compiled))
+    """)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "NUMBA_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["derivs_mee_rtn", "jacobian_mee_rtn"]

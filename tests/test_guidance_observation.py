@@ -179,7 +179,7 @@ def test_gramian_is_the_integral_over_the_time_to_go():
             for _ in range(30):
                 E = Mq + e * math.sin(E)
             nu = 2 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
-            G._scaled_sensitivities(p, f, g, h, k, peri + nu, m, umax, j2c, a_target, tof, sens)
+            G.scaled_sensitivities(p, f, g, h, k, peri + nu, m, umax, a_target, tof, sens)
             expected += sens[:5] @ sens[:5].T * (T / 4000) / tof
         scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))
         np.testing.assert_allclose(W / scale, expected / scale, atol=5e-3)
@@ -228,3 +228,98 @@ def test_analytic_law_flies_the_paper_case_within_the_tolerances(rendezvous):
         obs, _, done, _, info = env.step(np.clip(sens.T @ lam, -1, 1))
     assert info["end_reason"] == "final_time"
     assert info["is_success"], info["terminal_error"]
+
+
+# ------------------------------------------------------------------ the fast pieces, pinned
+def _kepler_reference(e, M):
+    # Independent: bisection-safe Newton in Python, iterated far past convergence.
+    E = M if e < 0.8 else math.pi * np.sign(math.sin(M)) + M - math.sin(M)
+    for _ in range(100):
+        E -= (E - e * math.sin(E) - M) / (1.0 - e * math.cos(E))
+    return E
+
+
+@pytest.mark.parametrize("e", [0.0, 1e-4, 0.02, 0.3, 0.7, 0.9])
+def test_true_longitude_from_the_rotated_kepler_solve(e):
+    """true_longitude_cs (Halley from a series start, cos E and sin E carried by rotation) is
+    Kepler's equation solved to round-off, also at the large mean anomalies of a long transfer."""
+    rng = np.random.default_rng(7)
+    for M in np.concatenate([rng.uniform(-math.pi, math.pi, 40), rng.uniform(-3000.0, 3000.0, 20)]):
+        peri = rng.uniform(-math.pi, math.pi)
+        c, s = G.true_longitude_cs(e, math.cos(peri), math.sin(peri), M, math.cos(M), math.sin(M))
+        E = _kepler_reference(e, M)
+        nu = 2.0 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
+        # the reference's own error grows with |M| (its residual cancels two large angles)
+        tol = 2e-14 * max(1.0, abs(M)) / (1.0 - e)
+        assert abs(c - math.cos(peri + nu)) < tol and abs(s - math.sin(peri + nu)) < tol
+
+
+def _random_orbits(n, seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        e = rng.choice([0.0, rng.uniform(0, 0.02), rng.uniform(0.1, 0.7)])  # 0: f = -0.0 in some draws
+        w, raan, i = rng.uniform(0, 2 * math.pi), rng.uniform(0, 2 * math.pi), rng.uniform(0, 3.0)
+        p = rng.uniform(1.05, 7.0) * (1 - e * e)
+        yield (p, e * math.cos(w + raan), e * math.sin(w + raan), math.tan(i / 2) * math.cos(raan),
+               math.tan(i / 2) * math.sin(raan), rng.uniform(-100.0, 100.0), rng.uniform(0.5, 1.0))
+
+
+def _sensitivities_by_difference(p, f, g, h, k, L, m, umax, j2c, a_target, tof):
+    # The definition: the rate with full thrust along each TNH axis less the rate without.
+    x = np.array([p, f, g, h, k, L, m])
+    base = state_derivative(x, np.zeros(3), "mee", "tnh", j2c, 0.0)
+    out = np.empty((6, 3))
+    for d in range(3):
+        u = np.zeros(3)
+        u[d] = umax
+        r = state_derivative(x, u, "mee", "tnh", j2c, 0.0) - base
+        one = 1.0 - f * f - g * g
+        da = r[0] / one + 2.0 * p * (f * r[1] + g * r[2]) / one ** 2
+        out[:, d] = np.array([da * 10.0 / a_target, *(10.0 * r[1:5]), r[5]]) * tof
+    return out
+
+
+def test_sensitivities_are_the_gauss_rates_by_difference_on_random_orbits():
+    """gauss_rates (the thrust part of the Gauss equations, in closed form) equals the difference
+    of two right-hand sides, to that difference's round-off; the structural zeros are exact."""
+    umax, j2c, a_target, tof = 2e-4, 1.08e-3, 1.3, 500.0
+    sens = np.empty((6, 3))
+    for orbit in _random_orbits(40, 3):
+        G.scaled_sensitivities(*orbit, umax, a_target, tof, sens)
+        ref = _sensitivities_by_difference(*orbit, umax, j2c, a_target, tof)
+        scale = np.abs(ref).max(axis=1, keepdims=True)
+        np.testing.assert_allclose(sens / scale, ref / scale, rtol=0, atol=1e-9)
+        assert sens[0, 1] == sens[0, 2] == 0.0 and np.all(sens[3:, :2] == 0.0)
+
+
+def test_gramian_is_its_full_recomputation_on_random_orbits():
+    """The Gramian and orbit average (samples rotated in mean anomaly, closed-form rates,
+    structural zeros skipped) against their recomputation from the definition: Kepler's
+    equation solved per sample, rates by difference of right-hand sides, all 25 entries."""
+    umax, j2c, a_target, tof = 2e-4, 1.08e-3, 1.3, 500.0
+    for orbit in _random_orbits(12, 5):
+        p, f, g, h, k, L, m = orbit
+        a = p / (1 - f * f - g * g)
+        period = 2 * math.pi * a ** 1.5
+        e, peri = math.hypot(f, g), math.atan2(g, f)
+        M0 = _mean_longitude(f, g, L) - peri
+        for revs in (0.3, 4.7):
+            M, W = np.empty((5, 5)), np.empty((5, 5))
+            G.guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, revs * period, M, W, np.zeros(7))
+            Mref, Wref = np.zeros((5, 5)), np.zeros((5, 5))
+
+            def add(target, weight, Mq):
+                E = _kepler_reference(e, Mq)
+                nu = 2.0 * math.atan2(math.sqrt(1 + e) * math.sin(E / 2), math.sqrt(1 - e) * math.cos(E / 2))
+                B = _sensitivities_by_difference(p, f, g, h, k, peri + nu, m, umax, j2c, a_target, tof)[:5]
+                target += weight * B @ B.T
+
+            for q in range(G.N_AVERAGE):
+                add(Mref, 1.0 / G.N_AVERAGE, M0 + 2 * math.pi * q / G.N_AVERAGE)
+            Wref += Mref * (math.floor(revs) * period / tof)
+            frac = revs - math.floor(revs)
+            for q in range(G.N_PARTIAL):
+                add(Wref, frac * period / tof / G.N_PARTIAL, M0 + 2 * math.pi * frac * (q + 0.5) / G.N_PARTIAL)
+            for got, ref in ((M, Mref), (W, Wref)):
+                scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
+                np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-9)

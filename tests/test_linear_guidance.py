@@ -96,3 +96,27 @@ def test_importable_without_the_optimiser_or_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["True", "final_time"]
+
+
+def test_episodes_flown_at_once_are_those_flown_one_at_a_time():
+    """run_episodes (one batched predict a step over the episodes still running) against
+    run_episode, episode by episode, for the law (its batched actions are its row-wise ones)."""
+    from orbit_env.envs import OrbitRaisingEnv
+
+    policy = LinearGuidancePolicy()
+    assert ev.predicts_batches(policy)
+    sampler = orbit_env.ScenarioSampler()
+    scenarios = [sampler.sample(np.random.default_rng(k)).replace(n_stages=40 + 15 * k) for k in range(3)]
+    envs = [OrbitRaisingEnv(scenario=sc, **policy.env_kwargs) for sc in scenarios]
+    together = ev.run_episodes(envs, policy, scenarios, [11, 12, 13], record=True)
+    for k, (sc, (outcome, history)) in enumerate(zip(scenarios, together)):
+        alone, alone_history = ev.run_episode(OrbitRaisingEnv(scenario=sc, **policy.env_kwargs),
+                                              lambda info: policy, sc, 11 + k, record=True)
+        assert outcome["steps"] == alone["steps"] == sc.n_stages
+        np.testing.assert_allclose(outcome["cost_N2s"], alone["cost_N2s"], rtol=1e-12)
+        np.testing.assert_allclose(history["thrust_N"], alone_history["thrust_N"], rtol=1e-9, atol=1e-12)
+
+
+def test_batch_episodes_is_checked(tmp_path):
+    with pytest.raises(ValueError, match="batch_episodes"):
+        ev.evaluate("linear-guidance", SHORT, batch_episodes=0, cache_root=str(tmp_path / "refs"))

@@ -52,6 +52,18 @@ the Gramian weighs each point of the orbit by the squared sunlit fraction (the s
 held over the time to go) and the phase term by its orbit mean, so the minimum-energy thrust
 is ``nu B~^T lambda^``; ``nu`` now is entry 54 of ``observation="guidance-light"``.
 
+How it is computed: the sensitivities are the thrust-dependent part of the Gauss equations
+in closed form (:func:`gauss_rates`; the rates per unit thrust, not the difference of two
+right-hand sides, so the entries that are structurally zero, ``a`` under normal and
+out-of-plane thrust and ``h, k, L`` under in-plane thrust, are exact zeros); the Gramian's
+24 samples sit at evenly spaced mean anomalies, whose cosines and sines come by rotation, and
+their true longitudes from Kepler's equation solved by a series start and Halley steps that
+carry the cosine and sine of the eccentric anomaly (:func:`sample_longitudes`, vectorised
+over the samples below ``KEPLER_VECTOR_E``); the step kernels pass one scratch
+(:func:`guidance_scratch`) so no array is allocated per step. The values are those of the
+definitions to round-off (``tests/test_guidance_observation.py`` pins them against a
+recomputation from the definitions).
+
 Measured (``training/RESULTS.md``): on held-out scenarios of ``ScenarioSampler()`` the law
 alone flies most transfers within the default tolerances, at a cost within about 1 % of
 the DDP optimum.
@@ -64,8 +76,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..dynamics import ELEMENTS_MEE, FRAME_TNH, rhs_mee
-from ..shadow import position_mee, sunlit_fraction
+from ..dynamics import ELEMENTS_MEE
+from ..shadow import position_mee_cs, sunlit_fraction
 from ..elements import angle_difference, kepler_to_mee_scalar
 
 SENSITIVITY = 16  # first index of the 6 x 3 sensitivity block
@@ -81,6 +93,18 @@ PHASE_FLOOR_REVS = 2.0  # least time to go of the phase correction [revolutions]
 PHASE_MARGIN_REVS = 1.0  # the phase correction plans to end this long before the final time
 LAW_BOUND = 3.0  # largest thrust of one multiplier's term [u_max]
 MIN_MEAN_SUNLIT_SQUARED = 0.1  # floor of the orbit's mean nu^2 that scales the phase term
+KEPLER_ITERATIONS = 8  # most Halley steps of Kepler's equation (e < 0.95 in every episode)
+KEPLER_TOLERANCE = 1e-17  # Kepler's equation is solved when the error bound [rad] is below this
+KEPLER_SERIES_STEP = 0.1  # below this [rad] a step's sine and cosine come from their series (to 3e-19)
+#: Below this eccentricity the series start (its step below 0.1 rad, its error below e^4 / 3 <
+#: 3e-5) and two Halley steps (errors below e / (1 - e)^2 times the cube of the error before:
+#: 1e-15, then 1e-46) solve Kepler's equation to round-off; below KEPLER_ONE_STEP_E (start
+#: error 6e-8) one step does (3e-24).
+KEPLER_VECTOR_E = 0.09
+KEPLER_ONE_STEP_E = 0.02
+#: Columns of the samples' scratch: N_AVERAGE and N_PARTIAL rounded up to a multiple of 8 doubles
+#: (an AVX-512 register; of 4 too), so the vectorised Kepler loop has no scalar remainder.
+SAMPLE_LANES = 16
 CLIP = 30.0
 ERR_SCALE = 10.0
 
@@ -96,23 +120,54 @@ def mean_longitude(f, g, L):
 
 
 @njit(cache=True, error_model="numpy")
-def true_longitude(f, g, lon):
-    """True longitude [rad] at mean longitude ``lon`` of an ellipse with MEE ``f, g`` (Kepler's equation)."""
+def true_longitude_cs(e, c_peri, s_peri, M, cM, sM):
+    """``(cos L, sin L)`` of the true longitude at mean anomaly ``M`` (cosine ``cM``, sine ``sM``)
+    of an ellipse of eccentricity ``e`` whose longitude of pericentre has cosine ``c_peri`` and
+    sine ``s_peri`` (:func:`pericentre_cs`).
+
+    Halley's method on Kepler's equation from a third-order series start, carrying ``cos E`` and
+    ``sin E`` along: each step rotates them by the step, by a series once the step is small
+    (exact to round-off below ``KEPLER_SERIES_STEP``), so a solve of a near-circular orbit
+    needs no sine or cosine beyond ``M``'s (which the caller may rotate from a neighbouring
+    sample) instead of two a step.
+    """
+    # E - M from a third-order start (error ~ e^4), then Halley's method: after a step s the
+    # error is below e s^3 / (1 - e)^2 (to leading order); stop once that is below round-off.
+    # Carrying E - M, not E, keeps the residual free of the cancellation of two large angles.
+    offset, cE, sE = 0.0, cM, sM
+    step = -e * sM * (1.0 + e * cM + e * e * (1.5 * cM * cM - 0.5))
+    tolerance = KEPLER_TOLERANCE * (1.0 - e) * (1.0 - e)
+    for it in range(KEPLER_ITERATIONS + 1):
+        offset -= step
+        if abs(step) < KEPLER_SERIES_STEP:
+            cE, sE = _rotate_small(cE, sE, step)
+        else:
+            cE, sE = math.cos(M + offset), math.sin(M + offset)
+        if it > 0 and e * abs(step) * step * step < tolerance:
+            break
+        residual = offset - e * sE
+        slope = 1.0 - e * cE
+        step = residual * slope / (slope * slope - 0.5 * residual * e * sE)
+    return _true_from_eccentric(e, math.sqrt(1.0 - e * e), c_peri, s_peri, cE, sE)
+
+
+@njit(cache=True, error_model="numpy")
+def pericentre_cs(f, g):
+    """Eccentricity, longitude of pericentre ``atan2(g, f)`` and its cosine and sine (on a
+    circular orbit those of the angle ``atan2`` gives, which depends on the signs of zeros)."""
     e = math.sqrt(f * f + g * g)
     lon_peri = math.atan2(g, f)
-    M = lon - lon_peri
-    E = M + e * math.sin(M)
-    for _ in range(6):  # Newton; e < 0.95 in every episode
-        E -= (E - e * math.sin(E) - M) / (1.0 - e * math.cos(E))
-    return lon_peri + 2.0 * math.atan2(math.sqrt(1.0 + e) * math.sin(0.5 * E), math.sqrt(1.0 - e) * math.cos(0.5 * E))
+    if e > 0.0:
+        return e, lon_peri, f / e, g / e
+    return e, lon_peri, math.cos(lon_peri), math.sin(lon_peri)
 
 
 @njit(cache=True, error_model="numpy")
 def mean_motion_integral(a0, a1, duration):
     """``int n dt`` (``mu = 1``) over ``duration`` while ``a`` goes linearly from ``a0`` to ``a1``."""
     if abs(a1 - a0) < 1e-12 * a0:
-        return duration * a0 ** -1.5
-    return duration * 2.0 * (a0 ** -0.5 - a1 ** -0.5) / (a1 - a0)
+        return duration / (a0 * math.sqrt(a0))
+    return duration * 2.0 * (1.0 / math.sqrt(a0) - 1.0 / math.sqrt(a1)) / (a1 - a0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -135,7 +190,7 @@ def short_period_a(a, e, cos_nu, sin2_i, arg_latitude, j2c):
     """
     one_minus_e2 = 1.0 - e * e
     a_over_r3 = ((1.0 + e * cos_nu) / one_minus_e2) ** 3
-    return j2c / a * ((a_over_r3 - one_minus_e2 ** -1.5) * (1.0 - 1.5 * sin2_i)
+    return j2c / a * ((a_over_r3 - 1.0 / (one_minus_e2 * math.sqrt(one_minus_e2))) * (1.0 - 1.5 * sin2_i)
                       + 1.5 * sin2_i * a_over_r3 * math.cos(2.0 * arg_latitude))
 
 
@@ -186,8 +241,9 @@ def sin2_inclination(h, k):
 
 
 @njit(cache=True, error_model="numpy")
-def predicted_mean_longitude(a_mean, a_target_mean, e2, ci, f, g, L, time_to_go, j2c):
-    """Mean longitude [rad] at the final time if the mean ``a`` goes linearly to its target.
+def predicted_mean_longitude(a_mean, a_target_mean, e2, ci, lon_now, time_to_go, j2c):
+    """Mean longitude [rad] at the final time if the mean ``a`` goes linearly to its target
+    (``lon_now``: the mean longitude now, :func:`mean_longitude`).
 
     Keplerian mean motion of the mean semi-major axis plus the J2 secular rates of the
     node, the pericentre and the mean anomaly, evaluated on the mid-transfer orbit (the
@@ -195,40 +251,131 @@ def predicted_mean_longitude(a_mean, a_target_mean, e2, ci, f, g, L, time_to_go,
     """
     drift = mean_motion_integral(a_mean, a_target_mean, time_to_go)
     d_raan, d_argp, d_mean = secular_rates(0.5 * (a_mean + a_target_mean), e2, ci, j2c)
-    return mean_longitude(f, g, L) + drift * (1.0 + d_raan + d_argp + d_mean)
+    return lon_now + drift * (1.0 + d_raan + d_argp + d_mean)
 
 
 @njit(cache=True, error_model="numpy")
-def sensitivities(p, f, g, h, k, L, m, umax, j2c, out):
-    """``d(a, f, g, h, k, L)/dt`` per unit TNH thrust ``umax``, rows of ``out (6, 3)`` (adimensional)."""
-    x = np.empty(7)
-    x[0], x[1], x[2], x[3], x[4], x[5], x[6] = p, f, g, h, k, L, m
-    u = np.zeros(3)
-    base = np.empty(7)
-    pert = np.empty(7)
-    rhs_mee(x, u, FRAME_TNH, j2c, 0.0, base)
-    one_minus_e2 = 1.0 - f * f - g * g
-    for d in range(3):
-        u[:] = 0.0
-        u[d] = umax
-        rhs_mee(x, u, FRAME_TNH, j2c, 0.0, pert)
-        dp = pert[0] - base[0]
-        df = pert[1] - base[1]
-        dg = pert[2] - base[2]
-        # a = p / (1 - f^2 - g^2): chain rule (the rates are exactly affine in the thrust).
-        out[0, d] = dp / one_minus_e2 + 2.0 * p * (f * df + g * dg) / one_minus_e2 ** 2
-        out[1, d] = df
-        out[2, d] = dg
-        out[3, d] = pert[3] - base[3]
-        out[4, d] = pert[4] - base[4]
-        out[5, d] = pert[5] - base[5]
+def gauss_rates(p, f, g, h, k, cL, sL, scales, out):
+    """Rates of ``(a, f, g, h, k, L)`` per unit TNH acceleration, row ``j`` times ``scales[j]``,
+    into ``out (6, 3)`` (columns ``t, n, h``), at true longitude ``L`` (cosine ``cL``, sine ``sL``).
+
+    The thrust-dependent part of :func:`orbit_env.dynamics.rhs_mee` (the Gauss equations are
+    affine in the acceleration: J2 and the Keplerian drift drop out) through the rotation from
+    TNH to RTN by the flight-path angle; ``a``'s is the energy equation's ``2 a^2 v``. The
+    entries that are exactly 0 (``a`` under normal and out-of-plane thrust, ``h, k, L`` under
+    in-plane thrust) are written as 0. ``scales[1:5]`` must be equal (:func:`sensitivity_scales`).
+    """
+    sqp = math.sqrt(p)
+    a = p / (1.0 - f * f - g * g)
+    r = _rates(f, g, h, k, cL, sL, sqp, 0.5 * (1.0 + h * h + k * k), 2.0 * a * a / sqp, scales[0], scales[1],
+               scales[5])
+    out[0, 0], out[0, 1], out[0, 2] = r[0], 0.0, 0.0
+    out[1, 0], out[1, 1], out[1, 2] = r[1], r[2], r[3]
+    out[2, 0], out[2, 1], out[2, 2] = r[4], r[5], r[6]
+    out[3, 0], out[3, 1], out[3, 2] = 0.0, 0.0, r[7]
+    out[4, 0], out[4, 1], out[4, 2] = 0.0, 0.0, r[8]
+    out[5, 0], out[5, 1], out[5, 2] = 0.0, 0.0, r[9]
 
 
 @njit(cache=True, error_model="numpy")
-def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, rendezvous, light, obs):
+def _rates(f, g, h, k, cL, sL, sqp, half_s2, two_a2_sqp, s_a, s_e, s_L):
+    """The ten non-zero entries of :func:`gauss_rates`, ``(a_t, f_t, f_n, f_h, g_t, g_n, g_h,
+    h_h, k_h, L_h)``, scaled by ``s_a`` (``a``), ``s_e`` (``f, g, h, k``) and ``s_L`` (``L``), from
+    the orbit's constants ``sqrt(p)``, ``(1 + h^2 + k^2) / 2`` and ``2 a^2 / sqrt(p)``."""
+    w = 1.0 + f * cL + g * sL
+    q = sqp / w
+    hk = h * sL - k * cL
+    vr = f * sL - g * cL
+    vn = math.sqrt(vr * vr + w * w)
+    inv_vn = 1.0 / vn
+    cg = w * inv_vn
+    sg = vr * inv_vn
+    # RTN partials (radial, transverse) of f, g
+    f_r = sqp * sL
+    f_th = q * ((w + 1.0) * cL + f)
+    g_r = -sqp * cL
+    g_th = q * ((w + 1.0) * sL + g)
+    # TNH columns: t = sin(gamma) r + cos(gamma) theta, n = sin(gamma) theta - cos(gamma) r
+    qh = s_e * q * hk
+    qs = s_e * q * half_s2
+    return (s_a * two_a2_sqp * vn,  # da/dt = 2 a^2 v a_t, v = vn / sqrt(p)
+            s_e * (f_r * sg + f_th * cg), s_e * (f_th * sg - f_r * cg), -qh * g,
+            s_e * (g_r * sg + g_th * cg), s_e * (g_th * sg - g_r * cg), qh * f,
+            qs * cL, qs * sL, s_L * q * hk)
+
+
+@njit(cache=True, error_model="numpy")
+def _sample_rates(f, g, h, k, orbit, samples, rates):
+    """:func:`_rates` of every sample of ``samples`` (``(2, lanes)``: ``cos L``, ``sin L``) into
+    ``rates (9, lanes)`` (the slow rows' nine non-zero entries; a loop the compiler vectorises)."""
+    for q in range(samples.shape[1]):
+        r = _rates(f, g, h, k, samples[0, q], samples[1, q], *orbit)
+        for j in range(9):
+            rates[j, q] = r[j]
+
+
+@njit(cache=True, error_model="numpy")
+def _accumulate(W, weights, rates, n):
+    """``W += sum_q weights[q] B_q B_q^T`` over the first ``n`` samples (lower triangle and
+    diagonal) from their :func:`_sample_rates`; the entries that are structurally 0 are skipped."""
+    # thirteen scalar sums (kept in registers), in the order of _GRAMIAN_ENTRIES
+    w00 = w10 = w11 = w20 = w21 = w22 = w31 = w32 = w33 = w41 = w42 = w43 = w44 = 0.0
+    for q in range(n):
+        w = weights[q]
+        at, ft, fn, fh = rates[0, q], rates[1, q], rates[2, q], rates[3, q]
+        gt, gn, gh, hh, kh = rates[4, q], rates[5, q], rates[6, q], rates[7, q], rates[8, q]
+        w00 += w * (at * at)
+        w10 += w * (ft * at)
+        w11 += w * (ft * ft + fn * fn + fh * fh)
+        w20 += w * (gt * at)
+        w21 += w * (gt * ft + gn * fn + gh * fh)
+        w22 += w * (gt * gt + gn * gn + gh * gh)
+        w31 += w * (hh * fh)
+        w32 += w * (hh * gh)
+        w33 += w * (hh * hh)
+        w41 += w * (kh * fh)
+        w42 += w * (kh * gh)
+        w43 += w * (kh * hh)
+        w44 += w * (kh * kh)
+    sums = (w00, w10, w11, w20, w21, w22, w31, w32, w33, w41, w42, w43, w44)
+    for n_entry in range(len(_GRAMIAN_ENTRIES)):
+        i, j = _GRAMIAN_ENTRIES[n_entry]
+        W[i, j] += sums[n_entry]
+
+
+#: The lower-triangle entries of the slow elements' Gramian that are not structurally 0 (``a``
+#: moves under tangential thrust only, ``h`` and ``k`` under out-of-plane thrust only).
+_GRAMIAN_ENTRIES = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2), (3, 1), (3, 2), (3, 3), (4, 1), (4, 2),
+                    (4, 3), (4, 4))
+
+
+@njit(cache=True, error_model="numpy")
+def sensitivity_scales(m, umax, a_target, tof, scales):
+    """Row factors of ``B~`` into ``scales (6,)``: full thrust ``umax / m`` over the time of
+    flight, ``a`` scaled as observation 7, ``f, g, h, k`` by ``ERR_SCALE``, ``L`` in rad."""
+    c = umax / m * tof
+    scales[0] = ERR_SCALE / a_target * c
+    for j in range(1, 5):
+        scales[j] = ERR_SCALE * c
+    scales[5] = c
+
+
+@njit(cache=True, error_model="numpy")
+def guidance_scratch():
+    """Scratch arrays of the guidance observation: ``sens (6, 3), scales (6,), M (5, 5), A (5, 5),
+    rhs (5,), sol (5,), samples (13, SAMPLE_LANES)`` (the step kernels hold one per thread: no
+    allocation per step)."""
+    return (np.empty((6, 3)), np.empty(6), np.empty((5, 5)), np.empty((5, 5)), np.empty(5), np.empty(5),
+            np.empty((13, SAMPLE_LANES)))
+
+
+@njit(cache=True, error_model="numpy")
+def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stages, step, rendezvous, light, obs,
+                           scratch):
     """Writes entries ``16..53`` of the guidance observation into ``obs`` (see the module docstring).
 
-    ``light``: the stage's light row (:mod:`orbit_env.shadow`; code 0 without a shadow).
+    ``light``: the stage's light row (:mod:`orbit_env.shadow`; code 0 without a shadow);
+    ``scratch``: :func:`guidance_scratch`.
     ``obs[:16]`` must hold the standard entries already; ``target`` is the target MEE.
     Without ``rendezvous`` the phase is free: the phase error (39-42) is 0 (its cosine 1)
     and the linear-guidance law has no phase term.
@@ -243,8 +390,9 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     # Sensitivities at the stage midpoint: the true longitude advances ~ half a stage.
     w = 1.0 + f * math.cos(L) + g * math.sin(L)
     L_mid = L + 0.5 * dt * w * w / (p * math.sqrt(p))
-    sens = np.empty((6, 3))
-    _scaled_sensitivities(p, f, g, h, k, L_mid, m, umax, j2c, a_target, tof, sens)
+    sens, scales = scratch[0], scratch[1]
+    sensitivity_scales(m, umax, a_target, tof, scales)
+    gauss_rates(p, f, g, h, k, math.cos(L_mid), math.sin(L_mid), scales, sens)
     for j in range(6):
         for d in range(3):
             obs[SENSITIVITY + 3 * j + d] = sens[j, d]
@@ -258,13 +406,14 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     # otherwise set the law's gains at the end). The target's short-period terms are those
     # at the final true longitude: the target's with rendezvous, else the predicted one.
     a_m, f_m, g_m = mean_a_fg(p, f, g, h, k, L, j2c)
+    lon_now = mean_longitude(f, g, L)
     tp, tf, tg, th, tk, tL = target[0], target[1], target[2], target[3], target[4], target[5]
     if rendezvous:
         ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, tL, j2c)
-        lon_final = predicted_mean_longitude(a_m, ta_m, e2, ci, f, g, L, time_to_go, j2c)
+        lon_final = predicted_mean_longitude(a_m, ta_m, e2, ci, lon_now, time_to_go, j2c)
         dphi = angle_difference(mean_longitude(tf, tg, tL), lon_final)
     else:  # final true longitude from the predicted mean longitude, to first order in e
-        lon_final = predicted_mean_longitude(a_m, a_target, e2, ci, f, g, L, time_to_go, j2c)
+        lon_final = predicted_mean_longitude(a_m, a_target, e2, ci, lon_now, time_to_go, j2c)
         L_final = lon_final + 2.0 * (tf * math.sin(lon_final) - tg * math.cos(lon_final))
         ta_m, tf_m, tg_m = mean_a_fg(tp, tf, tg, th, tk, L_final, j2c)
         dphi = 0.0
@@ -286,18 +435,16 @@ def observe_guidance_extra(x, elements, a_target, target, umax, j2c, dt, n_stage
     pred[3] = ERR_SCALE * (th - tan_half_i * math.cos(raan_f))
     pred[4] = ERR_SCALE * (tk - tan_half_i * math.sin(raan_f))
     lam = obs[MULTIPLIERS:MULTIPLIERS + 6]
-    linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_go, pred, dphi, light, lam)
+    _linear_guidance(p, f, g, h, k, lon_now, m, umax, a_target, tof, dt, time_to_go, pred, dphi, light, lam,
+                     scratch)
 
 
 @njit(cache=True, error_model="numpy")
-def _scaled_sensitivities(p, f, g, h, k, L, m, umax, j2c, a_target, tof, sens):
+def scaled_sensitivities(p, f, g, h, k, L, m, umax, a_target, tof, sens):
     """``B~`` of ``a, f, g, h, k, L`` (observation scaling) at true longitude ``L``, into ``sens (6, 3)``."""
-    sensitivities(p, f, g, h, k, L, m, umax, j2c, sens)
-    for d in range(3):
-        sens[0, d] *= ERR_SCALE / a_target * tof
-        for j in range(1, 5):
-            sens[j, d] *= ERR_SCALE * tof
-        sens[5, d] *= tof
+    scales = np.empty(6)
+    sensitivity_scales(m, umax, a_target, tof, scales)
+    gauss_rates(p, f, g, h, k, math.cos(L), math.sin(L), scales, sens)
 
 
 @njit(cache=True, error_model="numpy")
@@ -325,11 +472,10 @@ def solve_spd(A, b, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _add_outer(W, weight, u, v):
-    n = u.shape[0]
-    for i in range(n):
-        for j in range(n):
-            W[i, j] += weight * u[i] * v[j]
+def _mirror_lower(W):
+    for i in range(5):
+        for j in range(i + 1, 5):
+            W[i, j] = W[j, i]
 
 
 @njit(cache=True, error_model="numpy")
@@ -342,42 +488,144 @@ def guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, 
     scaled sensitivities, ``nu`` the sunlit fraction under ``light``, the stage's light row,
     held: the thrust the shadow leaves): the partial revolution flown first, then whole
     revolutions, each the lit average times a period. All are sampled uniformly in mean
-    longitude (``N_AVERAGE``, ``N_PARTIAL`` points).
+    longitude (``N_AVERAGE``, ``N_PARTIAL`` points). ``j2c`` is unused (J2 does not change
+    the authority of the thrust) and kept for the callers' argument list.
     """
-    sens = np.empty((6, 3))
+    scratch = guidance_scratch()
+    sensitivity_scales(m, umax, a_target, tof, scratch[1])
+    nu2_mean = _gramian(p, f, g, h, k, mean_longitude(f, g, L), tof, time_to_go, M, W, light, scratch[1],
+                        scratch[6])
+    _mirror_lower(M)
+    _mirror_lower(W)
+    return nu2_mean
+
+
+@njit(cache=True, error_model="numpy")
+def _gramian(p, f, g, h, k, lon_now, tof, time_to_go, M, W, light, scales, samples):
+    """:func:`guidance_gramian`'s lower triangles (``lon_now``: the mean longitude now;
+    ``scales``: :func:`sensitivity_scales`; ``samples``: scratch ``(13, lanes)``: the samples'
+    ``cos L, sin L``, their nine rates, their weights)."""
     M[:, :] = 0.0
+    W[:, :] = 0.0
     lit = light[0] != 0.0
-    Mw = np.zeros((5, 5)) if lit else M
     nu2_mean = 0.0
-    lon0 = mean_longitude(f, g, L)
-    for q in range(N_AVERAGE):
-        Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * q / N_AVERAGE)
-        _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
-        for d in range(3):
-            _add_outer(M, 1.0 / N_AVERAGE, sens[:5, d], sens[:5, d])
-        if lit:
-            nu2 = _sunlit_squared(p, f, g, h, k, Lq, light)
-            nu2_mean += nu2 / N_AVERAGE
-            for d in range(3):
-                _add_outer(Mw, nu2 / N_AVERAGE, sens[:5, d], sens[:5, d])
-    period = 2.0 * math.pi * (p / (1.0 - f * f - g * g)) ** 1.5
+    e, lon_peri, c_peri, s_peri = pericentre_cs(f, g)
+    a = p / (1.0 - e * e)
+    sqp = math.sqrt(p)
+    orbit = (sqp, 0.5 * (1.0 + h * h + k * k), 2.0 * a * a / sqp, scales[0], scales[1], scales[5])
+    M0 = lon_now - lon_peri
+    longitudes, rates, weights = samples[0:2], samples[2:11], samples[11]
+    sample_longitudes(e, c_peri, s_peri, M0, 2.0 * math.pi / N_AVERAGE, N_AVERAGE, longitudes)
+    _sample_rates(f, g, h, k, orbit, longitudes, rates)
+    weights[:] = 1.0 / N_AVERAGE
+    _accumulate(M, weights, rates, N_AVERAGE)
+    if lit:
+        for q in range(N_AVERAGE):
+            weights[q] = _sunlit_squared(p, f, g, h, k, longitudes[0, q], longitudes[1, q], light) / N_AVERAGE
+            nu2_mean += weights[q]
+        _accumulate(W, weights, rates, N_AVERAGE)
+    period = 2.0 * math.pi * a * math.sqrt(a)
     revs = time_to_go / period
     full = math.floor(revs)
-    W[:, :] = Mw * (full * period / tof)
+    whole = full * period / tof
+    for i in range(5):
+        for j in range(i + 1):
+            W[i, j] = (W[i, j] if lit else M[i, j]) * whole
     if revs > full:
         w = (revs - full) * period / tof / N_PARTIAL
+        spacing = 2.0 * math.pi * (revs - full) / N_PARTIAL
+        sample_longitudes(e, c_peri, s_peri, M0 + 0.5 * spacing, spacing, N_PARTIAL, longitudes)
+        _sample_rates(f, g, h, k, orbit, longitudes, rates)
         for q in range(N_PARTIAL):
-            Lq = true_longitude(f, g, lon0 + 2.0 * math.pi * (revs - full) * (q + 0.5) / N_PARTIAL)
-            _scaled_sensitivities(p, f, g, h, k, Lq, m, umax, j2c, a_target, tof, sens)
-            wq = w * _sunlit_squared(p, f, g, h, k, Lq, light) if lit else w
-            for d in range(3):
-                _add_outer(W, wq, sens[:5, d], sens[:5, d])
+            weights[q] = w * _sunlit_squared(p, f, g, h, k, longitudes[0, q], longitudes[1, q], light) if lit else w
+        _accumulate(W, weights, rates, N_PARTIAL)
     return nu2_mean if lit else 1.0
 
 
 @njit(cache=True, error_model="numpy")
-def _sunlit_squared(p, f, g, h, k, L, light):
-    rx, ry, rz = position_mee(p, f, g, h, k, L)
+def sample_longitudes(e, c_peri, s_peri, M_first, spacing, n, out):
+    """``cos L``, ``sin L`` of the true longitudes at the ``n`` mean anomalies ``M_first + q
+    spacing`` into ``out[0, :n]``, ``out[1, :n]`` (:func:`true_longitude_cs` of each; ``out``:
+    ``(2, lanes)``, ``lanes >= n`` a multiple of the SIMD width).
+
+    The cosines and sines of the evenly spaced mean anomalies come by rotation (one sine and
+    cosine for all). Below ``KEPLER_VECTOR_E`` Kepler's equation is solved for all samples at
+    once by the same series start and a fixed number of Halley steps (one or two: enough there
+    for round-off), a loop without branches that the compiler vectorises; above it sample by
+    sample.
+    """
+    cM, sM = math.cos(M_first), math.sin(M_first)
+    c_step, s_step = math.cos(spacing), math.sin(spacing)
+    lanes = out.shape[1]  # the samples beyond n are solved too (and ignored): no scalar remainder
+    for q in range(lanes):
+        out[0, q], out[1, q] = cM, sM
+        cM, sM = cM * c_step - sM * s_step, sM * c_step + cM * s_step
+    if e > KEPLER_VECTOR_E:
+        for q in range(n):
+            out[0, q], out[1, q] = true_longitude_cs(e, c_peri, s_peri, M_first + spacing * q, out[0, q], out[1, q])
+        return
+    root = math.sqrt(1.0 - e * e)
+    # two loops without inner loops (the compiler vectorises innermost loops only)
+    if e <= KEPLER_ONE_STEP_E:
+        for q in range(lanes):
+            cE, sE, offset = _series_start(e, out[0, q], out[1, q])
+            cE, sE, offset = _halley_step(e, cE, sE, offset)
+            out[0, q], out[1, q] = _true_from_eccentric(e, root, c_peri, s_peri, cE, sE)
+    else:
+        for q in range(lanes):
+            cE, sE, offset = _series_start(e, out[0, q], out[1, q])
+            cE, sE, offset = _halley_step(e, cE, sE, offset)
+            cE, sE, offset = _halley_step(e, cE, sE, offset)
+            out[0, q], out[1, q] = _true_from_eccentric(e, root, c_peri, s_peri, cE, sE)
+
+
+@njit(cache=True, error_model="numpy")
+def _series_start(e, cM, sM):
+    """``(cos E, sin E, E - M)`` of the third-order series start of Kepler's equation."""
+    step = -e * sM * (1.0 + e * cM + e * e * (1.5 * cM * cM - 0.5))
+    cE, sE = _rotate_small(cM, sM, step)
+    return cE, sE, -step
+
+
+@njit(cache=True, error_model="numpy")
+def _halley_step(e, cE, sE, offset):
+    """One Halley step of Kepler's equation in ``E - M`` below ``KEPLER_VECTOR_E`` (the step
+    below 3e-5 rad: ``sin = step (1 - step^2 / 6)``, ``cos = 1 - step^2 / 2`` to 1e-20)."""
+    residual = offset - e * sE
+    slope = 1.0 - e * cE
+    step = residual * slope / (slope * slope - 0.5 * residual * e * sE)
+    d2 = step * step
+    s_d = step * (1.0 - d2 * _S3)
+    c_d = 1.0 - 0.5 * d2
+    return cE * c_d + sE * s_d, sE * c_d - cE * s_d, offset - step
+
+
+@njit(cache=True, error_model="numpy")
+def _true_from_eccentric(e, root, c_peri, s_peri, cE, sE):
+    """``(cos L, sin L)`` from the eccentric anomaly's cosine and sine (``root = sqrt(1 - e^2)``)."""
+    inv_d = 1.0 / (1.0 - e * cE)
+    c_nu = (cE - e) * inv_d
+    s_nu = root * sE * inv_d
+    return c_nu * c_peri - s_nu * s_peri, s_nu * c_peri + c_nu * s_peri
+
+
+@njit(cache=True, error_model="numpy")
+def _rotate_small(c, s, step):
+    """``(cos, sin)`` of the angle ``atan2(s, c) - step`` for ``|step| < KEPLER_SERIES_STEP``
+    (the step's sine and cosine from their series)."""
+    d2 = step * step  # Taylor coefficients as products: a division per term would dominate the solve
+    s_d = step * (1.0 - d2 * (_S3 - d2 * (_S5 - d2 * (_S7 - d2 * _S9))))
+    c_d = 1.0 - d2 * (0.5 - d2 * (_C4 - d2 * (_C6 - d2 * _C8)))
+    return c * c_d + s * s_d, s * c_d - c * s_d
+
+
+_S3, _S5, _S7, _S9 = 1.0 / 6.0, 1.0 / 120.0, 1.0 / 5040.0, 1.0 / 362880.0
+_C4, _C6, _C8 = 1.0 / 24.0, 1.0 / 720.0, 1.0 / 40320.0
+
+
+@njit(cache=True, error_model="numpy")
+def _sunlit_squared(p, f, g, h, k, cL, sL, light):
+    rx, ry, rz = position_mee_cs(p, f, g, h, k, cL, sL)
     nu = sunlit_fraction(rx, ry, rz, light)
     return nu * nu
 
@@ -390,24 +638,32 @@ def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_g
     phase error [rad] (0 without rendezvous); ``light``: the stage's light row (with a shadow
     the law is the minimum-energy one for the thrust the shadow leaves, ``u = nu B~^T lam``:
     its Gramian weights each point by ``nu^2``, its phase term by the orbit's mean ``nu^2``).
-    Times are adimensional.
+    Times are adimensional; ``j2c`` is unused (see :func:`guidance_gramian`).
     """
+    _linear_guidance(p, f, g, h, k, mean_longitude(f, g, L), m, umax, a_target, tof, dt, time_to_go, pred, dphi,
+                     light, lam, guidance_scratch())
+
+
+@njit(cache=True, error_model="numpy")
+def _linear_guidance(p, f, g, h, k, lon_now, m, umax, a_target, tof, dt, time_to_go, pred, dphi, light, lam,
+                     scratch):
+    sens, scales, M, A, rhs, sol, samples = scratch
     e2 = f * f + g * g
     a = p / (1.0 - e2)
-    period = 2.0 * math.pi * a ** 1.5
-    M = np.empty((5, 5))
-    A = np.empty((5, 5))
-    nu2_mean = guidance_gramian(p, f, g, h, k, L, m, umax, j2c, a_target, tof, time_to_go, M, A, light)
+    period = 2.0 * math.pi * a * math.sqrt(a)
+    sensitivity_scales(m, umax, a_target, tof, scales)
+    nu2_mean = _gramian(p, f, g, h, k, lon_now, tof, time_to_go, M, A, light, scales, samples)
     for j in range(5):
         A[j, j] += M[j, j] * SOFT_STAGES * dt / tof
-    sol = np.empty(5)
-    solve_spd(A, pred.copy(), sol)
+        rhs[j] = pred[j]
+    solve_spd(A, rhs, sol)
     for j in range(5):
         lam[j] = sol[j]
     T = max(time_to_go - PHASE_MARGIN_REVS * period, PHASE_FLOOR_REVS * period)
     a_mid = 0.5 * (a + a_target)
-    b = 2.0 * a_mid ** 1.5 * umax / m
-    n_prime = -1.5 * a_mid ** -2.5
+    sqrt_a_mid = math.sqrt(a_mid)
+    b = 2.0 * a_mid * sqrt_a_mid * umax / m
+    n_prime = -1.5 / (a_mid * a_mid * sqrt_a_mid)
     du_t = 6.0 * dphi / (b * n_prime * T * T) / max(nu2_mean, MIN_MEAN_SUNLIT_SQUARED)
     lam[0] += du_t / math.sqrt(M[0, 0])
     lam[5] = 0.0

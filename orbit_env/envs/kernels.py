@@ -19,7 +19,7 @@ from ..elements import angle_difference, kepler_to_mee_scalar, mee_to_kepler_sca
 from ..shadow import (LIGHT_PARAMS, LIGHT_SIZE, light_at, position_mee, sunlit_fraction,
                       sunlit_fraction_of_state)
 from ..stage_map import WORK_ROWS, parallel_chunks, rk4_stage_work
-from .guidance import GUIDANCE_SIZE, observe_guidance_extra
+from .guidance import GUIDANCE_SIZE, guidance_scratch, observe_guidance_extra
 
 # Columns of the per-spacecraft parameter rows.
 P_DT = 0  # stage duration [t_ref]
@@ -93,12 +93,13 @@ def _as_mee(x, elements):
 
 
 @njit(cache=True, error_model="numpy")
-def observe(x, params, step, elements, obs, light):
+def observe(x, params, step, elements, obs, light, scratch):
     """Writes the observation of state ``x`` at stage ``step`` into ``obs``.
 
     ``(16,)`` for the standard layout, ``(GUIDANCE_SIZE,)`` for the guidance layout
     (``params[P_OBS_MODE]``; :mod:`orbit_env.envs.guidance`), 3 more with ``-light``.
-    ``light``: scratch ``(LIGHT_SIZE,)``, left holding stage ``step``'s light row.
+    ``light``: scratch ``(LIGHT_SIZE,)``, left holding stage ``step``'s light row;
+    ``scratch``: :func:`orbit_env.envs.guidance.guidance_scratch`.
     """
     p, f, g, h, k, L = _as_mee(x, elements)
     a = p / (1.0 - f * f - g * g)
@@ -126,7 +127,7 @@ def observe(x, params, step, elements, obs, light):
     light_at(params[P_LIGHT:P_LIGHT + LIGHT_PARAMS], (step + 0.5) * params[P_DT], light)
     if mode == OBS_GUIDANCE or mode == OBS_GUIDANCE_LIGHT:
         observe_guidance_extra(x, elements, params[P_A_TARGET], t, params[P_UMAX], params[P_J2C], params[P_DT],
-                               params[P_N_STAGES], step, params[P_RENDEZVOUS] != 0.0, light, obs)
+                               params[P_N_STAGES], step, params[P_RENDEZVOUS] != 0.0, light, obs, scratch)
     if mode == OBS_STANDARD_LIGHT or mode == OBS_GUIDANCE_LIGHT:
         at = OBS_SIZE if mode == OBS_STANDARD_LIGHT else GUIDANCE_SIZE
         observe_light(p, f, g, h, k, L, light, obs, at)
@@ -223,7 +224,8 @@ def _end_code(x, elements, params):
 
 
 @njit(cache=True, error_model="numpy")
-def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_out, elem_out, sunlit_out, work):
+def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_out, elem_out, sunlit_out, work,
+              scratch):
     # Thrust: the action in [-1, 1]^3 scaled by u_max, then projected onto |u| <= u_max.
     umax = params[P_UMAX]
     u = work[5, :3]
@@ -260,7 +262,7 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
     sunlit_out[0] = sunlit_fraction_of_state(x_out, elements, light)
     code = _end_code(x_out, elements, params)
     if code == RUNNING or code == REENTRY or code == ESCAPE:
-        observe(x_out, params, step + 1, elements, obs_out, light)
+        observe(x_out, params, step + 1, elements, obs_out, light, scratch)
         for j in range(obs_out.shape[0]):
             # Finite as float32 too: the environments return the observation in float32.
             if not abs(obs_out[j]) <= FLOAT32_MAX:
@@ -270,7 +272,7 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
         # Keep the last valid state so the observation stays finite and meaningful.
         for j in range(STATE_SIZE):
             x_out[j] = x[j]
-        observe(x, params, step, elements, obs_out, light)
+        observe(x, params, step, elements, obs_out, light, scratch)
     elif step + 1 >= params[P_N_STAGES] and code == RUNNING:
         code = FINAL_TIME
     kepler_physical(x_out, params, elements, elem_out)
@@ -281,10 +283,11 @@ def _step_one(x, action, params, step, n_sub, elements, x_out, obs_out, thrust_o
 @njit(cache=True, error_model="numpy")
 def _step_serial(x, actions, params, steps, n_sub, elements, x_out, obs, thrust, elem, sunlit, codes, costs):
     work = np.empty((STEP_WORK_ROWS, STATE_SIZE))
+    scratch = guidance_scratch()
     for b in range(x.shape[0]):
         codes[b], costs[b] = _step_one(
             x[b], actions[b], params[b], steps[b], n_sub, elements, x_out[b], obs[b], thrust[b], elem[b],
-            sunlit[b:b + 1], work
+            sunlit[b:b + 1], work, scratch
         )
 
 
@@ -295,10 +298,11 @@ def _step_parallel(x, actions, params, steps, n_sub, elements, x_out, obs, thrus
     n = x.shape[0]
     for c in prange(n_chunks):
         work = np.empty((STEP_WORK_ROWS, STATE_SIZE))
+        scratch = guidance_scratch()
         for b in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             codes[b], costs[b] = _step_one(
                 x[b], actions[b], params[b], steps[b], n_sub, elements, x_out[b], obs[b], thrust[b], elem[b],
-                sunlit[b:b + 1], work,
+                sunlit[b:b + 1], work, scratch,
             )
 
 
@@ -323,8 +327,9 @@ def step_batch(x, actions, params, steps, n_sub, elements, out, parallel):
 def observe_batch(x, params, steps, elements, obs, elem):
     """Observations ``(B, obs_size)`` and physical elements ``(B, 6)`` of a batch of states."""
     light = np.empty(LIGHT_SIZE)
+    scratch = guidance_scratch()
     for b in range(x.shape[0]):
-        observe(x[b], params[b], steps[b], elements, obs[b], light)
+        observe(x[b], params[b], steps[b], elements, obs[b], light, scratch)
         kepler_physical(x[b], params[b], elements, elem[b])
 
 

@@ -63,6 +63,9 @@ class LinearGuidancePolicy:
             plain guidance layout bit for bit).
     """
 
+    #: ``predict`` takes a batch of observations (the scorer flies many episodes at once).
+    predicts_batches = True
+
     def __init__(self, rendezvous: bool = True) -> None:
         self.rendezvous = check_bool("rendezvous", rendezvous)
         self.name = NAME if self.rendezvous else f"{NAME}-slow"

@@ -69,6 +69,8 @@ DEFAULT_CACHE = "outputs/references/cache"
 _ENV_KWARGS_SET_HERE = ("scenario", "sampler", "render_mode")
 
 ReferenceFn = Callable[[Scenario], Any]  # scenario -> ddp_baseline.DDPResult
+#: Episodes flown at once by a policy that predicts batches (:func:`evaluate`).
+BATCH_EPISODES = 16
 
 
 # ------------------------------------------------------------------------------ policies
@@ -81,6 +83,10 @@ class Agent(Protocol):
         env_kwargs: Keyword arguments of :class:`OrbitRaisingEnv` it was trained with
             (``elements``, ``rendezvous``, ``terminal_weight``, ...; ``scenario`` and
             ``sampler`` are ignored: the scorer sets the scenario).
+
+    An agent whose ``predict`` also takes a batch of observations ``(n, obs)`` says so with a
+    true ``predicts_batches`` attribute: the scorer then flies many episodes at once
+    (:func:`run_episodes`).
     """
 
     name: str
@@ -298,6 +304,78 @@ def _final_mass_kg(env: gym.Env) -> float | None:
         return None
 
 
+class EpisodeRun:
+    """One deterministic episode in progress: what :func:`run_episode` and
+    :func:`run_episodes` record of it, step by step.
+
+    Args:
+        env: The (wrapped) environment, reset here with ``seed`` and ``scenario``.
+        scenario: Passed as ``reset(options={"scenario": scenario})``.
+        seed: The reset seed.
+        record: Keep the per-step history.
+    """
+
+    def __init__(self, env: gym.Env, scenario: Scenario, seed: int, record: bool = False) -> None:
+        self.t0 = time.perf_counter()
+        self.env, self.scenario, self.record = env, scenario, record
+        self.obs, self.info = env.reset(seed=seed, options={"scenario": scenario})
+        self.elements = [np.asarray(self.info["elements"], float)]
+        self.thrust: list[np.ndarray] = []
+        self.cost = [0.0]
+        self.missed: list[bool] = []
+        self.total_reward, self.steps, self.done = 0.0, 0, False
+        self.wall_s = 0.0
+        self.max_steps = 2 * scenario.n_stages + 10  # the env ends at n_stages; this guards a bad wrapper
+
+    def step(self, action: np.ndarray) -> bool:
+        """Steps the environment with ``action``; returns whether the episode ended."""
+        self.obs, reward, terminated, truncated, info = self.env.step(
+            np.asarray(action, dtype=np.float64).reshape(3))
+        self.info = info
+        self.total_reward += float(reward)
+        self.steps += 1
+        self.done = bool(terminated or truncated)
+        if self.record:
+            self.elements.append(np.asarray(info["elements"], float))
+            self.thrust.append(np.asarray(info["thrust_N"], float))
+            self.cost.append(float(info["cost_N2s"]))
+            self.missed.append(bool(info.get("missed_thrust", False)))
+        if self.steps > self.max_steps:
+            raise RuntimeError(f"episode did not end after {self.steps} steps")
+        if self.done:
+            self.wall_s = time.perf_counter() - self.t0
+        return self.done
+
+    def outcome(self, predictor: Any = None) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+        """The raw outcome of the finished episode and (``record``) its history (see
+        :func:`run_episode`)."""
+        info = self.info
+        err = np.asarray(info.get("terminal_error", np.full(6, np.nan)), dtype=float)
+        score = np.asarray(info.get("score_error", np.full(6, np.nan)), dtype=float)
+        outcome = {
+            "is_success": bool(info.get("is_success", False)),
+            "end_reason": str(info.get("end_reason", "truncated")),
+            "terminal_error": dict(zip(ELEMENT_NAMES, err.tolist())),
+            "score_error": dict(zip(SCORE_NAMES, score.tolist())),
+            "cost_N2s": float(info["cost_N2s"]),
+            "final_mass_kg": _final_mass_kg(self.env),
+            "steps": self.steps,
+            "return": self.total_reward,
+            "wall_s": self.wall_s,
+        }
+        stats = getattr(predictor, "stats", None)
+        if isinstance(stats, Mapping):  # a policy that counts its own work (ddp-mpc's solves)
+            outcome["policy_stats"] = {k: v for k, v in stats.items()
+                                       if k in ("n_solves", "n_failed", "solve_wall_s")}
+        history = None
+        if self.record:
+            dt = self.scenario.stage_duration_s
+            history = {"t_s": np.arange(self.steps + 1) * dt, "elements": np.array(self.elements),
+                       "thrust_N": np.array(self.thrust).reshape(-1, 3), "cost_N2s": np.array(self.cost),
+                       "missed_thrust": np.array(self.missed, dtype=bool)}
+        return outcome, history
+
+
 def run_episode(env: gym.Env, predictor_for: Callable[[dict[str, Any]], Predictor], scenario: Scenario,
                 seed: int, record: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
     """One deterministic episode; returns its raw outcome and (``record``) per-step history.
@@ -314,49 +392,40 @@ def run_episode(env: gym.Env, predictor_for: Callable[[dict[str, Any]], Predicto
     as executed by the environment (after any perturbation) and ``missed_thrust (steps,)``
     (bool; all false without a :class:`~orbit_env.wrappers.PerturbationWrapper`).
     """
-    t0 = time.perf_counter()
-    obs, info = env.reset(seed=seed, options={"scenario": scenario})
-    predictor = predictor_for(info)
-    elements, thrust, cost, missed = [np.asarray(info["elements"], float)], [], [0.0], []
-    total_reward, steps = 0.0, 0
-    max_steps = 2 * scenario.n_stages + 10  # the env ends at n_stages; this guards a bad wrapper
-    done = False
-    while not done:
-        action, _ = predictor.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float64).reshape(3))
-        total_reward += float(reward)
-        steps += 1
-        done = bool(terminated or truncated)
-        if record:
-            elements.append(np.asarray(info["elements"], float))
-            thrust.append(np.asarray(info["thrust_N"], float))
-            cost.append(float(info["cost_N2s"]))
-            missed.append(bool(info.get("missed_thrust", False)))
-        if steps > max_steps:
-            raise RuntimeError(f"episode did not end after {steps} steps")
-    err = np.asarray(info.get("terminal_error", np.full(6, np.nan)), dtype=float)
-    score = np.asarray(info.get("score_error", np.full(6, np.nan)), dtype=float)
-    outcome = {
-        "is_success": bool(info.get("is_success", False)),
-        "end_reason": str(info.get("end_reason", "truncated")),
-        "terminal_error": dict(zip(ELEMENT_NAMES, err.tolist())),
-        "score_error": dict(zip(SCORE_NAMES, score.tolist())),
-        "cost_N2s": float(info["cost_N2s"]),
-        "final_mass_kg": _final_mass_kg(env),
-        "steps": steps,
-        "return": total_reward,
-        "wall_s": time.perf_counter() - t0,
-    }
-    stats = getattr(predictor, "stats", None)
-    if isinstance(stats, Mapping):  # a policy that counts its own work (ddp-mpc's solves)
-        outcome["policy_stats"] = {k: v for k, v in stats.items() if k in ("n_solves", "n_failed", "solve_wall_s")}
-    history = None
-    if record:
-        dt = scenario.stage_duration_s
-        history = {"t_s": np.arange(steps + 1) * dt, "elements": np.array(elements),
-                   "thrust_N": np.array(thrust).reshape(-1, 3), "cost_N2s": np.array(cost),
-                   "missed_thrust": np.array(missed, dtype=bool)}
-    return outcome, history
+    run = EpisodeRun(env, scenario, seed, record)
+    predictor = predictor_for(run.info)
+    while not run.done:
+        action, _ = predictor.predict(run.obs, deterministic=True)
+        run.step(action)
+    return run.outcome(predictor)
+
+
+def run_episodes(envs: Sequence[gym.Env], predictor: Predictor, scenarios: Sequence[Scenario],
+                 seeds: Sequence[int], record: bool = False) -> list[tuple[dict[str, Any], Any]]:
+    """:func:`run_episode` of several episodes at once, for a policy that predicts batches
+    (:func:`predicts_batches`): every step stacks the observations of the episodes still
+    running into one ``predict`` call. Episode ``i`` flies ``envs[i]`` on ``scenarios[i]``
+    from seed ``seeds[i]``; its ``wall_s`` is the wall time of the whole batch up to its end.
+
+    The actions are those of the policy's batched forward pass, which may differ from the
+    single-observation one in the last bits (a network's matrix products are summed in
+    another order): an episode's figures then agree with :func:`run_episode`'s to round-off,
+    not bit for bit.
+    """
+    runs = [EpisodeRun(env, sc, s, record) for env, sc, s in zip(envs, scenarios, seeds)]
+    active = list(range(len(runs)))
+    while active:
+        obs = np.stack([runs[i].obs for i in active])
+        actions, _ = predictor.predict(obs, deterministic=True)
+        actions = np.asarray(actions).reshape(len(active), 3)
+        active = [i for i, a in zip(active, actions) if not runs[i].step(a)]
+    return [run.outcome(predictor) for run in runs]
+
+
+def predicts_batches(policy: Any) -> bool:
+    """Whether ``policy.predict`` takes a batch of observations ``(n, obs)`` and returns ``(n, 3)``
+    actions, each as for its row alone (a policy says so with ``predicts_batches = True``)."""
+    return bool(getattr(policy, "predicts_batches", False))
 
 
 def _gap(cost: float, ddp_cost: float) -> float:
@@ -376,6 +445,7 @@ def evaluate(
     ddp_options: Mapping[str, Any] | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     preset: str | None = None,
+    batch_episodes: int = BATCH_EPISODES,
 ) -> dict[str, Any]:
     """Scores ``policy`` on ``scenarios`` (``episodes_per_scenario`` episodes each).
 
@@ -393,6 +463,9 @@ def evaluate(
         progress: Called with every finished episode row (plus its ``policy`` name).
         preset: The sampler preset the scenarios were drawn from, recorded in the
             evaluation (``None``: not from a preset; :func:`evaluate_preset` draws them).
+        batch_episodes: Episodes flown at once by a policy that predicts batches
+            (:func:`predicts_batches`; the others fly one at a time): each step's
+            observations go through one forward pass (:func:`run_episodes`). 1: one at a time.
 
     Returns:
         The evaluation (see :func:`write_json` for the format): ``policy``, ``seed``,
@@ -408,29 +481,47 @@ def evaluate(
         raise ValueError("scenarios must not be empty")
     check_int("episodes_per_scenario", episodes_per_scenario, 1)
     check_int("seed", seed, 0)
+    check_int("batch_episodes", batch_episodes, 1)
     perturbation = resolve_perturbation(perturbation)
     kwargs = _env_kwargs(policy, env_kwargs)
     ref_fn = reference_fn_for(cache_root, kwargs, ddp_options)
     t0 = time.perf_counter()
     rows, histories = [], []
-    for i, scenario in enumerate(scenarios):
-        reference = ref_fn(scenario)
-        env = build_env(policy, scenario, kwargs, perturbation, ref_fn)
-        predictor_for = _predictor_factory(policy, scenario, reference)
-        for r in range(episodes_per_scenario):
-            j = len(rows)
-            s = episode_seed(seed, j)
-            outcome, history = run_episode(env, predictor_for, scenario, s, record=trajectories)
-            row = {"episode": j, "scenario": i, "repeat": r, "seed": s, **outcome,
-                   "ddp_cost_N2s": float(reference.cost_N2s),
-                   "gap": _gap(outcome["cost_N2s"], float(reference.cost_N2s)),
-                   "ddp_converged": bool(reference.converged)}
-            rows.append(row)
-            if trajectories:
-                histories.append(_with_reference(history, row, reference, policy_name(policy)))
-            if progress:
-                progress({**row, "policy": policy_name(policy)})
-        env.close()
+
+    def add_row(i: int, r: int, reference: Any, outcome: dict[str, Any], history: Any) -> None:
+        j = len(rows)
+        row = {"episode": j, "scenario": i, "repeat": r, "seed": episode_seed(seed, j), **outcome,
+               "ddp_cost_N2s": float(reference.cost_N2s),
+               "gap": _gap(outcome["cost_N2s"], float(reference.cost_N2s)),
+               "ddp_converged": bool(reference.converged)}
+        rows.append(row)
+        if trajectories:
+            histories.append(_with_reference(history, row, reference, policy_name(policy)))
+        if progress:
+            progress({**row, "policy": policy_name(policy)})
+
+    episodes = [(i, r) for i in range(len(scenarios)) for r in range(episodes_per_scenario)]
+    if predicts_batches(policy) and len(episodes) > 1:
+        # many episodes at once: one batched forward pass of the policy per step
+        for start in range(0, len(episodes), batch_episodes):
+            chunk = episodes[start:start + batch_episodes]
+            references = [ref_fn(scenarios[i]) for i, _ in chunk]
+            envs = [build_env(policy, scenarios[i], kwargs, perturbation, ref_fn) for i, _ in chunk]
+            results = run_episodes(envs, policy, [scenarios[i] for i, _ in chunk],
+                                   [episode_seed(seed, start + q) for q in range(len(chunk))], record=trajectories)
+            for (i, r), reference, (outcome, history), env in zip(chunk, references, results, envs):
+                add_row(i, r, reference, outcome, history)
+                env.close()
+    else:
+        for i, scenario in enumerate(scenarios):
+            reference = ref_fn(scenario)
+            env = build_env(policy, scenario, kwargs, perturbation, ref_fn)
+            predictor_for = _predictor_factory(policy, scenario, reference)
+            for r in range(episodes_per_scenario):
+                outcome, history = run_episode(env, predictor_for, scenario, episode_seed(seed, len(rows)),
+                                               record=trajectories)
+                add_row(i, r, reference, outcome, history)
+            env.close()
     out: dict[str, Any] = {
         "format": FORMAT,
         "policy": policy_name(policy),

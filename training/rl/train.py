@@ -465,6 +465,9 @@ class Agent:
         obs_normalizer: The saved ``VecNormalize`` (observation statistics), or None.
     """
 
+    #: ``predict`` takes a batch of observations (the scorer flies many episodes at once).
+    predicts_batches = True
+
     name: str
     config: TrainConfig
     model: Any
