@@ -323,3 +323,20 @@ def test_gramian_is_its_full_recomputation_on_random_orbits():
             for got, ref in ((M, Mref), (W, Wref)):
                 scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))
                 np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.005, 0.02, 0.05, 0.089, 0.2, 0.6])
+def test_the_vectorised_samples_are_the_sample_by_sample_solve(e):
+    """sample_longitudes (all samples at once below KEPLER_VECTOR_E, a fixed count of Halley
+    steps) gives each sample's true_longitude_cs (Halley until its error bound is round-off)."""
+    out = np.empty((2, G.SAMPLE_LANES))
+    for M_first, spacing in ((0.3, 2 * math.pi / G.N_AVERAGE), (-2500.7, 0.05), (11.0, 0.4)):
+        peri = 1.1
+        G.sample_longitudes(e, math.cos(peri), math.sin(peri), M_first, spacing, G.N_AVERAGE, out)
+        for q in range(G.N_AVERAGE):
+            M = M_first + spacing * q
+            c, s = G.true_longitude_cs(e, math.cos(peri), math.sin(peri), M, math.cos(M), math.sin(M))
+            # the samples' mean-anomaly cosines come by rotation (a few ulp per step), the
+            # reference's from M itself (M = M_first + q spacing rounded twice: 1e-12 at 2500 rad)
+            tol = 1e-14 + 1e-15 * abs(M)
+            assert abs(out[0, q] - c) < tol and abs(out[1, q] - s) < tol
