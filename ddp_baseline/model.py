@@ -48,7 +48,7 @@ from orbit_env.stage_map import NO_LIGHT, StageMap
 
 from . import _generated_light as genl
 from . import _generated_rhs as gen
-from .variants import VARIANT_SPECS, derivative_variant, variant_of_codes
+from .variants import VARIANT_SPECS, NoReexpansion, derivative_variant, variant_of_codes
 
 NX = 7
 NU = 3
@@ -405,6 +405,25 @@ def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, lig
         _stage_derivatives_one(
             xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k], variant
         )
+
+
+def stage_derivatives_at(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+    """:func:`_stage_derivatives_one` of ``variant``, from compiled code (an ``overload``): with
+    :data:`~ddp_baseline.variants.NO_REEXPANSION` it compiles to an error, and links none of the
+    derivatives (a backward sweep that never re-expands the stage map passes it)."""
+    raise NotImplementedError("stage_derivatives_at is called from compiled code only")
+
+
+@overload(stage_derivatives_at, jit_options={"cache": True})
+def _stage_derivatives_at(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+    if variant.instance_class is NoReexpansion:
+        def refused(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+            raise ValueError("a sweep without re-expansion was asked to re-expand the stage map")
+        return refused
+
+    def derivatives(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
+        _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant)
+    return derivatives
 
 
 @dataclass(frozen=True)

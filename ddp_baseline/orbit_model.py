@@ -11,6 +11,7 @@ from orbit_env.propagate import first_unphysical
 
 from .model import Problem, stage_derivatives, stage_variant
 from .sweeps import forward_pass
+from .variants import NO_REEXPANSION
 
 
 class OrbitModel:
@@ -36,7 +37,8 @@ class OrbitModel:
 
     def global_args(self, glob: bool, states: np.ndarray) -> tuple:
         """Extra arguments of the backward sweep for the "global" variant."""
-        return (glob, states) + self._args + (stage_variant(self.problem.stage_map),)
+        # a local sweep gets the variant that links no derivatives (compiled only when used)
+        return (glob, states) + self._args + (stage_variant(self.problem.stage_map) if glob else NO_REEXPANSION,)
 
     def derivatives(self, states, controls, second):
         d = stage_derivatives(self.problem.stage_map, states, controls, second)

@@ -37,7 +37,7 @@ from numba import njit
 
 from orbit_env.stage_map import WORK_ROWS, rk4_stage_work
 
-from .model import _stage_derivatives_one
+from .model import stage_derivatives_at
 
 #: Backward-pass return codes.
 BACKWARD_OK = 0
@@ -472,7 +472,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
         xbar: ``(N+1, nx)`` nominal states (used only if ``glob``).
         dt, n_sub, elements, frame, j2c, cmass, light, variant: Orbit stage-map parameters (only
             if ``glob``; ``light``: the stages' light rows ``(N, 7)``; ``variant``: the
-            :mod:`ddp_baseline.variants` instance of the stage map).
+            :mod:`ddp_baseline.variants` instance of the stage map, or ``NO_REEXPANSION`` when
+            not ``glob``: the sweep then compiles without the stage-map derivatives).
 
     Returns:
         ``(code, stage, n_active)``: :data:`BACKWARD_OK` or :data:`BACKWARD_NOT_PD` (with the
@@ -559,8 +560,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
         if glob and not active:
             for i in range(nu):
                 ustar[i] = ubar[k, i] + sol[i, 0]
-            _stage_derivatives_one(xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass, light[k],
-                                   second, xn_g, fz_g[0], fzz_g[0], variant)
+            stage_derivatives_at(variant, xbar[k], ustar, dt, n_sub, elements, frame, j2c, cmass, light[k],
+                                 second, xn_g, fz_g[0], fzz_g[0])
             d = xn_g - xbar[k + 1]
             Vxd = Vx + Vxx @ d
             dV0 = weight * (ustar @ ustar - ubar[k] @ ubar[k]) + Vx @ d + 0.5 * (d @ (Vxx @ d))

@@ -32,6 +32,12 @@ for _elements in ELEMENT_CODES:
             _BY_SPEC[(_elements, _frame, _shadowed)] = _cls
 
 
+#: The variant of a backward sweep that never re-expands the stage map (its "global" branch is
+#: then not compiled, nor the derivatives it would link): what a local sweep passes.
+NoReexpansion = namedtuple("NoReexpansion", ["shadowed"])
+NO_REEXPANSION = NoReexpansion(False)
+
+
 def derivative_variant(elements: str, frame: str, shadowed: bool):
     """The variant instance of element set ``elements``, thrust frame ``frame`` and whether a
     shadow scales the thrust (``"mee"``/``"kepler"``, ``"tnh"``/``"rtn"``)."""

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from ddp_baseline.sweeps import FORWARD_OK
-from ddp_baseline.variants import derivative_variant
+from ddp_baseline.variants import NO_REEXPANSION
 from orbit_env import KeplerianElements, Scenario
 from orbit_env.constants import R_EARTH_KM
 
@@ -99,7 +99,7 @@ class LinearModel:
 
     def global_args(self, glob, states):
         # linear dynamics: the re-expansion of the "global" variant changes nothing
-        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)), derivative_variant("kepler", "tnh", False))
+        return (False, states, 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)), NO_REEXPANSION)
 
     def rollout(self, controls):
         xs = np.empty((self.n_stages + 1, self.A.shape[0]))

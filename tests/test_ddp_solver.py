@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ddp_baseline.solver import DDPOptions, solve_problem
-from ddp_baseline.variants import derivative_variant
+from ddp_baseline.variants import NO_REEXPANSION
 
 from helpers import LinearModel
 
@@ -194,7 +194,7 @@ def test_backward_sweep_is_the_papers_recursion():
     code, _, _ = backward_sweep(fz, fzz, True, ubar, weight, math.inf, np.zeros(n, bool), np.zeros(nc), Vx_n, np.zeros((nx, nx)),
                                 S_n, psi, 0.0, 0.0, alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                                 False, np.zeros((n + 1, nx)), 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)),
-                                derivative_variant("kepler", "tnh", False))
+                                NO_REEXPANSION)
     assert code == 0
     laws, R, Z = _paper_backward(fz, fzz, ubar, weight, S_n, psi, Vx_n)
     for k, (a, B, G) in enumerate(laws):
