@@ -66,10 +66,11 @@ def stage_rhs_derivatives(variant, x, u, elements, j2c, cmass, light, second, F,
     (:mod:`ddp_baseline.variants`): with a shadow, the thrust scaled by the sunlit fraction
     under ``light`` (the stage's light row; ``scratch``: :func:`light_scratch`).
 
-    Compiled code only (an ``overload``: the variant's type selects the generated functions,
-    so a problem compiles its own variant alone); ``elements`` is the variant's element code.
+    In compiled code this is an ``overload``: the variant's type selects the generated
+    functions, so a problem compiles its own variant alone; ``elements`` is the variant's
+    element code. From Python it runs the same compiled code (``scratch`` unused).
     """
-    raise NotImplementedError("stage_rhs_derivatives is called from compiled code only")
+    _rhs_derivatives_of(variant, x, u, elements, j2c, cmass, light, second, F, J, H)
 
 
 @overload(stage_rhs_derivatives, jit_options={"cache": True})
@@ -113,17 +114,19 @@ def rhs_derivatives(x, u, elements, frame, j2c, cmass, F, J, H, light=None):
     """Continuous RHS ``F (7,)``, Jacobian ``J (7, 10)`` and Hessian ``H (7, 10, 10)`` w.r.t.
     ``z = (x, u)`` at one point (adimensional; ``elements``, ``frame``: the kernels' codes;
     ``light``: a stage's light row, ``None`` for no shadow): :func:`stage_rhs_derivatives`."""
-    row = NO_LIGHT if light is None else np.ascontiguousarray(light, dtype=float)
-    _rhs_derivatives_of(variant_of_codes(elements, frame, row[0] != 0.0), x, u, elements, j2c, cmass, row, True,
-                        F, J, H)
+    _rhs_by_codes(x, u, elements, frame, j2c, cmass, light, True, F, J, H)
 
 
 def rhs_jacobian(x, u, elements, frame, j2c, cmass, F, J, light=None):
     """Continuous RHS ``F (7,)`` and Jacobian ``J (7, 10)`` alone: the same values as
     :func:`rhs_derivatives` without the Hessian's work."""
+    _rhs_by_codes(x, u, elements, frame, j2c, cmass, light, False, F, J, np.empty((NX, 1, 1)))
+
+
+def _rhs_by_codes(x, u, elements, frame, j2c, cmass, light, second, F, J, H):
     row = NO_LIGHT if light is None else np.ascontiguousarray(light, dtype=float)
-    _rhs_derivatives_of(variant_of_codes(elements, frame, row[0] != 0.0), x, u, elements, j2c, cmass, row, False,
-                        F, J, np.empty((NX, 1, 1)))
+    stage_rhs_derivatives(variant_of_codes(elements, frame, row[0] != 0.0), x, u, elements, j2c, cmass, row,
+                          second, F, J, H, None)
 
 
 @njit(cache=True)
@@ -408,10 +411,12 @@ def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, lig
 
 
 def stage_derivatives_at(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
-    """:func:`_stage_derivatives_one` of ``variant``, from compiled code (an ``overload``): with
-    :data:`~ddp_baseline.variants.NO_REEXPANSION` it compiles to an error, and links none of the
-    derivatives (a backward sweep that never re-expands the stage map passes it)."""
-    raise NotImplementedError("stage_derivatives_at is called from compiled code only")
+    """:func:`_stage_derivatives_one` of ``variant`` (in compiled code an ``overload``): with
+    :data:`~ddp_baseline.variants.NO_REEXPANSION` it is an error, and compiled it links none of
+    the derivatives (a backward sweep that never re-expands the stage map passes it)."""
+    if isinstance(variant, NoReexpansion):
+        raise ValueError("a sweep without re-expansion was asked to re-expand the stage map")
+    _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant)
 
 
 @overload(stage_derivatives_at, jit_options={"cache": True})

@@ -640,18 +640,20 @@ def linear_guidance(p, f, g, h, k, L, m, umax, j2c, a_target, tof, dt, time_to_g
     its Gramian weights each point by ``nu^2``, its phase term by the orbit's mean ``nu^2``).
     Times are adimensional; ``j2c`` is unused (see :func:`guidance_gramian`).
     """
+    scratch = guidance_scratch()
+    sensitivity_scales(m, umax, a_target, tof, scratch[1])
     _linear_guidance(p, f, g, h, k, mean_longitude(f, g, L), m, umax, a_target, tof, dt, time_to_go, pred, dphi,
-                     light, lam, guidance_scratch())
+                     light, lam, scratch)
 
 
 @njit(cache=True, error_model="numpy")
 def _linear_guidance(p, f, g, h, k, lon_now, m, umax, a_target, tof, dt, time_to_go, pred, dphi, light, lam,
                      scratch):
-    sens, scales, M, A, rhs, sol, samples = scratch
+    # scratch[1] holds sensitivity_scales(m, umax, a_target, tof) already (the observation's)
+    _, scales, M, A, rhs, sol, samples = scratch
     e2 = f * f + g * g
     a = p / (1.0 - e2)
     period = 2.0 * math.pi * a * math.sqrt(a)
-    sensitivity_scales(m, umax, a_target, tof, scales)
     nu2_mean = _gramian(p, f, g, h, k, lon_now, tof, time_to_go, M, A, light, scales, samples)
     for j in range(5):
         A[j, j] += M[j, j] * SOFT_STAGES * dt / tof
