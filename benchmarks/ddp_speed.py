@@ -107,7 +107,7 @@ def scaling_table(stages, repeat: int) -> str:
         t_d, (fz, fzz) = _best(lambda: model.derivatives(xs, u, True), repeat)
         t_d1, _ = _best(lambda: model.derivatives(xs, u, False), repeat)  # a Gauss-Newton iteration's
         t_b, _ = _best(lambda: backward_sweep(
-            fz, fzz, True, u, pb.weight, pb.u_max, np.zeros(n, bool), np.zeros(nc), jac.T @ b, np.zeros((7, 7)),
+            fz, fzz, True, u, pb.weight, pb.smoothing, pb.u_max, np.zeros(n, bool), np.zeros(nc), jac.T @ b, np.zeros((7, 7)),
             np.ascontiguousarray(jac.T), psi, 0.0, 0.0,
             alpha, beta, gamma, value0, vxb_stage, vbb_stage, *model.global_args(False, xs)), repeat)
         t_f, _ = _best(lambda: model.forward(xs, u, alpha, beta, gamma, np.zeros(nc), 1.0), repeat)

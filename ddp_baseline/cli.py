@@ -8,6 +8,8 @@ install) or loads them from numba's disk cache (seconds). The command therefore 
 problem twice (:func:`timed_solve`): a warm-up solve, then the identical solve it reports.
 ``solve_s`` is the second solve's wall time; ``compile_s`` is what the first took more (the
 one-off compilation or cache loading). Both are in the printed summary and ``summary.json``.
+With ``--cost propellant`` the warm-up is the energy optimum (the continuation's start, which
+compiles every kernel the propellant solve runs): it is drawn against the propellant optimum.
 """
 
 from __future__ import annotations
@@ -38,9 +40,24 @@ def timed_solve(scenario: Scenario, callback: Callable[[IterationRecord], None] 
         its wall time minus the second's (numba compilation or cache loading; 0 if the
         kernels were already warm and the difference is timing noise).
     """
-    warm_up = solve(scenario, **kwargs)
+    result, compile_s, _ = timed_solve_with_warm_up(scenario, callback, **kwargs)
+    return result, compile_s
+
+
+def timed_solve_with_warm_up(scenario: Scenario, callback: Callable[[IterationRecord], None] | None = None,
+                             **kwargs: Any) -> tuple[DDPResult, float, DDPResult]:
+    """:func:`timed_solve`, also returning the warm-up solve's result. For ``cost="propellant"``
+    the warm-up solves the energy optimum; the one-off overhead is then its wall time minus
+    the reported solve's time to its first propellant iteration (its own energy optimum)."""
+    propellant = kwargs.get("cost", "energy") == "propellant"
+    warm_up = solve(scenario, **({**kwargs, "cost": "energy"} if propellant else kwargs))
     result = solve(scenario, callback=callback, **kwargs)
-    return result, max(warm_up.wall_s - result.wall_s, 0.0)
+    if propellant:
+        starts = [r.wall_s for r in result.history if r.phase.startswith("propellant")]
+        repeated = min(starts) if starts else result.wall_s
+    else:
+        repeated = result.wall_s
+    return result, max(warm_up.wall_s - repeated, 0.0), warm_up
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -60,6 +77,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="stop after the slow-element stage (true anomaly free)")
     p.add_argument("--gauss-newton", action="store_true",
                    help="drop the second-order dynamics terms (iLQR-like)")
+    p.add_argument("--cost", choices=("energy", "propellant"), default="energy",
+                   help="minimise the paper's energy sum|u|^2 dt (default) or the propellant, by a "
+                   "smoothing continuation from the energy optimum (also draws the two thrust profiles)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     p.set_defaults(handler=run_paper)
@@ -67,7 +87,8 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def _progress(rec: IterationRecord) -> None:
-    print(f"  [{rec.phase:>16}] it {rec.iteration:3d}  cost {rec.cost_N2s:14.6f} N^2 s  "
+    unit = "N s  " if rec.phase.startswith("propellant") else "N^2 s"
+    print(f"  [{rec.phase:>16}] it {rec.iteration:3d}  cost {rec.cost_N2s:14.6f} {unit}  "
           f"|psi| {rec.violation:9.2e}  step {rec.step:6.4f}  mu {rec.mu:7.1e}  "
           f"active {rec.n_active:4d}  {rec.wall_s:6.2f} s", flush=True)
 
@@ -76,7 +97,8 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
     """A human-readable summary of a result (and of the compilation time, if given [s])."""
     s = result.summary()
     lines = [
-        "DDP solution of the paper case (Nugnes & Colombo, Tables 1-2)",
+        "DDP solution of the paper case (Nugnes & Colombo, Tables 1-2)"
+        + ("" if result.cost == "energy" else ", minimum propellant"),
         f"  elements            : {s['elements']}   variant: {result.options.variant}",
         f"  rendezvous          : {s['rendezvous']}   revolutions k: {s['revolutions']}",
         f"  status              : {s['status']}",
@@ -85,8 +107,16 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
         *([] if compile_s is None else
           [f"  one-off compilation : {compile_s:.2f} s (numba compiling, or loading its disk cache, "
            "in the first solve; not in the solve time)"]),
+        f"  minimised           : {s['cost']}",
         f"  cost sum|u|^2 dt    : {s['cost_N2s']:.6f} N^2 s",
         f"  final mass          : {s['final_mass_kg']:.6f} kg",
+        f"  propellant          : {s['propellant_kg']:.6f} kg",
+        *([] if result.cost == "energy" or result.energy_propellant_kg is None else
+          [f"  energy optimum's    : {result.energy_propellant_kg:.6f} kg (the propellant optimum saves "
+           f"{100 * (1 - result.propellant_kg / result.energy_propellant_kg):.2f} %)",
+           f"  thrust arcs         : {s['burn_arcs']} burns, {s['coast_arcs']} coasts",
+           *([] if result.propellant_bound_kg is None else
+             [f"  smoothing's bound   : {result.propellant_bound_kg:.2e} kg over the non-smooth optimum"])]),
         f"  max |thrust|        : {s['max_thrust_N']:.6f} N",
         f"  max |psi| (adim.)   : {s['constraint_violation']:.3e}",
         "  terminal errors (final - target):",
@@ -104,11 +134,12 @@ def run_paper(args: argparse.Namespace) -> int:
     print(f"Solving Scenario.paper() by DDP ({scenario.n_stages} stages, "
           f"elements={args.elements}, variant={getattr(args, 'variant', 'local')})", flush=True)
     print("Warm-up solve (compiles the numba kernels on first use; timed separately)", flush=True)
-    result, compile_s = timed_solve(
+    cost = getattr(args, "cost", "energy")
+    result, compile_s, warm_up = timed_solve_with_warm_up(
         scenario, elements=args.elements, rendezvous=not getattr(args, "no_rendezvous", False),
         callback=None if getattr(args, "quiet", False) else _progress,
         variant=getattr(args, "variant", "local"),
-        second_order=not getattr(args, "gauss_newton", False),
+        second_order=not getattr(args, "gauss_newton", False), cost=cost,
     )
     text = format_summary(result, compile_s)
     print(text)
@@ -121,6 +152,10 @@ def run_paper(args: argparse.Namespace) -> int:
         from .plots import paper_figures
 
         written += paper_figures(result, out)
+        if cost == "propellant" and warm_up.converged:
+            from .plots import figure_propellant
+
+            written.append(figure_propellant(warm_up, result, out / "propellant_vs_energy.png"))
     print("wrote:\n" + "\n".join(f"  {p}" for p in written))
     return 0 if result.converged else 1
 

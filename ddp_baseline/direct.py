@@ -6,11 +6,18 @@ RHS comes from the symbolic mirror of :mod:`ddp_baseline.codegen.generate_deriva
 (tested equal to orbit_env's), integrated by the same ``n_substeps`` RK4 steps per stage.
 
 ``min w sum |u_k|^2  s.t.  x_{k+1} = F(x_k, u_k), x_0 fixed, x_N[idx] = target[idx],
-|u_k|^2 <= u_max^2``, exact Hessian, IPOPT's defaults otherwise.
+|u_k|^2 <= u_max^2``, exact Hessian, IPOPT's defaults otherwise. The propellant problem
+(``cost="propellant"``, a :meth:`~ddp_baseline.model.Problem.propellant` problem of smoothing
+``d``) has a slack per stage instead of the norm: ``min w sum s_k  s.t.  |u_k|^2 + d^2 <= (s_k
++ d)^2, 0 <= s_k <= l_d(u_max)`` and the same dynamics and terminal constraints, that is ``s_k
+>= l_d(u_k) = sqrt(|u_k|^2 + d^2) - d``: the DDP's smoothed problem exactly (``d -> 0``: ``min
+w sum |u_k|``), written so that the constraint's gradient does not vanish at ``u_k = s_k = 0``
+(the plain ``|u_k| <= s_k`` is degenerate there, which slows IPOPT down).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -81,11 +88,19 @@ def _casadi_sunlit(elements: str, model: int):
 
 
 def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
-                 print_level: int = 0) -> DirectResult:
+                 print_level: int = 0, cost: str = "energy", ipopt_options: dict | None = None) -> DirectResult:
     """Solves ``problem`` by IPOPT from ``controls`` (adimensional ``(N, 3)``). With a shadow the
     thrust in each RK4 evaluation is scaled by the smoothed sunlit fraction under the stage's
-    light row, as in orbit_env's stage map."""
+    light row, as in orbit_env's stage map. ``cost``: ``"energy"`` (``w sum |u_k|^2``) or
+    ``"propellant"`` (``w sum |u_k|``, slack form of the module doc; needs a finite bound);
+    :attr:`DirectResult.cost` is that ``J``. ``ipopt_options``: more IPOPT options (names
+    without the ``ipopt.`` prefix)."""
     import casadi as ca
+
+    if cost not in ("energy", "propellant"):
+        raise ValueError(f"cost must be 'energy' or 'propellant', got {cost!r}")
+    if cost == "propellant" and not np.isfinite(problem.u_max):
+        raise ValueError("the propellant problem needs a finite thrust bound u_max")
 
     sm = problem.stage_map
     rhs = _casadi_rhs(sm.elements, sm.frame, sm.j2_coefficient, sm.mass_flow)
@@ -120,24 +135,44 @@ def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
     g = [ca.vec(defects), X[idx, -1] - ca.DM(problem.target[idx])]
     lbg = [np.zeros(7 * n), np.zeros(len(idx))]
     ubg = [np.zeros(7 * n), np.zeros(len(idx))]
-    if np.isfinite(problem.u_max):
-        g.append(ca.sum1(U**2).T)
+    variables = [ca.vec(X), ca.vec(U)]
+    lbx = [np.full(7 * n, -np.inf), np.full(3 * n, -np.inf)]
+    ubx = [np.full(7 * n, np.inf), np.full(3 * n, np.inf)]
+    if cost == "propellant":
+        # l_d(u_k) <= s_k <= l_d(u_max): |u_k|^2 + d^2 <= (s_k + d)^2, i.e. |u_k|^2 - s_k^2 - 2 d s_k <= 0
+        d = problem.smoothing
+        S = ca.MX.sym("S", n)
+        variables.append(S)
+        lbx.append(np.zeros(n))
+        ubx.append(np.full(n, problem.u_max**2 / (math.hypot(problem.u_max, d) + d)))
+        g.append((ca.sum1(U**2).T - S**2 - 2.0 * d * S) / problem.u_max**2)  # relative to the bound
         lbg.append(np.full(n, -np.inf))
-        ubg.append(np.full(n, problem.u_max**2))
-    J = problem.weight * ca.sumsqr(U)
-    w = ca.vertcat(ca.vec(X), ca.vec(U))
+        ubg.append(np.zeros(n))
+        J = problem.weight * ca.sum1(S)
+    else:
+        if np.isfinite(problem.u_max):
+            g.append(ca.sum1(U**2).T)
+            lbg.append(np.full(n, -np.inf))
+            ubg.append(np.full(n, problem.u_max**2))
+        J = problem.weight * ca.sumsqr(U)
+    w = ca.vertcat(*variables)
     nlp = {"x": w, "f": J, "g": ca.vertcat(*g)}
     solver = ca.nlpsol("ipopt", "ipopt", nlp, {
         "ipopt.print_level": print_level, "print_time": False, "ipopt.max_iter": max_iter,
         "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-10,
+        **{f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()},
     })
     xs0 = problem.rollout(controls)
-    w0 = np.concatenate([xs0[1:].T.ravel(order="F"), np.asarray(controls).T.ravel(order="F")])
+    w0 = [xs0[1:].T.ravel(order="F"), np.asarray(controls).T.ravel(order="F")]
+    if cost == "propellant":
+        squares = np.sum(np.square(controls), axis=1)
+        w0.append(squares / (np.sqrt(squares + problem.smoothing**2) + problem.smoothing))
     t0 = time.perf_counter()
-    sol = solver(x0=w0, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    sol = solver(x0=np.concatenate(w0), lbx=np.concatenate(lbx), ubx=np.concatenate(ubx),
+                 lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
     wall = time.perf_counter() - t0
     stats = solver.stats()
     wv = np.asarray(sol["x"]).ravel()
-    Uv = wv[7 * n:].reshape(n, 3)
+    Uv = wv[7 * n:10 * n].reshape(n, 3)
     return DirectResult(Uv, float(sol["f"]), wall, int(stats.get("iter_count", -1)),
                         str(stats.get("return_status", "")))

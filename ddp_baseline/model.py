@@ -23,7 +23,11 @@ Mass flow
 Cost
     ``J = w sum_k |u_k|^2`` with ``w = dt_s u_ref^2 / J_scale``: the paper's
     ``sum |u_k|^2 dt`` [N^2 s] divided by ``J_scale`` [N^2 s] (:func:`cost_scale_N2s`),
-    so that ``J`` is O(1) at the nominal guess.
+    so that ``J`` is O(1) at the nominal guess. The propellant problem
+    (:meth:`Problem.propellant`) has ``J = w sum_k l_s(u_k)``, ``l_s(u) = sqrt(|u|^2 + s^2) -
+    s`` (``|u|`` smoothed by ``s``), ``w = dt_s u_ref / I_scale``: the impulse ``sum |u_k| dt``
+    [N s] (the propellant times ``Isp g0``) divided by ``I_scale`` [N s]
+    (:func:`impulse_scale_Ns`) as ``s -> 0``.
 
 Terminal constraints
     ``psi = x_N[idx] - x_f[idx]`` for the constrained element indices ``idx`` (the five slow
@@ -499,12 +503,23 @@ def cost_scale_N2s(scenario: Scenario) -> float:
     return scenario.tof_s
 
 
+def impulse_scale_Ns(scenario: Scenario) -> float:
+    """``I_scale`` [N s]: ``tof |u_nom|``, else ``tof u_max``, else ``tof * 1 N``."""
+    nominal = float(np.linalg.norm(scenario.nominal_thrust_N))
+    if nominal > 0.0:
+        return scenario.tof_s * nominal
+    if scenario.u_max_N is not None:
+        return scenario.tof_s * scenario.u_max_N
+    return scenario.tof_s
+
+
 @dataclass(frozen=True)
 class Problem:
     """One discrete optimal-control problem (adimensional), independent of the solver.
 
-    ``min_u  w sum_k |u_k|^2  s.t.  x_{k+1} = F(x_k, u_k),  x_N[idx] = target[idx],
-    |u_k| <= u_max``.
+    ``min_u  w sum_k l(u_k)  s.t.  x_{k+1} = F(x_k, u_k),  x_N[idx] = target[idx],
+    |u_k| <= u_max``, with ``l(u) = |u|^2`` (energy, ``smoothing = inf``) or the smoothed
+    propellant ``sqrt(|u|^2 + s^2) - s`` (``s = smoothing``; :meth:`propellant`).
 
     Attributes:
         stage_map: The discrete dynamics.
@@ -514,7 +529,10 @@ class Problem:
         n_stages: ``N``.
         weight: ``w`` (adimensional cost per unit ``|u|^2``).
         u_max: Thrust bound in units of ``u_ref``, or ``inf``.
-        cost_scale_N2s: ``J_scale`` [N^2 s]: ``cost_N2s = J * J_scale``.
+        cost_scale_N2s: ``J_scale`` [N^2 s]: ``cost_N2s = J * J_scale`` (energy).
+        impulse_scale_Ns: ``I_scale`` [N s]: the impulse ``sum |u_k| dt = J * I_scale`` as the
+            smoothing goes to 0 (propellant).
+        smoothing: ``s`` of the smoothed propellant (units of ``u_ref``), ``inf`` for the energy.
     """
 
     stage_map: StageMap
@@ -525,6 +543,8 @@ class Problem:
     weight: float
     u_max: float
     cost_scale_N2s: float
+    impulse_scale_Ns: float = math.nan
+    smoothing: float = math.inf
 
     @classmethod
     def from_scenario(
@@ -543,7 +563,25 @@ class Problem:
             weight=scenario.stage_duration_s * ref.force_N**2 / scale,
             u_max=(scenario.u_max_N / ref.force_N) if scenario.u_max_N is not None else math.inf,
             cost_scale_N2s=scale,
+            impulse_scale_Ns=impulse_scale_Ns(scenario),
         )
+
+    def propellant(self, smoothing: float) -> "Problem":
+        """The same transfer minimising the propellant, ``|u|`` smoothed by ``smoothing`` (units
+        of ``u_ref``, > 0): ``w = dt_s u_ref / I_scale`` (module doc)."""
+        from dataclasses import replace
+
+        if not smoothing > 0.0:
+            raise ValueError(f"smoothing must be > 0, got {smoothing}")
+        sm = self.stage_map
+        return replace(self, weight=sm.dt * sm.reference.time_s * sm.reference.force_N / self.impulse_scale_Ns,
+                       smoothing=float(smoothing))
+
+    @property
+    def physical_cost_scale(self) -> float:
+        """``J`` times this is the physical cost: ``J_scale`` [N^2 s] for the energy, ``I_scale``
+        [N s] for the propellant."""
+        return self.cost_scale_N2s if self.smoothing == math.inf else self.impulse_scale_Ns
 
     def with_target(self, target: np.ndarray, idx: tuple[int, ...] | None = None) -> "Problem":
         """A copy with another target (and constrained set)."""
@@ -557,8 +595,12 @@ class Problem:
         return self.stage_map.rollout(self.x0, controls)
 
     def cost(self, controls: np.ndarray) -> float:
-        """``J = w sum |u_k|^2``."""
-        return float(self.weight * np.sum(np.square(controls)))
+        """``J = w sum_k l(u_k)`` (the class doc)."""
+        if self.smoothing == math.inf:
+            return float(self.weight * np.sum(np.square(controls)))
+        squares = np.sum(np.square(controls), axis=1)
+        # sqrt(|u|^2 + s^2) - s without cancellation where |u| << s
+        return float(self.weight * np.sum(squares / (np.sqrt(squares + self.smoothing**2) + self.smoothing)))
 
     def constraint(self, x_final: np.ndarray) -> np.ndarray:
         """``psi = x_N[idx] - target[idx]``, ``(nc,)``."""

@@ -23,6 +23,7 @@ class OrbitModel:
         self._args = (sm.dt, sm.n_substeps, element_code(sm.elements), frame_code(sm.frame),
                       sm.j2_coefficient, sm.mass_flow, np.ascontiguousarray(sm.light))
         self.weight = problem.weight
+        self.smoothing = problem.smoothing
         self.u_max = problem.u_max
 
     def rollout(self, controls: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Figures 4-7 of the paper from a :class:`~ddp_baseline.api.DDPResult` (matplotlib, Agg)."""
+"""Figures 4-7 of the paper from a :class:`~ddp_baseline.api.DDPResult` (matplotlib, Agg), and
+the energy optimum's thrust against the propellant optimum's."""
 
 from __future__ import annotations
 
@@ -120,3 +121,35 @@ def paper_figures(result: DDPResult, out_dir: str | pathlib.Path) -> list[pathli
                     f"Fig. 6: DDP optimal control, TNH (cost {result.cost_N2s:.1f} N$^2$s)", paths[2])
     figure7_elements(result, nominal, paths[3])
     return paths
+
+
+#: A stage is shaded as coasting in :func:`figure_propellant` below this fraction of the bound.
+COAST_FRACTION = 0.01
+
+
+def figure_propellant(energy: DDPResult, propellant: DDPResult, path: str | pathlib.Path) -> pathlib.Path:
+    """The thrust magnitude of the energy optimum against the propellant optimum's, the stages
+    that coast (thrust below :data:`COAST_FRACTION` of the bound) shaded, with each one's
+    propellant; returns the path."""
+    path = pathlib.Path(path)
+    t_h = propellant.t_s[:-1] / 3600.0
+    bound = propellant.scenario.u_max_N
+    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True, sharey=True)
+    for ax, result, color, name in ((axes[0], energy, "tab:blue", "energy optimum (min sum|u|$^2$dt)"),
+                                    (axes[1], propellant, "tab:red", "propellant optimum (min sum|u|dt)")):
+        mag = np.linalg.norm(result.thrust_N, axis=1)
+        ax.step(t_h, mag, where="post", color=color, lw=0.8)
+        coasting = mag < COAST_FRACTION * bound
+        ax.fill_between(t_h, 0.0, bound, where=coasting, step="post", color="0.85", lw=0,
+                        label=f"coast (|u| < {COAST_FRACTION:.0%} of u_max)")
+        ax.axhline(bound, color="k", ls=":", lw=0.7)
+        ax.set_ylabel("|u| [N]")
+        ax.set_title(f"{name}: propellant {result.propellant_kg:.4f} kg, "
+                     f"{result.cost_N2s:.0f} N$^2$s", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=8, loc="upper right")
+    axes[1].set_xlabel("time [h]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

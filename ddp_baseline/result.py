@@ -47,10 +47,11 @@ class DDPResult:
         mass_kg: Mass ``(n_stages + 1,)`` [kg].
         states: Adimensional states ``(n_stages + 1, 7)`` in ``elements``, of the orbit in
             the frame of :attr:`frame_scenario` (the scenario's own unless ``half_turned``).
-        cost_N2s: ``sum |u_k|^2 dt`` [N^2 s].
+        cost_N2s: ``sum |u_k|^2 dt`` [N^2 s] (also of a propellant optimum).
         multipliers: Lagrange multipliers ``b`` of the constrained elements (adimensional
             elements of ``elements``), in N^2 s per unit element: ``d cost_N2s / d x_f[idx]
-            = -multipliers`` at the optimum.
+            = -multipliers`` at the optimum; for ``cost="propellant"`` those of the smoothed
+            impulse ``sum l_s(u_k) dt`` [N s] per unit element.
         constrained: Indices of the constrained elements (``0..4`` or ``0..5``).
         target_state: The (unwrapped) adimensional target ``(6,)`` of the last problem solved.
         feedback_beta: State-feedback gains ``(n_stages, 3, 7)`` (adimensional) of the last
@@ -99,6 +100,14 @@ class DDPResult:
         attempts: Every sub-problem solved, in order, with its strategy, first guess and
             reason (:class:`~ddp_baseline.outcome.Attempt`; the bound-relaxed problem's
             with ``bounded=False``).
+        cost: What was minimised: ``"energy"`` (``sum |u_k|^2 dt``, the paper's) or
+            ``"propellant"`` (``sum |u_k| dt / (Isp g0)``, :mod:`ddp_baseline.propellant`).
+        energy_propellant_kg: For ``cost="propellant"``: the propellant of the energy optimum
+            of the same transfer (the continuation's start) [kg]; else ``None``.
+        smoothing_N: For ``cost="propellant"``: the last smoothing ``s`` of the norm [N].
+        propellant_bound_kg: For ``cost="propellant"``: how much more propellant than the
+            non-smooth optimum the answer can use, ``sum_k (|T_k| - l_s(T_k)) dt / (Isp g0)``
+            [kg] (:mod:`ddp_baseline.propellant`).
     """
 
     scenario: Scenario
@@ -131,6 +140,32 @@ class DDPResult:
     certificate: Certificate | None = None
     attempts: list[Attempt] = field(default_factory=list)
     revolution_costs: dict[int, float | None] | None = None
+    cost: str = "energy"
+    energy_propellant_kg: float | None = None
+    smoothing_N: float | None = None
+    propellant_bound_kg: float | None = None
+
+    @property
+    def propellant_kg(self) -> float:
+        """The propellant used, ``m_0 - m_N`` [kg]."""
+        return float(self.mass_kg[0] - self.mass_kg[-1])
+
+    @property
+    def impulse_Ns(self) -> float:
+        """The commanded impulse ``sum_k |T_k| dt`` [N s] (the propellant times ``Isp g0``
+        outside the Earth's shadow)."""
+        return float(np.sum(np.linalg.norm(self.thrust_N, axis=1)) * self.scenario.stage_duration_s)
+
+    @property
+    def thrust_arcs(self) -> tuple[int, int]:
+        """``(burn arcs, coast arcs)``: runs of stages whose thrust is above / at most half of
+        ``u_max_N`` (the largest thrust for an unbounded scenario)."""
+        from .propellant import thrust_arcs
+
+        bound = self.scenario.u_max_N
+        if bound is None:
+            bound = float(np.max(np.linalg.norm(self.thrust_N, axis=1), initial=0.0))
+        return thrust_arcs(self.thrust_N, bound)
 
     @property
     def frame_scenario(self) -> Scenario:
@@ -163,14 +198,22 @@ class DDPResult:
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "iterations": self.iterations,
             "wall_s": self.wall_s,
+            "cost": self.cost,
             "cost_N2s": self.cost_N2s,
             "final_mass_kg": self.final_mass_kg,
+            "propellant_kg": self.propellant_kg,
+            "burn_arcs": self.thrust_arcs[0],
+            "coast_arcs": self.thrust_arcs[1],
+            **({} if self.cost == "energy" else
+               {"energy_propellant_kg": self.energy_propellant_kg, "smoothing_N": self.smoothing_N,
+                "propellant_bound_kg": self.propellant_bound_kg}),
             "constraint_violation": self.constraint_violation,
             "terminal_error": dict(zip(TERMINAL_ERROR_NAMES, self.terminal_error.tolist())),
             "revolutions": self.revolutions,
             **({} if self.revolution_costs is None else  # only after a revolution search
                {"revolution_costs": {str(k): c for k, c in self.revolution_costs.items()}}),
-            "multipliers_N2s": dict(
+            # per unit element, in the minimised cost's unit
+            ("multipliers_N2s" if self.cost == "energy" else "multipliers_Ns"): dict(
                 zip([ELEMENT_NAMES[self.elements][i] for i in self.constrained],
                     self.multipliers.tolist())
             ),
@@ -211,7 +254,11 @@ class DDPResult:
             "history": [vars(r) for r in self.history],
             "certificate": None if self.certificate is None else self.certificate.to_dict(),
             "attempts": [a.to_dict() for a in self.attempts],
+            "cost": self.cost,
         }
+        if self.cost != "energy":  # absent from files of energy optima
+            meta.update(energy_propellant_kg=self.energy_propellant_kg, smoothing_N=self.smoothing_N,
+                        propellant_bound_kg=self.propellant_bound_kg)
         if self.revolution_costs is not None:  # absent without a revolution search
             meta["revolution_costs"] = [[k, c] for k, c in self.revolution_costs.items()]
         np.savez_compressed(
@@ -272,7 +319,7 @@ def make_result(scenario, elements, rendezvous, opts, problem, res, converged, s
         mass_kg=res.states[:, 6] * ref.mass_kg,
         states=res.states,
         cost_N2s=control_cost_N2s(thrust, scenario.stage_duration_s),
-        multipliers=res.multipliers * problem.cost_scale_N2s,
+        multipliers=res.multipliers * problem.physical_cost_scale,
         constrained=problem.idx,
         target_state=problem.target[:6].copy(),
         feedback_beta=res.beta,

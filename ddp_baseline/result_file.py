@@ -89,6 +89,10 @@ def _open(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     return meta, arrays
 
 
+#: What a solve can minimise (:attr:`DDPResult.cost`).
+COSTS = ("energy", "propellant")
+
+
 def _field(meta: dict[str, Any], name: str, check, what: str) -> Any:
     if name not in meta:
         raise ValueError(f"metadata field {name!r} is missing")
@@ -127,6 +131,13 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
                                 "an integer or null")
     if "revolution_costs" in meta:  # absent from files of solves without a revolution search
         out["revolution_costs"] = _revolution_costs(meta["revolution_costs"], out["revolutions"])
+    if "cost" in meta:  # absent from files written before the propellant cost existed: energy
+        out["cost"] = _field(meta, "cost", lambda v: v in COSTS, f"one of {list(COSTS)}")
+        if out["cost"] != "energy":
+            for name in ("energy_propellant_kg", "smoothing_N", "propellant_bound_kg"):
+                value = _field(meta, name, lambda v: v is None or _finite_real(v, 0.0),
+                               "a finite number >= 0 or null")
+                out[name] = None if value is None else float(value)
     constrained = _field(meta, "constrained", lambda v: isinstance(v, list) and tuple(v) in (SLOW, ALL),
                          f"{list(SLOW)} or {list(ALL)}")
     out["constrained"] = tuple(constrained)

@@ -28,7 +28,7 @@ Algorithm (one iteration):
    surface, not elliptic) is a failed trial; an unconverged status then says how many.
 
 Regularisation schedule (documented in :class:`DDPOptions`): ``mu`` is relative to the
-running-cost Hessian ``2 w``. It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
+running-cost Hessian ``2 w`` (:func:`cost_curvature`). It starts at ``mu_init``; a non-positive-definite ``Quu`` or a
 failed line search sets ``mu <- max(mu_min, mu * mu_increase)``; an accepted step with
 ``eps = 1`` sets ``mu <- mu * mu_decrease`` (and 0 below ``mu_min``); an accepted step
 ``eps`` shorter than ``short_step`` raises it by ``max(mu_increase, 1 / eps)`` (at most
@@ -320,8 +320,11 @@ class StageModel(Protocol):
     needs (a model without a global variant returns ``glob=False`` there).
     """
 
-    #: Weight ``w`` of the cost ``w sum |u_k|^2``.
+    #: Weight ``w`` of the cost ``w sum_k l(u_k)``.
     weight: float
+    #: ``l(u) = |u|^2`` for ``inf`` (energy), else the smoothed propellant ``sqrt(|u|^2 + s^2) - s``
+    #: of :func:`ddp_baseline.sweeps.running_cost` with ``s = smoothing``.
+    smoothing: float
     #: The thrust bound on ``|u_k|`` (``inf``: none).
     u_max: float
 
@@ -356,6 +359,17 @@ class StageModel(Protocol):
     def global_args(self, glob: bool, states: np.ndarray) -> tuple:
         """The backward sweep's arguments of the "global" variant (see the class doc)."""
         ...
+
+
+def cost_curvature(model: StageModel) -> float:
+    """The running cost's curvature that the regularisation ``mu`` is relative to: ``2 w`` for
+    the energy, ``w / sqrt(u_max^2 + s^2)`` (the curvature across the thrust direction at the
+    bound, the smallest but the radial one) for the smoothed propellant, ``w / s`` without a
+    bound."""
+    if model.smoothing == math.inf:
+        return 2.0 * model.weight
+    return model.weight / math.hypot(model.u_max, model.smoothing) if math.isfinite(model.u_max) \
+        else model.weight / model.smoothing
 
 
 def _finite(*arrays) -> bool:
@@ -438,7 +452,7 @@ def _backward(model: StageModel, fz, fzz, options, us, xs, b, jac_psi, psi, mu, 
     while True:
         c = options.terminal_penalty + penalty
         code, _, n_active = backward_sweep(
-            fz, fzz, second, us, model.weight, model.u_max, pinned, db_hold,
+            fz, fzz, second, us, model.weight, model.smoothing, model.u_max, pinned, db_hold,
             jac_psi.T @ (b + c * psi), c * (jac_psi.T @ jac_psi), np.ascontiguousarray(jac_psi.T),
             psi, mu * hess_scale, options.eig_floor * hess_scale,
             alpha, beta, gamma, value0, vxb_stage, vbb_stage, *model.global_args(glob, xs),
@@ -689,7 +703,7 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
                           "initial_guess_not_finite", 0, history), 0.0
     J = model.cost(us)
     psi = model.constraint(xs[-1])
-    hess_scale = 2.0 * model.weight
+    hess_scale = cost_curvature(model)
     # one regularisation per sweep kind: full second order (True) and Gauss-Newton (False)
     mu = {True: options.mu_init, False: 0.0}
     penalty = 0.0  # the adaptive terminal penalty (see penalty_cap)

@@ -37,8 +37,9 @@ from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
 from .model import Problem
 from .orbit_model import OrbitModel
 from .outcome import Attempt
+from .propellant import minimum_propellant
 from .result import DDPResult, make_result, peak_thrust_N, rms_thrust_N
-from .result_file import ALL, SLOW
+from .result_file import ALL, COSTS, SLOW
 from .solver import CoreResult, DDPOptions, IterationRecord
 from .subproblem import GuardedCallback, finite, run_subproblem
 
@@ -62,9 +63,10 @@ def solve(
     initial_thrust_N: np.ndarray | None = None,
     first_guess: str = "auto",
     half_turn: bool | None = None,
+    cost: str = "energy",
     **options: Any,
 ) -> DDPResult:
-    """Solves the scenario's minimum-``sum |u|^2 dt`` transfer by DDP.
+    """Solves the scenario's minimum-``sum |u|^2 dt`` (or minimum-propellant) transfer by DDP.
 
     Args:
         scenario: The transfer (physical units); the solver integrates its stage map
@@ -93,6 +95,15 @@ def solve(
             ``elements == "mee"`` and the mean of the initial and target inclinations exceeds
             :data:`HALF_TURN_DEG`. The result is the given scenario's, with
             :attr:`DDPResult.half_turned` set (its states are the half-turned orbit's).
+        cost: ``"energy"`` (default): the paper's ``sum |u_k|^2 dt``; ``"propellant"``: the
+            propellant ``sum |u_k| dt / (Isp g0)``, by a smoothing continuation from the
+            energy optimum (:mod:`ddp_baseline.propellant`; needs ``u_max_N``). The result then
+            has :attr:`DDPResult.propellant_kg` against
+            :attr:`DDPResult.energy_propellant_kg`, its thrust arcs and the smoothing's bound
+            on its distance to the non-smooth optimum; its statuses are those below, or
+            ``"energy optimum: <status>"`` when the energy optimum was not found, or
+            ``"propellant j/n (smoothing s N): <reason>"`` when a continuation step failed
+            (the result is then the last step's converged optimum).
         **options: Fields of :class:`DDPOptions`.
 
     Returns:
@@ -153,15 +164,24 @@ def solve(
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
     element_code(elements)
     rendezvous = check_bool("rendezvous", rendezvous)
+    if cost not in COSTS:
+        raise ValueError(f"cost must be one of {list(COSTS)}, got {cost!r}")
+    if cost == "propellant" and scenario.u_max_N is None:
+        raise ValueError("cost='propellant' needs a thrust bound: scenario.u_max_N is None (without one "
+                         "the minimum-propellant thrust is impulsive); set e.g. scenario.replace(u_max_N=1.5)")
     check_shadow(scenario)
     if half_turn is None:
         half_turn = elements == "mee" and retrograde(scenario) and scenario.shadow == "none"
     if check_bool("half_turn", half_turn):
         turned = solve(scenario.half_turned(), elements, rendezvous, callback, initial_thrust_N, first_guess,
-                       half_turn=False, **options)
+                       half_turn=False, cost=cost, **options)
         return _in_own_frame(turned, scenario, t0)
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable or None, got {callback!r}")
+    if cost == "propellant":
+        energy = solve(scenario, elements, rendezvous, callback, initial_thrust_N, first_guess, half_turn=False,
+                       **options)
+        return minimum_propellant(energy, None if callback is None else GuardedCallback(callback), t0)
     if elements == "kepler":
         check_kepler_regular(scenario)
     x0 = initial_state(scenario, elements)

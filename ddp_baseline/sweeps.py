@@ -11,6 +11,13 @@ of the ``Q``-function blocks used here: ``A = Qxx / 2``, ``B = Qux``, ``C = Quu 
 (9) are the ``V`` updates below (written in the form that stays exact when ``Quu`` is
 regularised).
 
+Running cost ``weight l(u)``: the energy ``l = |u|^2`` (``smoothing = inf``), or the smoothed
+propellant ``l = sqrt(|u|^2 + s^2) - s`` (``smoothing = s > 0``), ``|u|`` less at most ``s``.
+The smoothed norm is nearly linear away from ``|u| ~ s``, so its Newton step from a coasting
+stage (``s << |u|``, little curvature along ``u``) overshoots far through ``u = 0``; each
+stage's feed-forward therefore minimises the stage model with the *exact* cost
+(:func:`_propellant_model`), and the gains come from the expansion about that minimiser.
+
 Control bound ``|u_bar + du| <= u_max``: where the unconstrained step leaves the ball the
 feed-forward solves the stage QP on the ball exactly (trust-region form:
 ``(Quu + 2 lam I) (u_bar + alpha) = Quu u_bar - Qu`` with ``lam >= 0`` found by bisection so
@@ -191,6 +198,145 @@ def _q_expansion(fz, fzz, k, second, skip_zero, V, Vxx, Vxb, u, weight,
             Quu[j, i] = s
     np.dot(fx.T, Vxb, Qxb)
     np.dot(fu.T, Vxb, Qub)
+
+
+#: Relative width at which the bisection of :func:`_propellant_model` stops.
+BISECTION_TOL = 1e-14
+
+
+@njit(cache=True)
+def _shifted_norm(M, g, kappa, S, L, v):
+    """``|v|`` of ``v = -(M + kappa I)^-1 g`` (into ``v (nu, 1)``, ``g (nu, 1)``); ``-1`` when
+    ``M + kappa I`` is not positive definite (``S, L (nu, nu)``: workspaces)."""
+    nu = M.shape[0]
+    for i in range(nu):
+        for j in range(nu):
+            S[i, j] = M[i, j]
+        S[i, i] += kappa
+    if not _cholesky(S, L):
+        return -1.0
+    _chol_solve(L, g, v)
+    n2 = 0.0
+    for i in range(nu):
+        v[i, 0] = -v[i, 0]
+        n2 += v[i, 0] * v[i, 0]
+    return math.sqrt(n2)
+
+
+@njit(cache=True)
+def _smoothed_norm(w, weight, smoothing):
+    """``weight (sqrt(|w|^2 + s^2) - s)``, as ``weight |w|^2 / (sqrt(|w|^2 + s^2) + s)`` (no
+    cancellation where ``|w| << s``)."""
+    w2 = 0.0
+    for i in range(w.shape[0]):
+        w2 += w[i] * w[i]
+    return weight * w2 / (math.sqrt(w2 + smoothing * smoothing) + smoothing)
+
+
+@njit(cache=True)
+def _add_norm_expansion(Qu, Quu, w, weight, smoothing):
+    """Adds the gradient ``weight w / r`` and the Hessian ``weight (I - w w' / r^2) / r`` of the
+    smoothed norm ``weight (r - s)``, ``r = sqrt(|w|^2 + s^2)``, at ``w (nu,)`` to ``Qu``, ``Quu``."""
+    nu = w.shape[0]
+    r2 = smoothing * smoothing
+    for i in range(nu):
+        r2 += w[i] * w[i]
+    r = math.sqrt(r2)
+    for i in range(nu):
+        Qu[i] += weight * w[i] / r
+        for j in range(nu):
+            Quu[i, j] += weight * ((1.0 if i == j else 0.0) - w[i] * w[j] / r2) / r
+
+
+@njit(cache=True)
+def _propellant_model(Quu, Qu, u, weight, smoothing, u_max, mu, eig_floor, held, M, Mt, L, g, v, w):
+    """The stage model of the smoothed propellant cost: adds the cost's part to the dynamics'
+    ``Qu (nu,)``, ``Quu (nu, nu)`` of the stage's ``Q`` expansion about the nominal control
+    ``u``.
+
+    The model is the cost's expansion about ``u`` (Newton), unless its regularised Newton
+    step reverses the thrust (``(u + du)' u < 0``): the norm is nearly linear where ``|u| >>
+    s``, so along ``u`` it has little curvature and the step of a falling thrust runs through
+    ``u = 0``, to the far side of the ball. There the stage problem ``min_w Qu' (w - u) + 1/2
+    (w - u)' (Quu + mu I) (w - u) + weight l(w)``, ``|w| <= u_max``, is solved exactly: its
+    stationary points satisfy ``(Quu + mu I + kappa I) w = (Quu + mu I) u - Qu`` with ``kappa =
+    weight / sqrt(|w|^2 + s^2)`` between ``weight / R`` (``R = sqrt(u_max^2 + s^2)``) and
+    ``weight / s``, found by bisection, and the model is the cost's expansion about that
+    minimiser ``w*`` with its gradient set so that the regularised Newton step is ``w* - u``.
+    When ``|w(weight / R)| >= u_max`` the minimiser is on the sphere, where ``l`` equals
+    ``|w|^2 / (2 R)`` up to a constant, in value and gradient: the model is that quadratic,
+    which the sweep's ball step minimises on the sphere. A stage ``held`` on the sphere keeps
+    the expansion about ``u``.
+
+    Returns False when the model's Hessian plus ``mu I`` is not positive definite (more
+    regularisation). ``M, Mt, L (nu, nu)``, ``g, v (nu, 1)``, ``w (nu,)``: workspaces.
+    """
+    nu = u.shape[0]
+    for i in range(nu):
+        for j in range(nu):
+            M[i, j] = Quu[i, j]
+        M[i, i] += mu
+    for i in range(nu):  # the stage model's linear term in w: Qu - (Quu + mu I) u
+        acc = Qu[i]
+        for j in range(nu):
+            acc -= M[i, j] * u[j]
+        g[i, 0] = acc
+    _add_norm_expansion(Qu, Quu, u, weight, smoothing)
+    if held:
+        return True
+    # the Newton step of the expansion about u: -(Quu_model + mu I)^-1 Qu_model
+    _regularise(Quu, mu, eig_floor, Mt, L)
+    if not _cholesky(Mt, L):
+        return False
+    for i in range(nu):
+        v[i, 0] = Qu[i]
+    _chol_solve(L, v, v)
+    turn = 0.0
+    for i in range(nu):
+        turn += (u[i] - v[i, 0]) * u[i]
+    if turn >= 0.0:
+        return True
+    # a reversing step: the exact stage minimiser instead
+    r_max = math.hypot(u_max, smoothing)
+    k_low = weight / r_max
+    k_high = weight / smoothing
+    norm = _shifted_norm(M, g, k_low, Mt, L, v)
+    if norm < 0.0:
+        return False
+    for i in range(nu):  # the dynamics' part again
+        for j in range(nu):
+            Quu[i, j] = M[i, j]
+        Quu[i, i] -= mu
+        acc = g[i, 0]
+        for j in range(nu):
+            acc += M[i, j] * u[j]
+        Qu[i] = acc
+    if norm >= u_max:
+        for i in range(nu):
+            Qu[i] += k_low * u[i]
+            Quu[i, i] += k_low
+        return True
+    lo, hi = k_low, k_high  # F(kappa) = kappa - weight / r(w(kappa)): F(lo) < 0 <= F(hi)
+    if lo <= 0.0:
+        lo = k_high * 1e-300
+    while hi - lo > BISECTION_TOL * hi:
+        mid = math.sqrt(lo * hi)
+        norm = _shifted_norm(M, g, mid, Mt, L, v)
+        if norm < 0.0 or mid - weight / math.hypot(norm, smoothing) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    _shifted_norm(M, g, hi, Mt, L, v)
+    for i in range(nu):
+        w[i] = v[i, 0]
+    _add_norm_expansion(Qu, Quu, w, weight, smoothing)
+    _regularise(Quu, mu, eig_floor, M, L)
+    for i in range(nu):  # the gradient whose regularised Newton step is w* - u
+        acc = 0.0
+        for j in range(nu):
+            acc -= M[i, j] * (w[j] - u[j])
+        Qu[i] = acc
+    return True
 
 
 @njit(cache=True)
@@ -432,7 +578,7 @@ def _value_workspace(nx, nu, nc):
 
 
 @njit(cache=True)
-def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
+def backward_sweep(fz, fzz, second, ubar, weight, smoothing, u_max, pinned, db_hold, vx_n, vxx_n, vxb_n, psi, mu, eig_floor,
                    alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                    glob, xbar, dt, n_sub, elements, frame, j2c, cmass, light, variant):
     """The backward sweep over all stages (sequential, in numba).
@@ -442,7 +588,8 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
         fzz: ``(N, nx, nz, nz)`` stage-map Hessians (read only if ``second``).
         second: Include the second-order dynamics terms (full DDP) or not (Gauss-Newton).
         ubar: ``(N, nu)`` nominal controls.
-        weight: Running cost ``weight |u|^2``.
+        weight, smoothing: The running cost ``weight l(u)`` (module doc): the energy
+            ``weight |u|^2`` for ``smoothing = inf``, else the smoothed propellant.
         u_max: Control-norm bound (``inf``: none).
         pinned: ``(N,)`` bool: the stages to hold on the sphere (where their nominal
             control is on it); any set makes this a held sweep (module doc;
@@ -514,9 +661,14 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
     xn_g = np.empty(nx)
     fz_g = np.empty((1, nx, nz))
     fzz_g = np.empty((1, nx, nz, nz))
+    energy = smoothing == math.inf
     for k in range(n - 1, -1, -1):
-        _q_expansion(fz, fzz, k, second, True, Vx, Vxx, Vxb, ubar[k], weight,
+        # the smoothed propellant: the dynamics' part here, the cost's in _propellant_model
+        _q_expansion(fz, fzz, k, second, True, Vx, Vxx, Vxb, ubar[k], weight if energy else 0.0,
                      fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub)
+        if not energy and not _propellant_model(Quu, Qu, ubar[k], weight, smoothing, u_max, mu, eig_floor,
+                                                pinned[k] and _on_sphere(ubar[k], u_max), M, Mt, Lc, g, v, geff):
+            return BACKWARD_NOT_PD, k, n_active
         if not _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
             return BACKWARD_NOT_PD, k, n_active
         unorm = 0.0
@@ -564,11 +716,17 @@ def backward_sweep(fz, fzz, second, ubar, weight, u_max, pinned, db_hold, vx_n, 
                                  second, xn_g, fz_g[0], fzz_g[0])
             d = xn_g - xbar[k + 1]
             Vxd = Vx + Vxx @ d
-            dV0 = weight * (ustar @ ustar - ubar[k] @ ubar[k]) + Vx @ d + 0.5 * (d @ (Vxx @ d))
+            if energy:
+                dl = weight * (ustar @ ustar - ubar[k] @ ubar[k])
+            else:
+                dl = _smoothed_norm(ustar, weight, smoothing) - _smoothed_norm(ubar[k], weight, smoothing)
+            dV0 = dl + Vx @ d + 0.5 * (d @ (Vxx @ d))
             Vb = Vb + Vxb.T @ d
             # the re-expansion about (x_bar_k, u*) with V_{k+1} shifted to F(x_bar_k, u*)
-            _q_expansion(fz_g, fzz_g, 0, second, False, Vxd, Vxx, Vxb, ustar, weight,
+            _q_expansion(fz_g, fzz_g, 0, second, False, Vxd, Vxx, Vxb, ustar, weight if energy else 0.0,
                          fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub)
+            if not energy:
+                _add_norm_expansion(Qu, Quu, ustar, weight, smoothing)
             if not _solve_gains(Quu, Qu, Qux, Qub, mu, eig_floor, M, Lc, rhs, sol):
                 return BACKWARD_NOT_PD, k, n_active
             for i in range(nu):

@@ -95,6 +95,7 @@ class LinearModel:
         self.idx = tuple(idx)
         self.n_stages = n_stages
         self.weight = weight
+        self.smoothing = math.inf  # the energy cost
         self.u_max = u_max
 
     def global_args(self, glob, states):

@@ -56,7 +56,7 @@ def test_non_finite_expansion_is_reported_not_raised():
     nc = jac.shape[0]
     out = (np.zeros((20, 3)), np.zeros((20, 3, 7)), np.zeros((20, 3, nc)), np.empty(2 + nc + nc * nc),
            np.zeros((20, 7, nc)), np.zeros((20, nc, nc)))
-    code, stage, _ = backward_sweep(fz, fzz, True, us, 1.0, math.inf, np.zeros(20, bool), np.zeros(nc), jac.T @ np.ones(nc),
+    code, stage, _ = backward_sweep(fz, fzz, True, us, 1.0, math.inf, math.inf, np.zeros(20, bool), np.zeros(nc), jac.T @ np.ones(nc),
                                     np.zeros((7, 7)), np.ascontiguousarray(jac.T), np.ones(nc), 0.0,
                                     1e-3, *out, *model.global_args(False, xs))
     assert code == BACKWARD_NOT_PD and stage <= 5
@@ -296,7 +296,7 @@ def test_an_overflowing_bounded_stage_step_is_a_failed_sweep_not_an_exception():
     nc = jac.shape[0]
     out = (np.zeros((20, 3)), np.zeros((20, 3, 7)), np.zeros((20, 3, nc)), np.empty(2 + nc + nc * nc),
            np.zeros((20, 7, nc)), np.zeros((20, nc, nc)))
-    code, stage, _ = backward_sweep(fz, fzz, True, us, 1e-300, 1.0, np.zeros(20, bool), np.zeros(nc), jac.T @ np.full(nc, 1e10),
+    code, stage, _ = backward_sweep(fz, fzz, True, us, 1e-300, math.inf, 1.0, np.zeros(20, bool), np.zeros(nc), jac.T @ np.full(nc, 1e10),
                                     np.zeros((7, 7)), np.ascontiguousarray(jac.T), np.ones(nc), 0.0,
                                     0.0, *out, *model.global_args(False, xs))
     assert code == BACKWARD_NOT_PD and stage == 19

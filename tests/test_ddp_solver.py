@@ -191,7 +191,7 @@ def test_backward_sweep_is_the_papers_recursion():
     alpha, beta, gamma = np.zeros((n, nu)), np.zeros((n, nu, nx)), np.zeros((n, nu, nc))
     value0 = np.empty(2 + nc + nc * nc)
     vxb_stage, vbb_stage = np.zeros((n, nx, nc)), np.zeros((n, nc, nc))
-    code, _, _ = backward_sweep(fz, fzz, True, ubar, weight, math.inf, np.zeros(n, bool), np.zeros(nc), Vx_n, np.zeros((nx, nx)),
+    code, _, _ = backward_sweep(fz, fzz, True, ubar, weight, math.inf, math.inf, np.zeros(n, bool), np.zeros(nc), Vx_n, np.zeros((nx, nx)),
                                 S_n, psi, 0.0, 0.0, alpha, beta, gamma, value0, vxb_stage, vbb_stage,
                                 False, np.zeros((n + 1, nx)), 1.0, 1, 0, 0, 0.0, 0.0, np.zeros((1, 7)),
                                 NO_REEXPANSION)

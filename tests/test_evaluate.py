@@ -21,10 +21,12 @@ from orbit_env.score import SCORE_NAMES
 PAPER = Scenario.paper()
 SMALL = Scenario.paper().replace(n_stages=60)  # DDP converges in ~0.05 s (checked below)
 ROW_KEYS = {"episode", "scenario", "repeat", "seed", "is_success", "end_reason", "terminal_error",
-            "score_error", "cost_N2s", "ddp_cost_N2s", "gap", "ddp_converged", "final_mass_kg", "steps", "return", "wall_s"}
+            "score_error", "cost_N2s", "ddp_cost_N2s", "gap", "ddp_converged", "final_mass_kg", "steps", "return", "wall_s",
+            "propellant_kg", "ddp_propellant_kg", "propellant_gap"}
 SUMMARY_KEYS = {"n_episodes", "n_success", "success_rate", "n_ddp_converged", "mean_gap", "mean_gap_all",
                 "gap_p50", "gap_p90", "gap_p95", "gap_max", "mean_cost_N2s", "mean_ddp_cost_N2s",
-                "mean_abs_terminal_error", "mean_score_error", "end_reasons", "wall_s"}
+                "mean_abs_terminal_error", "mean_score_error", "end_reasons", "wall_s", "mean_propellant_gap",
+                "propellant_gap_max"}
 
 
 @pytest.fixture(scope="module")

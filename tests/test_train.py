@@ -37,7 +37,7 @@ def test_packaged_configs_load_and_round_trip(path):
     ({"normalize": {"clip_obs": 0}}, "normalize.clip_obs"), ({"normalize": {"clip_obs": float("inf")}}, "normalize.clip_obs"),
     ({"normalize": {"obs": "yes"}}, "normalize.obs must be true or false"),
     ({"presets": ["geo"]}, "presets"), ({"presets": ["paper", "paper"]}, "presets"),
-    ({"env": {"bogus_env": 1}}, r"\[env\] has unknown key\(s\) \['bogus_env'\]; allowed: \['elements'"),
+    ({"env": {"bogus_env": 1}}, r"\[env\] has unknown key\(s\) \['bogus_env'\]; allowed: \['cost', 'elements'"),
     ({"env": {"elements": "cartesian"}}, r"\[env\]: elements must be one of"),
     ({"env": {"scenario": None}}, r"\[env\] has unknown key"),
 ])

@@ -35,6 +35,10 @@ DEFAULT_SUCCESS_TOLERANCE = {
 }
 
 
+#: What the reward can charge (:attr:`EpisodeOptions.cost`).
+COSTS = ("energy", "propellant")
+
+
 @dataclass(frozen=True)
 class EpisodeOptions:
     """Options of an orbit-raising episode (the environment keyword arguments).
@@ -53,6 +57,9 @@ class EpisodeOptions:
             predicted phase and final errors and an analytic law's multipliers;
             :mod:`orbit_env.envs.guidance`); ``"standard-light"`` and ``"guidance-light"``
             append the sunlit fraction and the next shadow entry and exit (3 entries).
+        cost: What the reward charges each step: ``"energy"`` (``|u|^2 dt``, the paper's cost)
+            or ``"propellant"`` (``|u| dt``, the commanded impulse: the propellant times
+            ``Isp g0``); see :func:`stage_costs`.
     """
 
     elements: str = "mee"
@@ -63,9 +70,12 @@ class EpisodeOptions:
     min_perigee_altitude_km: float = 100.0
     max_eccentricity: float = 0.95
     observation: str = "standard"
+    cost: str = "energy"
 
     def __post_init__(self) -> None:
         element_code(self.elements)
+        if not isinstance(self.cost, str) or self.cost not in COSTS:
+            raise ValueError(f"cost must be one of {list(COSTS)}, got {self.cost!r}")
         if not isinstance(self.observation, str) or self.observation not in K.OBSERVATIONS:
             raise ValueError(f"observation must be one of {sorted(K.OBSERVATIONS)}, got {self.observation!r}")
         object.__setattr__(self, "rendezvous", check_bool("rendezvous", self.rendezvous))
@@ -135,6 +145,7 @@ def configure(
     min_perigee_altitude_km: float,
     max_eccentricity: float,
     observation: str = "standard",
+    cost: str = "energy",
 ) -> tuple[EpisodeOptions, Scenario, Any]:
     """Validates the environment keyword arguments shared by the single and the vector env.
 
@@ -152,6 +163,7 @@ def configure(
         min_perigee_altitude_km=min_perigee_altitude_km,
         max_eccentricity=max_eccentricity,
         observation=observation,
+        cost=cost,
     )
     if sampler is not None and not isinstance(sampler, ScenarioSampler):
         raise ValueError(f"sampler must be an orbit_env.ScenarioSampler or None, got {type(sampler)!r}")
@@ -187,6 +199,24 @@ def episode_setup(scenario: Scenario, options: EpisodeOptions) -> tuple[np.ndarr
     params[K.P_RENDEZVOUS] = 1.0 if options.rendezvous else 0.0
     params[K.P_LIGHT:K.P_LIGHT + LIGHT_PARAMS] = light_params(scenario)
     return x0, params, scenario.target.as_array()
+
+
+def cost_scale(scenario: Scenario, options: EpisodeOptions) -> float:
+    """The reward's divisor of the episode's cost: ``u_max_N^2 tof_s`` [N^2 s] (energy) or
+    ``u_max_N tof_s`` [N s] (propellant), the cost of thrusting on the bound throughout."""
+    if options.cost == "energy":
+        return scenario.u_max_N**2 * scenario.tof_s
+    return scenario.u_max_N * scenario.tof_s
+
+
+def stage_costs(stage_cost_N2s: np.ndarray, thrust_N: np.ndarray, stage_s: np.ndarray | float,
+                options: EpisodeOptions) -> np.ndarray:
+    """What the reward charges for the stages just flown, ``(n,)``: their ``|T|^2 dt``
+    ``stage_cost_N2s (n,)`` [N^2 s] (energy), or the commanded impulse ``|T| dt`` [N s] of the
+    thrust ``(n, 3)`` [N] over stages of ``stage_s`` [s] (propellant)."""
+    if options.cost == "energy":
+        return stage_cost_N2s
+    return np.linalg.norm(thrust_N, axis=1) * stage_s
 
 
 def terminal_penalty(score: np.ndarray, options: EpisodeOptions) -> np.ndarray:

@@ -14,7 +14,8 @@ from ..scenario import Scenario
 from . import kernels as K
 from ..propagate import terminal_error
 from ..score import score_error
-from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
+from .episode import (check_scenario, configure, cost_scale, episode_setup, is_success, stage_costs,
+                      terminal_penalty)
 
 
 def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
@@ -93,7 +94,12 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     Each step: ``-|u|^2 dt / (u_max_N^2 tof_s)``, the stage's share of the paper's cost
     ``J = sum |u_k|^2 dt`` [N^2 s], so the undiscounted return without the end term is
     ``-cost_N2s / cost_scale_N2s`` with ``cost_scale_N2s = u_max_N^2 tof_s`` (attribute
-    ``cost_scale_N2s``). On the last step the terminal penalty
+    ``cost_scale_N2s``). With ``cost="propellant"`` each step is charged its commanded
+    impulse instead, ``-|u| dt / (u_max_N tof_s)``, the stage's propellant over what thrust
+    on the bound throughout would use: the return without the end term is ``-impulse_Ns /
+    (u_max_N tof_s)``; a minimum-propellant DDP control
+    (``ddp_baseline.solve(..., cost="propellant")``) replayed here is charged its optimum. On the last
+    step the terminal penalty
     ``terminal_weight * sum_j score_error_j / tolerance_j`` is subtracted, summed over the
     score errors of ``a, e, i``, the node, the pericentre and, with ``rendezvous=True``, the
     phase (see *Score* below); an episode that ends early (re-entry, escape, non-finite or
@@ -159,6 +165,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib, headless).
     * ``observation`` (``"standard"``, the default, ``"guidance"``, ``"standard-light"`` or
       ``"guidance-light"``): the layout.
+    * ``cost`` (``"energy"``, the default, or ``"propellant"``): what each step's reward
+      charges (*Rewards*).
 
     ``orbit_env/OrbitRaisingGuidance-v0`` is this environment with ``observation="guidance"``;
     ``OrbitRaising-v0`` keeps the standard layout.
@@ -179,12 +187,13 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
         observation: str = "standard",
+        cost: str = "energy",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.options, self.scenario, self.sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
-            min_perigee_altitude_km, max_eccentricity, observation,
+            min_perigee_altitude_km, max_eccentricity, observation, cost,
         )
         self.render_mode = render_mode
         self.action_space = action_space()
@@ -246,7 +255,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
         stage_cost = float(buf.stage_cost_N2s[0])
         self._cost_N2s += stage_cost
         code = int(buf.codes[0])
-        reward = -stage_cost / self.cost_scale_N2s
+        charged = stage_costs(buf.stage_cost_N2s, buf.thrust_N, self.scenario.stage_duration_s, self.options)
+        reward = -float(charged[0]) / cost_scale(self.scenario, self.options)
         info: dict[str, Any] = {
             "cost_N2s": self._cost_N2s,
             "elements": buf.elements_phys[0].copy(),

@@ -17,7 +17,8 @@ from ..sampler import ScenarioSampler
 from ..scenario import Scenario
 from ..stage_map import PARALLEL_BATCH_THRESHOLD
 from . import kernels as K
-from .episode import check_scenario, configure, episode_setup, is_success, terminal_penalty
+from .episode import (check_scenario, configure, cost_scale, episode_setup, is_success, stage_costs,
+                      terminal_penalty)
 from .orbit_raising import action_space, check_action, observation_space
 from .vector_info import add_masked, object_array
 
@@ -155,6 +156,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         max_eccentricity: float = 0.95,
         render_mode: str | None = None,
         observation: str = "standard",
+        cost: str = "energy",
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         parallel: bool = False,
@@ -178,7 +180,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
             raise ValueError(f"parallel must be a bool, got {parallel!r}")
         self.options, base, sampler = configure(
             scenario, sampler, elements, rendezvous, terminal_weight, failure_penalty, success_tolerance,
-            min_perigee_altitude_km, max_eccentricity, observation,
+            min_perigee_altitude_km, max_eccentricity, observation, cost,
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
@@ -201,6 +203,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._steps = np.zeros(n, dtype=np.int64)
         self._cost_N2s = np.zeros(n)
         self._cost_scale = np.ones(n)
+        self._stage_s = np.ones(n)
         self._obs = np.zeros(self.observation_space.shape, dtype=np.float32)
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._autoreset = np.zeros(n, dtype=bool)
@@ -251,7 +254,8 @@ class OrbitRaisingVectorEnv(VectorEnv):
         for b, s in zip(index, picked):  # the states change only once every option is valid
             self.scenarios[b] = s
             self._state[b], self._params[b], self._targets[b] = episode_setup(s, self.options)
-            self._cost_scale[b] = s.u_max_N**2 * s.tof_s
+            self._cost_scale[b] = cost_scale(s, self.options)
+            self._stage_s[b] = s.stage_duration_s
         self._steps[index] = 0
         self._cost_N2s[index] = 0.0
         self._autoreset[index] = False
@@ -285,7 +289,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         self._steps += 1
         self._cost_N2s += buf.stage_cost_N2s
         codes = buf.codes
-        rewards = -buf.stage_cost_N2s / self._cost_scale
+        rewards = -stage_costs(buf.stage_cost_N2s, buf.thrust_N, self._stage_s, self.options) / self._cost_scale
         terminated = codes != K.RUNNING
         err = np.zeros((self.num_envs, 6))
         score = np.zeros((self.num_envs, 6))

@@ -17,6 +17,12 @@ Definitions (all costs ``J = sum_k |u_k|^2 dt`` in N^2 s, the paper's eq. 1):
   does not enter the headline number. ``mean_gap_all``: the same mean over every episode
   whose reference converged (successful or not). The percentiles ``gap_p50/p90/p95/max``
   are over the same set as ``mean_gap``.
+* ``propellant_gap = propellant_kg / ddp_propellant_kg - 1`` per episode: the propellant used
+  (``m0_kg`` minus the final mass) against the reference's. The reference minimises what the
+  environment charges: with ``env_kwargs={"cost": "propellant"}`` it is the minimum-propellant
+  DDP optimum (``ddp_baseline.solve(..., cost="propellant")``), whose propellant gap is then the
+  headline to read; otherwise the energy optimum. ``mean_propellant_gap`` and
+  ``propellant_gap_max``: over the same episodes as ``mean_gap``.
 * ``mean_abs_terminal_error``: mean ``|terminal_error|`` per Keplerian element over all
   episodes, physical units (``a_km`` km, ``e``, angles in deg); read it with care at
   circular and equatorial targets, where some of those angles are undefined.
@@ -266,19 +272,21 @@ def _env_kwargs(policy: Policy, env_kwargs: Mapping[str, Any] | None) -> dict[st
 
 def reference_fn_for(cache_root: str | pathlib.Path, env_kwargs: Mapping[str, Any],
                      ddp_options: Mapping[str, Any] | None = None) -> ReferenceFn:
-    """``scenario -> DDPResult``: the cached DDP reference in the env's elements/rendezvous."""
+    """``scenario -> DDPResult``: the cached DDP reference in the env's elements/rendezvous,
+    minimising the env's ``cost``."""
     from training.references.sets import ReferenceSet, reference_for
 
     refs = cache_root if isinstance(cache_root, ReferenceSet) else ReferenceSet(cache_root)
     elements = env_kwargs.get("elements", "mee")
     rendezvous = bool(env_kwargs.get("rendezvous", True))
+    cost = env_kwargs.get("cost", "energy")  # the reference minimises what the env charges
     memo: dict[str, Any] = {}
 
     def fn(scenario: Scenario) -> Any:
         key = json.dumps(scenario.to_dict(), sort_keys=True)
         if key not in memo:  # also spare the index lookups within one evaluation
             memo[key] = reference_for(scenario, refs, elements=elements, rendezvous=rendezvous,
-                                      ddp_options=dict(ddp_options) if ddp_options else None)
+                                      ddp_options=dict(ddp_options) if ddp_options else None, cost=cost)
         return memo[key]
 
     return fn
@@ -490,9 +498,13 @@ def evaluate(
 
     def add_row(i: int, r: int, reference: Any, outcome: dict[str, Any], history: Any) -> None:
         j = len(rows)
+        mass = outcome["final_mass_kg"]
+        propellant = math.nan if mass is None else scenarios[i].m0_kg - mass
         row = {"episode": j, "scenario": i, "repeat": r, "seed": episode_seed(seed, j), **outcome,
                "ddp_cost_N2s": float(reference.cost_N2s),
                "gap": _gap(outcome["cost_N2s"], float(reference.cost_N2s)),
+               "propellant_kg": propellant, "ddp_propellant_kg": reference.propellant_kg,
+               "propellant_gap": _gap(propellant, reference.propellant_kg),
                "ddp_converged": bool(reference.converged)}
         rows.append(row)
         if trajectories:
@@ -572,6 +584,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float | None = None) ->
     ok = [r for r in rows if r["is_success"]]
     gaps_ok = np.array([r["gap"] for r in ok if r["ddp_converged"] and math.isfinite(r["gap"])])
     gaps_all = np.array([r["gap"] for r in rows if r["ddp_converged"] and math.isfinite(r["gap"])])
+    propellant_ok = np.array([r["propellant_gap"] for r in ok if r["ddp_converged"]
+                              and math.isfinite(r.get("propellant_gap", math.nan))])
 
     def stat(fn, values):
         return float(fn(values)) if len(values) else None
@@ -600,6 +614,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], wall_s: float | None = None) ->
         "gap_p90": stat(lambda g: np.percentile(g, 90), gaps_ok),
         "gap_p95": stat(lambda g: np.percentile(g, 95), gaps_ok),
         "gap_max": stat(np.max, gaps_ok),
+        "mean_propellant_gap": stat(np.mean, propellant_ok),
+        "propellant_gap_max": stat(np.max, propellant_ok),
         "mean_cost_N2s": stat(np.mean, [r["cost_N2s"] for r in rows]),
         "mean_ddp_cost_N2s": stat(np.mean, [r["ddp_cost_N2s"] for r in rows]),
         "mean_abs_terminal_error": {k: stat(np.mean, v) for k, v in errors.items()},

@@ -20,6 +20,8 @@ from orbit_env.validation import is_real
 #: Fields of an index entry (format 2; format 1 had neither ``size`` nor ``sha256``).
 ENTRY_FIELDS = ("key", "scenario", "elements", "rendezvous", "ddp_options", "status", "converged",
                 "cost_N2s", "iterations", "wall_s", "file", "error", "size", "sha256")
+#: Fields an entry may hold besides :data:`ENTRY_FIELDS` (``cost``: a minimum-propellant reference's).
+OPTIONAL_FIELDS = ("cost",)
 CHECKSUM_FIELDS = ("size", "sha256")
 _KEY = re.compile(r"[0-9a-f]{16}")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
@@ -87,7 +89,7 @@ def check_entry(key: Any, entry: Any, results_dir: str, key_of: Callable[[dict],
     if not isinstance(entry, dict):
         return f"entry is a {type(entry).__name__}, not an object"
     missing = [f for f in ENTRY_FIELDS if f not in entry]
-    extra = sorted(str(f) for f in entry if f not in ENTRY_FIELDS)
+    extra = sorted(str(f) for f in entry if f not in ENTRY_FIELDS and f not in OPTIONAL_FIELDS)
     if missing or extra:
         return f"missing field(s) {missing}, unknown field(s) {extra}"
     if entry["key"] != key:

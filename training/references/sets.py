@@ -30,6 +30,9 @@ of ``{"revolution_search": 0}``, under their old keys. Each entry holds:
 ``elements``    ``"mee"`` or ``"kepler"``: the solver's state representation
 ``rendezvous``  bool: whether the fast angle (true anomaly / longitude) was constrained
 ``ddp_options`` the complete ``DDPOptions.to_dict()`` the key was computed from
+``cost``        ``"propellant"`` for a minimum-propellant reference (absent for the
+                energy's: the payload of its key has no ``cost`` either, so energy
+                references keep their keys)
 ``status``      the solver's ``DDPResult.status`` (``"converged"``, or the failing
                 phase and reason), or ``"error"`` when no result exists
 ``converged``   bool: ``DDPResult.converged`` (``false`` for errors)
@@ -90,7 +93,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ddp_baseline import DDPOptions, DDPResult, ResultFileError
-from ddp_baseline.result_file import RESULT_FORMAT_V3
+from ddp_baseline.result_file import COSTS, RESULT_FORMAT_V3
 from orbit_env.sampler import PRESET_NAMES
 from orbit_env.scenario import Scenario
 
@@ -197,9 +200,10 @@ KEYED_RESULT_FORMAT = RESULT_FORMAT_V3
 
 
 def scenario_key(scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
-                 ddp_options: Mapping[str, Any] | None = None) -> str:
-    """16 hex digits naming the reference of ``scenario`` solved with these settings."""
-    return _Request.make(scenario, elements, rendezvous, ddp_options).key
+                 ddp_options: Mapping[str, Any] | None = None, cost: str = "energy") -> str:
+    """16 hex digits naming the reference of ``scenario`` solved with these settings (``cost``:
+    what the reference minimises, ``"energy"`` or ``"propellant"``)."""
+    return _Request.make(scenario, elements, rendezvous, ddp_options, cost=cost).key
 
 
 @dataclass(frozen=True)
@@ -213,24 +217,32 @@ class _Request:
     rendezvous: bool
     options: dict[str, Any]
     canonical_options: dict[str, Any]
+    cost: str = "energy"
 
     @classmethod
     def make(cls, scenario: Scenario, elements: str, rendezvous: bool,
-             ddp_options: Mapping[str, Any] | None, reference: bool = True) -> _Request:
+             ddp_options: Mapping[str, Any] | None, reference: bool = True, cost: str = "energy") -> _Request:
         """``reference``: ``ddp_options`` is a request (:func:`canonical_ddp_options`); the
-        options passed to ``solve_fn`` are then :func:`reference_options` of it."""
+        options passed to ``solve_fn`` are then :func:`reference_options` of it. ``cost``:
+        ``"propellant"`` is hashed and passed to ``solve_fn`` (``cost="propellant"``); the
+        energy is neither, so its keys are those of the references before the choice."""
         if not isinstance(scenario, Scenario):
             raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario)!r}")
         _check_request(elements, rendezvous)
+        if cost not in COSTS:
+            raise ValueError(f"cost must be one of {list(COSTS)}, got {cost!r}")
         canonical = canonical_ddp_options(ddp_options, reference=reference)
         # The result format is hashed too: a cache written by an older solver (missing,
         # e.g., the neighbouring-optimal gains) is not mistaken for a current one.
         payload = {"scenario": scenario.to_dict(), "elements": elements,
                    "rendezvous": bool(rendezvous), "ddp_options": canonical,
                    "result_format": KEYED_RESULT_FORMAT}
-        key = hashlib.sha256(_canonical_json(payload).encode()).hexdigest()[:16]
         options = reference_options(ddp_options) if reference else dict(ddp_options or {})
-        return cls(key, scenario, elements, bool(rendezvous), options, canonical)
+        if cost != "energy":
+            payload["cost"] = cost
+            options["cost"] = cost
+        key = hashlib.sha256(_canonical_json(payload).encode()).hexdigest()[:16]
+        return cls(key, scenario, elements, bool(rendezvous), options, canonical, cost)
 
     def entry(self, **fields: Any) -> dict[str, Any]:
         """An index entry for this request (``fields``: the outcome's fields)."""
@@ -238,6 +250,8 @@ class _Request:
                 "rendezvous": self.rendezvous, "ddp_options": self.canonical_options,
                 "status": "error", "converged": False, "cost_N2s": None, "iterations": None,
                 "wall_s": None, "file": None, "error": None, "size": None, "sha256": None}
+        if self.cost != "energy":
+            base["cost"] = self.cost
         base.update(fields)
         return base
 
@@ -270,7 +284,7 @@ def _key_of(entry: dict) -> str:
     # the recorded options are canonical: one left out is at the solver's default (an entry
     # written before revolution_search existed was solved without the search)
     return _Request.make(scenario, entry["elements"], entry["rendezvous"], entry["ddp_options"],
-                         reference=False).key
+                         reference=False, cost=entry.get("cost", "energy")).key
 
 
 def _read_index(path: pathlib.Path) -> tuple[dict[str, dict], dict[str, str], str]:
@@ -320,7 +334,7 @@ def _upgrade_v1(root: pathlib.Path, key: str, entry: dict) -> dict:
 
 def _result_key(result: DDPResult) -> str:
     return _Request.make(result.scenario, result.elements, result.rendezvous,
-                         result.options.to_dict(), reference=False).key
+                         result.options.to_dict(), reference=False, cost=result.cost).key
 
 
 # ------------------------------------------------------------------------------ ReferenceSet
@@ -461,9 +475,9 @@ class ReferenceSet:
         return result
 
     def lookup(self, scenario: Scenario, elements: str = "mee", rendezvous: bool = True,
-               ddp_options: Mapping[str, Any] | None = None) -> DDPResult | None:
+               ddp_options: Mapping[str, Any] | None = None, cost: str = "energy") -> DDPResult | None:
         """The finished result of this scenario and settings, or ``None``."""
-        key = scenario_key(scenario, elements, rendezvous, ddp_options)
+        key = scenario_key(scenario, elements, rendezvous, ddp_options, cost)
         if key not in self and self.index_path.exists():
             self.reload()  # another process may have added it since we read the index
         return self._load_or_none(key) if key in self else None
@@ -544,11 +558,11 @@ def _default_solve() -> SolveFn:
 
 
 def _plan(scenarios: Sequence[Scenario], elements: str, rendezvous: bool,
-          ddp_options: Mapping[str, Any] | None) -> list[_Request]:
+          ddp_options: Mapping[str, Any] | None, cost: str = "energy") -> list[_Request]:
     """One request per distinct key, in the order given."""
     requests: dict[str, _Request] = {}
     for scenario in scenarios:
-        request = _Request.make(scenario, elements, rendezvous, ddp_options)
+        request = _Request.make(scenario, elements, rendezvous, ddp_options, cost=cost)
         requests.setdefault(request.key, request)
     return list(requests.values())
 
@@ -558,7 +572,7 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
                         ddp_options: Mapping[str, Any] | None = None, workers: int | None = None,
                         backend: str = "process", progress: bool = True,
                         solve_fn: SolveFn | None = None,
-                        ray_address: str | None = None) -> ReferenceSet:
+                        ray_address: str | None = None, cost: str = "energy") -> ReferenceSet:
     """Solves every scenario not yet finished in the set at ``root``, in parallel.
 
     Args:
@@ -580,6 +594,8 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
             workers need it installed or shipped, e.g. ``ray.cloudpickle``'s
             ``register_pickle_by_value``).
         ray_address: Address of an existing Ray cluster (``backend="ray"`` only).
+        cost: What the references minimise: ``"energy"`` (the paper's) or ``"propellant"``
+            (part of the key; passed to ``solve_fn`` as ``cost="propellant"``).
 
     Returns:
         The :class:`ReferenceSet`, with :attr:`ReferenceSet.last_run` set.
@@ -596,7 +612,7 @@ def generate_references(scenarios: Sequence[Scenario], root: str | os.PathLike |
     workers = check_workers(workers)
     if ray_address is not None and backend != "ray":
         raise ValueError(f"ray_address is only used by backend 'ray', got backend {backend!r}")
-    requests = _plan(scenarios, elements, rendezvous, ddp_options)  # validates first
+    requests = _plan(scenarios, elements, rendezvous, ddp_options, cost)  # validates first
     refs = root if isinstance(root, ReferenceSet) else ReferenceSet(root)
     todo = {r.key: r for r in requests if r.key not in refs}
     problems = refs.problems()
@@ -643,7 +659,7 @@ def _progress_bar(total: int, enabled: bool):
 def reference_for(scenario: Scenario, cache_root: str | os.PathLike | ReferenceSet,
                   elements: str = "mee", rendezvous: bool = True,
                   ddp_options: Mapping[str, Any] | None = None, *,
-                  solve_fn: SolveFn | None = None) -> DDPResult:
+                  solve_fn: SolveFn | None = None, cost: str = "energy") -> DDPResult:
     """The cached reference of ``scenario``, or solve it now (in this process) and cache it.
 
     Args:
@@ -652,14 +668,15 @@ def reference_for(scenario: Scenario, cache_root: str | os.PathLike | ReferenceS
         elements, rendezvous, ddp_options: As for :func:`generate_references` (by default
             the revolution search of :data:`REFERENCE_OPTIONS`).
         solve_fn: As for :func:`generate_references` (default :func:`ddp_baseline.solve`).
+        cost: As for :func:`generate_references`.
 
     Returns:
         The :class:`DDPResult` (possibly not converged: check ``.converged``). A solve that
         raises propagates and is not recorded.
     """
     refs = cache_root if isinstance(cache_root, ReferenceSet) else ReferenceSet(cache_root)
-    request = _Request.make(scenario, elements, rendezvous, ddp_options)
-    cached = refs.lookup(scenario, elements, rendezvous, ddp_options)
+    request = _Request.make(scenario, elements, rendezvous, ddp_options, cost=cost)
+    cached = refs.lookup(scenario, elements, rendezvous, ddp_options, cost)
     if cached is not None:
         return cached
     result = _solve_one(solve_fn or _default_solve(), scenario, request.elements,
