@@ -16,8 +16,8 @@ answer's propellant ``P`` exceeds ``P*`` by at most ``P - J_s* = sum_k (|u_k| - 
 (:attr:`DDPResult.propellant_bound_kg`; a bound as far as both optima are the global ones of
 their problems, which for these non-convex problems the solver cannot prove).
 
-The stage model of the smoothed cost in the backward sweep is in
-:func:`ddp_baseline.sweeps.backward_sweep` (module doc there).
+The stage model of the smoothed cost in the backward sweep: :mod:`ddp_baseline.sweeps`
+(module doc and ``_propellant_model``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ SMOOTHING_START = 1.0
 #: each step's optimum starts the next close enough for Newton's steps).
 SMOOTHING_FACTOR = 0.3
 #: The last smoothing, relative to the thrust bound: the answer's propellant is then within
-#: ``N s`` of the smoothed optimum's (a millionth of the paper case's).
+#: ``N s`` of the smoothed optimum's (2e-6 of the paper case's).
 SMOOTHING_END = 1e-6
 #: A stage counts as burning when its thrust is above this fraction of the bound (arcs).
 BURN_FRACTION = 0.5
@@ -73,14 +73,15 @@ def minimum_propellant(energy: DDPResult, user_callback, t0: float) -> DDPResult
     converged energy optimum ``energy`` of the same scenario, in its own frame.
 
     An energy solve that did not converge is returned as it is (``cost="propellant"``, its
-    status prefixed with ``"energy optimum: "`` unless infeasible). A continuation step that
+    status prefixed with ``"energy optimum: "`` unless infeasible, no energy optimum's
+    propellant). A continuation step that
     does not converge ends the solve unconverged with the last converged step's optimum (a
     transfer that meets the constraints), the status saying at which smoothing it stopped.
     """
     scenario = energy.scenario
     if not energy.converged:
         status = energy.status if energy.certificate is not None else f"energy optimum: {energy.status}"
-        return replace(energy, cost="propellant", status=status, energy_propellant_kg=energy.propellant_kg)
+        return replace(energy, cost="propellant", status=status)
     problem = Problem.from_scenario(scenario, energy.elements, energy.constrained,
                                     np.append(energy.target_state, 0.0), energy.states[0])
     force = problem.stage_map.reference.force_N
@@ -96,7 +97,7 @@ def minimum_propellant(energy: DDPResult, user_callback, t0: float) -> DDPResult
     steps = smoothings(problem.u_max)
     for j, s in enumerate(steps):
         prob = problem.propellant(s)
-        if last is None:
+        if j == 0:
             b = b * prob.weight / (2.0 * s * problem.weight)
         phase = f"propellant {j + 1}/{len(steps)}"
         res = run_subproblem(prob, u, b, opts, phase, True, user_callback, t0, prob.impulse_scale_Ns)

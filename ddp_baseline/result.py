@@ -202,8 +202,7 @@ class DDPResult:
             "cost_N2s": self.cost_N2s,
             "final_mass_kg": self.final_mass_kg,
             "propellant_kg": self.propellant_kg,
-            "burn_arcs": self.thrust_arcs[0],
-            "coast_arcs": self.thrust_arcs[1],
+            **dict(zip(("burn_arcs", "coast_arcs"), self.thrust_arcs)),
             **({} if self.cost == "energy" else
                {"energy_propellant_kg": self.energy_propellant_kg, "smoothing_N": self.smoothing_N,
                 "propellant_bound_kg": self.propellant_bound_kg}),

@@ -13,10 +13,11 @@ regularised).
 
 Running cost ``weight l(u)``: the energy ``l = |u|^2`` (``smoothing = inf``), or the smoothed
 propellant ``l = sqrt(|u|^2 + s^2) - s`` (``smoothing = s > 0``), ``|u|`` less at most ``s``.
-The smoothed norm is nearly linear away from ``|u| ~ s``, so its Newton step from a coasting
-stage (``s << |u|``, little curvature along ``u``) overshoots far through ``u = 0``; each
-stage's feed-forward therefore minimises the stage model with the *exact* cost
-(:func:`_propellant_model`), and the gains come from the expansion about that minimiser.
+The smoothed norm is nearly linear away from ``|u| ~ s``, so Newton's step from a coasting
+stage (``s << |u|``, little curvature along ``u``) overshoots far through ``u = 0``: where it
+would reverse the thrust, the stage's feed-forward minimises the stage model with the *exact*
+cost instead, and the gains come from the expansion about that minimiser
+(:func:`_propellant_model`).
 
 Control bound ``|u_bar + du| <= u_max``: where the unconstrained step leaves the ball the
 feed-forward solves the stage QP on the ball exactly (trust-region form:
@@ -303,7 +304,7 @@ def _propellant_model(Quu, Qu, u, weight, smoothing, u_max, mu, eig_floor, held,
     norm = _shifted_norm(M, g, k_low, Mt, L, v)
     if norm < 0.0:
         return False
-    for i in range(nu):  # the dynamics' part again
+    for i in range(nu):  # the dynamics' part again (to round-off)
         for j in range(nu):
             Quu[i, j] = M[i, j]
         Quu[i, i] -= mu

@@ -143,18 +143,20 @@ from ddp_baseline.first_guess import (  # noqa: E402
 )
 
 
-def _raise(days: float, km_per_day: float = 300.0) -> Scenario:
-    """A raise from 500 km at 51.6 deg by ``km_per_day``, 600 stages a day, 0.6 N nominal."""
+def _raise(days: float, km_per_day: float = 300.0, i_deg: float = 51.6, plane_deg: float = 0.0) -> Scenario:
+    """A raise from 500 km at ``i_deg`` by ``km_per_day``, 600 stages a day, 0.6 N nominal, the
+    1.5 N bound; the inclination and the node (from where the tangential guess drifts under
+    J2) changed by ``plane_deg``."""
     from orbit_env.constants import R_EARTH_KM
 
-    start = KeplerianElements(a_km=R_EARTH_KM + 500.0, e=0.01, i_deg=51.6, raan_deg=0.0, argp_deg=0.0,
+    start = KeplerianElements(a_km=R_EARTH_KM + 500.0, e=0.01, i_deg=i_deg, raan_deg=0.0, argp_deg=0.0,
                               nu_deg=0.0)
-    end = KeplerianElements(a_km=R_EARTH_KM + 500.0 + km_per_day * days, e=0.01, i_deg=51.6,
+    end = KeplerianElements(a_km=R_EARTH_KM + 500.0 + km_per_day * days, e=0.01, i_deg=i_deg + plane_deg,
                             raan_deg=0.0, argp_deg=0.0, nu_deg=0.0)
     base = Scenario.paper(tof_s=86400.0 * days, n_stages=int(600 * days), initial=start, target=end)
     # aim the node where the tangential guess drifts under J2
     raan = propagate(base, tangential_thrust_N(base)).kepler[-1, 3]
-    return base.replace(target=KeplerianElements(**{**end.__dict__, "raan_deg": float(raan)}))
+    return base.replace(target=KeplerianElements(**{**end.__dict__, "raan_deg": float(raan) + plane_deg}))
 
 
 def test_tangential_guess_is_sized_by_the_rocket_equation():
@@ -202,6 +204,23 @@ def test_poor_nominal_and_built_guess_reach_the_same_optimum():
     assert auto.cost_N2s == pytest.approx(nominal.cost_N2s, rel=1e-7)
     assert auto.iterations < 40
     _check_replay(auto)
+
+
+@pytest.mark.parametrize(("days", "i_deg", "plane_deg"), [
+    (2.0, 51.6, 0.5), (10.0, 98.0, 0.5), (10.0, 0.5, 0.0),
+    pytest.param(20.0, 51.6, 0.5, marks=pytest.mark.slow),  # 12,000 stages: 39 iterations, 52 s
+])
+def test_long_raises_converge_from_the_default_guess(days, i_deg, plane_deg):
+    """Raises of 600 to 6,000 km at 300 km a day (about 30 to 200 revolutions), inclined or nearly
+    equatorial, with a small plane change, converge from the scenario's default nominal
+    (``first_guess="auto"``, which builds the tangential guess: the 0.6 N nominal would raise
+    750 km a day, and escapes over 20 days) and replay."""
+    s = _raise(days, i_deg=i_deg, plane_deg=plane_deg)
+    res = ddp_baseline.solve(s)
+    assert res.converged, res.status
+    assert res.attempts[0].first_guess == "tangential"
+    assert res.constraint_violation <= 1e-9
+    _check_replay(res)
 
 
 # ---------------------------------------------------------------------- infeasible vs failed
