@@ -323,7 +323,7 @@ class StageModel(Protocol):
     #: Weight ``w`` of the cost ``w sum_k l(u_k)``.
     weight: float
     #: ``l(u) = |u|^2`` for ``inf`` (energy), else the smoothed propellant ``sqrt(|u|^2 + s^2) - s``
-    #: of :func:`ddp_baseline.sweeps.running_cost` with ``s = smoothing``.
+    #: with ``s = smoothing`` (:mod:`ddp_baseline.sweeps`).
     smoothing: float
     #: The thrust bound on ``|u_k|`` (``inf``: none).
     u_max: float

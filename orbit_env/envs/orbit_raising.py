@@ -210,7 +210,8 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     # ------------------------------------------------------------------------------------
     @property
     def cost_scale_N2s(self) -> float:
-        """``u_max_N^2 tof_s``: the return's cost part is ``-cost_N2s / cost_scale_N2s``."""
+        """``u_max_N^2 tof_s``: the return's cost part is ``-cost_N2s / cost_scale_N2s`` (with
+        ``cost="propellant"`` it is ``-impulse / (u_max_N tof_s)`` instead: *Rewards*)."""
         return self.scenario.u_max_N**2 * self.scenario.tof_s
 
     @property

@@ -225,7 +225,7 @@ class _Request:
         """``reference``: ``ddp_options`` is a request (:func:`canonical_ddp_options`); the
         options passed to ``solve_fn`` are then :func:`reference_options` of it. ``cost``:
         ``"propellant"`` is hashed and passed to ``solve_fn`` (``cost="propellant"``); the
-        energy is neither, so its keys are those of the references before the choice."""
+        energy is neither: its payload, and so its key, has no ``cost``."""
         if not isinstance(scenario, Scenario):
             raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario)!r}")
         _check_request(elements, rendezvous)
