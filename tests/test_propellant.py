@@ -238,7 +238,7 @@ def _short(hours: float, n: int, thrust_N: tuple[float, float, float]) -> Scenar
 
 #: IPOPT options for starting at an optimum: a small barrier and bound push, so that the
 #: interior point does not first walk away from it (measured on the short raise: 354
-#: iterations, against 934 with the defaults, which also found another point).
+#: iterations to another, cheaper local optimum; with the defaults, 934 to the DDP's own).
 NEAR_OPTIMUM = {"mu_init": 1e-6, "bound_push": 1e-9, "bound_frac": 1e-9}
 
 
