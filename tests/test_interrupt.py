@@ -80,3 +80,27 @@ def test_sigterm_during_references_keeps_the_finished_results(tmp_path):
     refs = ReferenceSet(out)
     finished = [k for k in refs.entries() if k in refs]
     assert finished and all(p.startswith("recorded") for p in refs.problems().values())
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_inside_a_held_section_waits_for_its_end(signum):
+    """A SIGTERM (under sigterm_raises) or a Ctrl-C received while a file is being written
+    (signals_held) is raised when the section ends, not inside it."""
+    import os
+
+    from training.jobs.interrupt import signals_held, sigterm_raises
+
+    expected = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+    finished = []
+    with pytest.raises(expected):
+        with sigterm_raises():
+            with signals_held():
+                os.kill(os.getpid(), signum)
+                finished.append("inside")  # reached: the signal waited
+    assert finished == ["inside"]
+    # outside a held section the signal is raised at once
+    with pytest.raises(Terminated):
+        with sigterm_raises():
+            os.kill(os.getpid(), signal.SIGTERM)
+            finished.append("not reached")
+    assert finished == ["inside"]

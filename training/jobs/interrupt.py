@@ -27,8 +27,44 @@ class Terminated(BaseException):
     """
 
 
+#: Signals received inside :func:`signals_held` (numbers), raised when it ends.
+_held: list[int] = []
+_holding = [0]
+
+
 def _raise_terminated(signum: int, frame: object) -> None:
+    if _holding[0]:
+        _held.append(signum)
+        return
     raise Terminated(f"terminated by signal {signum}")
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Within the block, a ``SIGTERM`` (inside :func:`sigterm_raises`) or a ``Ctrl-C`` waits
+    for the block's end and is raised there: a file being written (a checkpoint) is finished,
+    not left truncated. Main thread only (elsewhere the block changes nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def hold_sigint(signum: int, frame: object) -> None:
+        _held.append(signum)
+
+    signal.signal(signal.SIGINT, hold_sigint)
+    _holding[0] += 1
+    try:
+        yield
+    finally:
+        _holding[0] -= 1
+        signal.signal(signal.SIGINT, previous)
+        if not _holding[0] and _held:
+            signum = _held[0]
+            _held.clear()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise Terminated(f"terminated by signal {signum}")
 
 
 @contextlib.contextmanager

@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from orbit_env.envs import OrbitRaisingEnv
-from training.jobs.interrupt import sigterm_raises
+from training.jobs.interrupt import signals_held, sigterm_raises
 from orbit_env.sampler import ScenarioSampler
 from orbit_env.scenario import Scenario
 
@@ -342,7 +342,14 @@ def train(config: TrainConfig, run_dir: str | pathlib.Path, *, resume: bool = Fa
 
             info["dagger"] = pretrain_dagger(model, config, run_dir, load_references(files))
     write_json_atomic(run_dir / "run.json", {**info, "status": "running", "timesteps": done})
-    callback = CheckpointCallback(
+    class HeldCheckpoints(CheckpointCallback):
+        """SB3's checkpoints, each written whole: a signal during a write waits for its end."""
+
+        def _on_step(self) -> bool:
+            with signals_held():
+                return super()._on_step()
+
+    callback = HeldCheckpoints(
         save_freq=max(config.checkpoint_every_steps // config.n_envs, 1),
         save_path=str(run_dir / "checkpoints"), name_prefix=CHECKPOINT_PREFIX,
         save_vecnormalize=True, save_replay_buffer=config.algo != "ppo",
