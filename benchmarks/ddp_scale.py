@@ -4,6 +4,8 @@ Usage::
 
     python benchmarks/ddp_scale.py                      # 100, 300 and 1000 revolutions
     python benchmarks/ddp_scale.py --revs 300 --stages-per-rev 40 --first-guess nominal
+    python benchmarks/ddp_scale.py --hessian-step-rad 0   # the exact stage-map Hessians
+    PYTHONPATH=/path/to/other/checkout python benchmarks/ddp_scale.py   # another checkout's solver
 
 Each transfer raises a 500 km, e = 0.01, i = 51.6 deg orbit by ``--raise-km`` (default
 1000 km) with J2, the time of flight being ``revs`` periods of the mean orbit and the stages
@@ -13,6 +15,8 @@ argument of pericentre and true anomaly are 0. The scenario's nominal thrust is 
 0.6 N (a poor guess here; ``--first-guess auto`` replaces it). Prints a markdown table:
 status, iterations, cost, wall and CPU time of the whole solve (numba warmed up first), the
 time per iteration and per stage-iteration, and the peak resident memory of the process.
+``--hessian-step-rad`` sets :attr:`ddp_baseline.DDPOptions.hessian_step_rad` (default: the
+solver's own; a solver without the option runs with its exact Hessians).
 """
 
 from __future__ import annotations
@@ -52,23 +56,28 @@ def main() -> None:
     ap.add_argument("--stages-per-rev", type=int, default=50)
     ap.add_argument("--raise-km", type=float, default=1000.0)
     ap.add_argument("--first-guess", default="auto", choices=ddp_baseline.api.FIRST_GUESSES)
+    ap.add_argument("--hessian-step-rad", type=float, default=None,
+                    help="DDPOptions.hessian_step_rad (default: the solver's)")
     args = ap.parse_args()
+    options = {} if args.hessian_step_rad is None else {"hessian_step_rad": args.hessian_step_rad}
+    hessian = getattr(ddp_baseline.DDPOptions(**options), "hessian_step_rad", "exact (no option)")
     ddp_baseline.solve(Scenario.paper(n_stages=60), max_iterations=2)  # numba warm-up
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+          f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; solver "
+          f"{os.path.dirname(ddp_baseline.__file__)}, hessian_step_rad {hessian}")
     print("| revs | stages | first guess | status | iterations | cost [N^2 s] | max abs(u) [N] "
           "| wall [s] | CPU [s] | wall / iteration [s] | wall / (stage iteration) [us] | peak RSS [MB] |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for revs in args.revs:
         s = leo_raise(revs, args.stages_per_rev, args.raise_km)
         c0, t0 = time.process_time(), time.perf_counter()
-        res = ddp_baseline.solve(s, "mee", first_guess=args.first_guess)
+        res = ddp_baseline.solve(s, "mee", first_guess=args.first_guess, **options)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         peak = float(np.max(np.linalg.norm(res.thrust_N, axis=1)))
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         per_it = wall / max(res.iterations, 1)
         print(f"| {revs:g} | {s.n_stages} | {args.first_guess} | {res.outcome} | {res.iterations} | "
-              f"{res.cost_N2s:.2f} | {peak:.3f} | {wall:.1f} | {cpu:.1f} | {per_it:.2f} | "
+              f"{res.cost_N2s:.7f} | {peak:.3f} | {wall:.1f} | {cpu:.1f} | {per_it:.2f} | "
               f"{1e6 * per_it / s.n_stages:.0f} | {rss:.0f} |", flush=True)
 
 

@@ -30,14 +30,11 @@ def neighbouring_feedback(beta: np.ndarray, gamma: np.ndarray, vxb_stage: np.nda
     """
     if not (math.isfinite(authority) and authority >= 0.0):
         raise ValueError(f"authority must be >= 0, got {authority!r}")
-    out = np.array(beta, dtype=float, copy=True)
     sym = 0.5 * (vbb_stage + np.swapaxes(vbb_stage, 1, 2))
     u, sv, vt = np.linalg.svd(sym)  # batched over the stages
     floor = authority * float(sv[0].min())
-    for k in range(beta.shape[0]):
-        keep = sv[k] > floor
-        if not np.any(keep):
-            continue
-        pinv = (vt[k, keep].T / sv[k, keep]) @ u[k][:, keep].T
-        out[k] -= gamma[k] @ (pinv @ vxb_stage[k].T)
-    return out
+    # the truncated pseudo-inverses, batched: the directions left out get a zero weight
+    kept = sv > floor
+    inv = np.divide(1.0, sv, out=np.zeros_like(sv), where=kept)
+    pinv = np.matmul(np.swapaxes(vt, 1, 2) * inv[:, None, :], np.swapaxes(u, 1, 2))
+    return np.asarray(beta, dtype=float) - np.matmul(gamma, np.matmul(pinv, np.swapaxes(vxb_stage, 1, 2)))

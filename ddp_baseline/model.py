@@ -13,6 +13,14 @@ Stage map
     functions: the same Jacobians bit for bit, without the Hessian's work). They are the
     derivatives of the very map the environment steps, exact to round-off.
 
+Hessians of a coarser integration
+    The second derivatives are most of an iteration's work and only shape the Newton step
+    (the optimum is where the exact first derivatives say). With ``hessian_substeps = k``
+    fewer than the map's own, :func:`stage_derivatives` takes ``x_next`` and ``fz`` from the
+    exact pass and ``fzz`` from ``k`` RK4 steps of the same stage: a second pass costing
+    about ``k / n_substeps`` of the exact one's second-order work. The solver picks ``k``
+    from :attr:`ddp_baseline.DDPOptions.hessian_step_rad` (:func:`hessian_substeps`).
+
 Mass flow
     ``dm/dt = -c |u|`` is not differentiable at ``u = 0``. For ``|u| > 0`` the exact
     derivatives are used; below ``|u| < U_NORM_FLOOR`` the gradient and the Hessian are taken
@@ -304,11 +312,14 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
     SSacc = np.zeros((NX, NZ, NZ))
     m = NX - 1  # the mass row
     rows = NX if lit else m  # the rows whose second-order terms are chained in general
-    for _ in range(n_sub):
+    for sub in range(n_sub):
         _copy2(S, Sacc)
         if second:
             _copy3(SS, SSacc)
         for st in range(4):
+            # the first RK point is the stage's start: W = I and YY = 0, so the chain rule
+            # is the identity (the same numbers, none of the products)
+            start = sub == 0 and st == 0
             c = _RK_C[st] * h
             for i in range(NX):
                 y[i] = s[i] + c * kp[i]
@@ -325,16 +336,16 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
             rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, kp)
             for i in range(NX):
                 kst[st, i] = kp[i]
-            # first order: K = J_x Y + J_u [0 I]
-            for i in range(NX):
-                for j in range(NZ):
-                    acc = 0.0
-                    for q in range(NX):
-                        acc += J[i, q] * Y[q, j]
-                    if j >= NX:
-                        acc += J[i, j]
-                    Kp[i, j] = acc
-            if second:
+            if start:
+                _copy2(J, Kp)
+                if second:
+                    for i in range(NX):
+                        for j in range(NZ):
+                            for l in range(j, NZ):
+                                KKp[i, j, l] = H[i, j, l]
+            else:
+                _chain_first(J, Y, Kp)
+            if second and not start:
                 for i in range(rows):
                     # T = H_i W, W = [Y; 0 I]
                     for a in range(NZ):
@@ -387,6 +398,19 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
                 for l in range(j, NZ):
                     Fzz[i, j, l] = SS[i, j, l]
                     Fzz[i, l, j] = SS[i, j, l]
+
+
+@njit(cache=True)
+def _chain_first(J, Y, K):
+    """First-order chain rule at an RK point: ``K = J_x Y + J_u [0 I]``."""
+    for i in range(NX):
+        for j in range(NZ):
+            acc = 0.0
+            for q in range(NX):
+                acc += J[i, q] * Y[q, j]
+            if j >= NX:
+                acc += J[i, j]
+            K[i, j] = acc
 
 
 @njit(cache=True)
@@ -456,9 +480,32 @@ def stage_variant(stage_map: StageMap):
     return derivative_variant(stage_map.elements, stage_map.frame, stage_map.has_shadow)
 
 
+def fastest_angular_rate(states: np.ndarray, elements: str) -> float:
+    """The largest ``h / r^2`` (the angular rate at the pericentre, adimensional) over the
+    osculating orbits of ``states`` ``(N, 7)`` in ``elements`` (``"mee"`` or ``"kepler"``)."""
+    x = np.asarray(states, dtype=float)
+    if elements == "mee":
+        p, e = x[:, 0], np.hypot(x[:, 1], x[:, 2])
+    else:
+        p, e = x[:, 0] * (1.0 - x[:, 1] ** 2), x[:, 1]
+    return float(np.max((1.0 + e) ** 2 / np.abs(p) ** 1.5))
+
+
+def hessian_substeps(stage_map: StageMap, states: np.ndarray, step_rad: float) -> int:
+    """RK4 steps of a stage for its second derivatives: the fewest spanning at most
+    ``step_rad`` at the fastest angular rate of ``states`` (:func:`fastest_angular_rate`);
+    0 (exact) for ``step_rad = 0`` or when that is not fewer than the map's own
+    (:attr:`ddp_baseline.DDPOptions.hessian_step_rad`)."""
+    rate = fastest_angular_rate(states, stage_map.elements)
+    if step_rad <= 0.0 or not math.isfinite(rate):
+        return 0  # (non-finite states: the exact pass reports them)
+    steps = math.ceil(stage_map.dt * rate / step_rad)
+    return max(1, steps) if steps < stage_map.n_substeps else 0
+
+
 def stage_derivatives(
     stage_map: StageMap, states: np.ndarray, controls: np.ndarray, second_order: bool = True,
-    stages: np.ndarray | None = None,
+    stages: np.ndarray | None = None, hessian_substeps: int = 0,
 ) -> StageDerivatives:
     """Exact first (and second) derivatives of the stage map of ``stage_map`` at every stage.
 
@@ -469,6 +516,11 @@ def stage_derivatives(
         second_order: Also compute ``fzz`` (full DDP); ``False`` for Gauss-Newton.
         stages: The stage index of each row (with a shadow the map depends on it); default
             ``0 .. N-1``.
+        hessian_substeps: With ``second_order``, take ``fzz`` over this many RK4 steps of
+            the stage instead of the map's ``n_substeps`` (0, or not fewer: the exact
+            ``fzz``). ``x_next`` and ``fz`` stay exact; ``fzz`` is then that of a coarser
+            integration of the same stage, a Hessian approximation (see
+            :attr:`ddp_baseline.DDPOptions.hessian_step_rad`).
 
     Returns:
         :class:`StageDerivatives`, batched over the ``N`` stages (numba, parallel).
@@ -476,15 +528,22 @@ def stage_derivatives(
     us = np.ascontiguousarray(controls, dtype=float)
     n = us.shape[0]
     xs = np.ascontiguousarray(np.asarray(states, dtype=float)[:n])
-    xn = np.empty((n, NX))
-    fz = np.empty((n, NX, NZ))
-    fzz = np.empty((n, NX, NZ, NZ)) if second_order else np.empty((n, 1, 1, 1))
-    _stage_derivatives_batch(
-        xs, us, stage_map.dt, stage_map.n_substeps, element_code(stage_map.elements),
-        frame_code(stage_map.frame), stage_map.j2_coefficient, stage_map.mass_flow,
-        np.ascontiguousarray(stage_map.light[:n] if stages is None else stage_map.light[np.asarray(stages)]),
-        bool(second_order), xn, fz, fzz, stage_variant(stage_map),
-    )
+    light = np.ascontiguousarray(stage_map.light[:n] if stages is None else stage_map.light[np.asarray(stages)])
+    coarse = bool(second_order) and 0 < hessian_substeps < stage_map.n_substeps
+
+    def batch(n_sub: int, second: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        xn = np.empty((n, NX))
+        fz = np.empty((n, NX, NZ))
+        fzz = np.empty((n, NX, NZ, NZ)) if second else np.empty((n, 1, 1, 1))
+        _stage_derivatives_batch(
+            xs, us, stage_map.dt, n_sub, element_code(stage_map.elements), frame_code(stage_map.frame),
+            stage_map.j2_coefficient, stage_map.mass_flow, light, second, xn, fz, fzz, stage_variant(stage_map),
+        )
+        return xn, fz, fzz
+
+    xn, fz, fzz = batch(stage_map.n_substeps, bool(second_order) and not coarse)
+    if coarse:
+        fzz = batch(int(hessian_substeps), True)[2]
     return StageDerivatives(xn, fz, fzz if second_order else None)
 
 

@@ -9,7 +9,7 @@ import numpy as np
 from orbit_env.dynamics import element_code, frame_code
 from orbit_env.propagate import first_unphysical
 
-from .model import Problem, stage_derivatives, stage_variant
+from .model import Problem, hessian_substeps, stage_derivatives, stage_variant
 from .sweeps import forward_pass
 from .variants import NO_REEXPANSION
 
@@ -41,8 +41,10 @@ class OrbitModel:
         # a local sweep gets the variant that links no derivatives (compiled only when used)
         return (glob, states) + self._args + (stage_variant(self.problem.stage_map) if glob else NO_REEXPANSION,)
 
-    def derivatives(self, states, controls, second):
-        d = stage_derivatives(self.problem.stage_map, states, controls, second)
+    def derivatives(self, states, controls, second, hessian_step_rad=0.0):
+        sm = self.problem.stage_map
+        steps = hessian_substeps(sm, states, hessian_step_rad) if second else 0
+        d = stage_derivatives(sm, states, controls, second, hessian_substeps=steps)
         return d.fz, (d.fzz if second else np.empty((1, 1, 1, 1)))
 
     def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):

@@ -80,6 +80,17 @@ class DDPOptions:
             (each stage re-expanded about the control ``u* = u_bar + alpha`` that minimises
             the expanded HJB with zero variations; one extra derivative evaluation per stage).
         second_order: Full DDP with ``f_xx, f_xu, f_uu`` (True) or Gauss-Newton (False).
+        hessian_step_rad: The full DDP takes those second derivatives of each stage over
+            RK4 steps spanning at most this angle at the trajectory's fastest angular rate
+            (``h / r^2`` at its lowest pericentre) when that needs fewer steps than the
+            scenario's ``n_substeps``; else, or with 0, exactly those of the stage map. The
+            trajectory, the first derivatives, and so the optimum and its multipliers are
+            always the exact stage map's; the Hessians only shape the Newton step. Those of
+            the coarser integration of the same stage differ by its truncation error (for the
+            paper's 144 s stage in one step of 0.16 rad, at most 2.5e-5 of each row's scale in
+            MEE, 8e-4 in Keplerian elements), which leaves the iterations as they were at a
+            fraction of the work: the second-order pass is most of an iteration's time. (The
+            global variant's re-expansions in the sweep keep the exact derivatives.)
         max_iterations: Iteration cap per sub-problem.
         tol_constraint: Convergence tolerance on ``max |psi|`` (adimensional elements).
         tol_cost: Convergence tolerance on the relative cost change.
@@ -158,6 +169,7 @@ class DDPOptions:
 
     variant: str = "local"
     second_order: bool = True
+    hessian_step_rad: float = 0.2
     max_iterations: int = 100
     tol_constraint: float = 1e-9
     tol_cost: float = 1e-9
@@ -215,7 +227,8 @@ class DDPOptions:
             number("converged_mu", 0.0, open_low=False)
         number("penalty_max", 0.0)
         number("bound_step", 1.0)
-        for name in ("mu_init", "terminal_penalty", "eig_floor", "penalty_ratio", "gauss_newton_return"):
+        for name in ("mu_init", "terminal_penalty", "eig_floor", "penalty_ratio", "gauss_newton_return",
+                     "hessian_step_rad"):
             number(name, 0.0, open_low=False)
         number("short_step", 0.0, 1.0, open_low=False)
         number("mu_max", self.mu_min)
@@ -333,9 +346,10 @@ class StageModel(Protocol):
         ...
 
     def derivatives(self, states: np.ndarray, controls: np.ndarray,
-                    second: bool) -> tuple[np.ndarray, np.ndarray]:
+                    second: bool, hessian_step_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """``(fz (N, nx, nx + nu), fzz (N, nx, nx + nu, nx + nu))`` of every stage (``fzz``
-        only if ``second``, else any placeholder)."""
+        only if ``second``, else any placeholder); ``hessian_step_rad``: that of
+        :class:`DDPOptions` (a model whose stage map has no substeps ignores it)."""
         ...
 
     def forward(self, xbar: np.ndarray, ubar: np.ndarray, alpha: np.ndarray, beta: np.ndarray,
@@ -725,7 +739,7 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
         need_second = any(second and mu[second] <= options.mu_max for _, second, _ in sweeps)
         if cached is None or (need_second and not cached[2]):
             # after a rejected iteration the trajectory is unchanged: so are its derivatives
-            fz, fzz = model.derivatives(xs, us, need_second)
+            fz, fzz = model.derivatives(xs, us, need_second, options.hessian_step_rad)
             cached = (fz, fzz, need_second)
         fz, fzz = cached[0], cached[1]
         if not _finite(fz) or (need_second and not _finite(fzz)):

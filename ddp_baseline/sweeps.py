@@ -139,6 +139,37 @@ def _regularise(Quu, mu, eig_floor, M, L):
 
 
 @njit(cache=True)
+def _mm(A, B, C):
+    """``C = A B`` by loops (``A``, ``B`` possibly transposed views): for these small blocks a
+    BLAS call costs more than its arithmetic."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            acc = 0.0
+            for q in range(A.shape[1]):
+                acc += A[i, q] * B[q, j]
+            C[i, j] = acc
+
+
+@njit(cache=True)
+def _mv(A, x, y):
+    """``y = A x`` by loops (see :func:`_mm`)."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for q in range(A.shape[1]):
+            acc += A[i, q] * x[q]
+        y[i] = acc
+
+
+@njit(cache=True)
+def _vv(a, b):
+    """``a' b`` by a loop (see :func:`_mm`)."""
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
+@njit(cache=True)
 def _q_expansion(fz, fzz, k, second, skip_zero, V, Vxx, Vxb, u, weight,
                  fx, fu, VxxFx, VxxFu, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub):
     """The ``Q``-function blocks of one stage, expanded about the stage map ``fz[k]``, ``fzz[k]``.
@@ -169,15 +200,15 @@ def _q_expansion(fz, fzz, k, second, skip_zero, V, Vxx, Vxb, u, weight,
             fx[i, j] = fz[k, i, j]
         for j in range(nu):
             fu[i, j] = fz[k, i, nx + j]
-    np.dot(fx.T, V, Qx)
-    np.dot(fu.T, V, Qu)
+    _mv(fx.T, V, Qx)
+    _mv(fu.T, V, Qu)
     for i in range(nu):
         Qu[i] += 2.0 * weight * u[i]
-    np.dot(Vxx, fx, VxxFx)
-    np.dot(Vxx, fu, VxxFu)
-    np.dot(fx.T, VxxFx, Qxx)
-    np.dot(fu.T, VxxFx, Qux)
-    np.dot(fu.T, VxxFu, Quu)
+    _mm(Vxx, fx, VxxFx)
+    _mm(Vxx, fu, VxxFu)
+    _mm(fx.T, VxxFx, Qxx)
+    _mm(fu.T, VxxFx, Qux)
+    _mm(fu.T, VxxFu, Quu)
     if second:
         for r in range(nx):
             vr = V[r]
@@ -197,8 +228,8 @@ def _q_expansion(fz, fzz, k, second, skip_zero, V, Vxx, Vxb, u, weight,
             s = 0.5 * (Quu[i, j] + Quu[j, i])
             Quu[i, j] = s
             Quu[j, i] = s
-    np.dot(fx.T, Vxb, Qxb)
-    np.dot(fu.T, Vxb, Qub)
+    _mm(fx.T, Vxb, Qxb)
+    _mm(fu.T, Vxb, Qub)
 
 
 #: Relative width at which the bisection of :func:`_propellant_model` stops.
@@ -521,32 +552,31 @@ def _value_update(a, B, G, Qx, Qu, Qxx, Qux, Quu, Qxb, Qub, Vx, Vb, Vxx, Vxb, Vb
     (nc,)`` and ``Vbb (nc, nc)``, and returns ``(a' Qu, 1/2 a' Quu a)``. The form is the one
     that stays exact for a regularised ``Quu`` (``Quu a`` is not assumed to be ``-Qu``).
     ``work`` (:func:`_value_workspace`) holds the products, so the sweep allocates nothing
-    per stage; they are the same BLAS products in the same order as the plain expressions,
-    so the numbers are theirs bit for bit.
+    per stage.
     """
     Qa, QB, QG, vx1, vx2, vx3, vb1, vb2, vb3, xx1, xx2, xx3, xb1, xb2, xb3, bb1, bb2, bb3 = work
     nx = Vx.shape[0]
     nc = Vb.shape[0]
-    np.dot(Quu, a, Qa)
-    np.dot(Quu, B, QB)
-    np.dot(Quu, G, QG)
-    dv1 = np.dot(a, Qu)
-    dv2 = 0.5 * np.dot(a, Qa)
-    np.dot(B.T, Qa, vx1)
-    np.dot(B.T, Qu, vx2)
-    np.dot(Qux.T, a, vx3)
-    np.dot(G.T, Qa, vb1)
-    np.dot(G.T, Qu, vb2)
-    np.dot(Qub.T, a, vb3)
-    np.dot(B.T, QB, xx1)
-    np.dot(B.T, Qux, xx2)
-    np.dot(Qux.T, B, xx3)
-    np.dot(B.T, QG, xb1)
-    np.dot(B.T, Qub, xb2)
-    np.dot(Qux.T, G, xb3)
-    np.dot(G.T, QG, bb1)
-    np.dot(G.T, Qub, bb2)
-    np.dot(Qub.T, G, bb3)
+    _mv(Quu, a, Qa)
+    _mm(Quu, B, QB)
+    _mm(Quu, G, QG)
+    dv1 = _vv(a, Qu)
+    dv2 = 0.5 * _vv(a, Qa)
+    _mv(B.T, Qa, vx1)
+    _mv(B.T, Qu, vx2)
+    _mv(Qux.T, a, vx3)
+    _mv(G.T, Qa, vb1)
+    _mv(G.T, Qu, vb2)
+    _mv(Qub.T, a, vb3)
+    _mm(B.T, QB, xx1)
+    _mm(B.T, Qux, xx2)
+    _mm(Qux.T, B, xx3)
+    _mm(B.T, QG, xb1)
+    _mm(B.T, Qub, xb2)
+    _mm(Qux.T, G, xb3)
+    _mm(G.T, QG, bb1)
+    _mm(G.T, Qub, bb2)
+    _mm(Qub.T, G, bb3)
     for i in range(nx):
         Vx[i] = Qx[i] + vx1[i] + vx2[i] + vx3[i]
     for i in range(nc):

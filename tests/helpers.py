@@ -109,7 +109,7 @@ class LinearModel:
             xs[k + 1] = self.A @ xs[k] + self.B @ controls[k]
         return xs
 
-    def derivatives(self, states, controls, second):
+    def derivatives(self, states, controls, second, hessian_step_rad=0.0):
         nx, nu = self.B.shape
         fz = np.tile(np.hstack([self.A, self.B]), (self.n_stages, 1, 1))
         fzz = np.zeros((self.n_stages, nx, nx + nu, nx + nu)) if second else np.empty((1, 1, 1, 1))

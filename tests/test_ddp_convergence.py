@@ -105,9 +105,9 @@ class _NeverAccepted(LinearModel):
         super().__init__(A, B, np.zeros(7), target, (0, 1, 2), 10)
         self.n_derivatives = 0
 
-    def derivatives(self, states, controls, second):
+    def derivatives(self, states, controls, second, hessian_step_rad=0.0):
         self.n_derivatives += 1
-        return super().derivatives(states, controls, second)
+        return super().derivatives(states, controls, second, hessian_step_rad)
 
     def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):
         return FORWARD_NOT_FINITE, xbar.copy(), ubar.copy()

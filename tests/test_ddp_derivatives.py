@@ -12,7 +12,8 @@ from orbit_env import Scenario, StageMap
 from orbit_env.dynamics import element_code, frame_code, state_derivative
 from orbit_env.propagate import propagate
 
-from ddp_baseline.model import NX, NZ, rhs_derivatives, rhs_jacobian, stage_derivatives
+from ddp_baseline.model import NX, NZ, hessian_substeps, rhs_derivatives, rhs_jacobian, stage_derivatives
+from ddp_baseline.solver import DDPOptions
 
 VARIANTS = [(e, f) for e in ("mee", "kepler") for f in ("tnh", "rtn")]
 
@@ -175,3 +176,31 @@ def test_a_problem_compiles_its_own_variant_alone(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path), "NUMBA_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["derivs_mee_rtn", "jacobian_mee_rtn"]
+
+
+@pytest.mark.parametrize("el", ["mee", "kepler"])
+def test_coarse_hessian_keeps_the_exact_map_and_jacobian(el, paper_states):
+    """``hessian_substeps`` changes ``fzz`` alone: the next states and ``fz`` are the exact map's
+    bit for bit, and ``fzz`` of one RK4 step over the stage is the exact one to within the
+    step's truncation error (the paper's 144 s stage, 0.16 rad: measured on 50 stages at most
+    2.5e-5 of each row's scale in MEE, 8e-4 in Keplerian elements). The default step picks one step for the paper's stage, and the exact
+    Hessians for stages ten times as long."""
+    sc = Scenario.paper()
+    sm = StageMap.from_scenario(sc, el)
+    rng = np.random.default_rng(5)
+    xs, us = _sample_points(paper_states[el], rng, 8)
+    exact = stage_derivatives(sm, xs, us)
+    coarse = stage_derivatives(sm, xs, us, hessian_substeps=1)
+    np.testing.assert_array_equal(coarse.x_next, exact.x_next)
+    np.testing.assert_array_equal(coarse.fz, exact.fz)
+    scale = np.abs(exact.fzz).max(axis=(2, 3), keepdims=True) + 1e-300
+    err = np.max(np.abs(coarse.fzz - exact.fzz) / scale)
+    assert 0.0 < err < 5e-3
+    # not fewer steps than the map's own: the exact fzz itself
+    same = stage_derivatives(sm, xs, us, hessian_substeps=sc.n_substeps)
+    np.testing.assert_array_equal(same.fzz, exact.fzz)
+    step = DDPOptions().hessian_step_rad
+    assert hessian_substeps(sm, paper_states[el], step) == 1
+    long = Scenario.paper(n_stages=60)
+    assert hessian_substeps(StageMap.from_scenario(long, el), paper_states[el], step) == 0
+    assert hessian_substeps(sm, paper_states[el], 0.0) == 0

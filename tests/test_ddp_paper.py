@@ -85,6 +85,18 @@ def test_global_variant_and_gauss_newton_reach_the_same_optimum(full):
     assert gn.converged and gn.cost_N2s == pytest.approx(ref, rel=1e-8)
 
 
+@pytest.mark.parametrize("el", ["mee", "kepler"])
+def test_exact_hessians_reach_the_same_optimum(full, el):
+    """The default Hessians (of one RK4 step per stage here) shape the Newton steps only: the exact stage-map
+    Hessians (``hessian_step_rad=0``) reach the same optimum, multipliers and constraints."""
+    ref = full[el]
+    exact = ddp_baseline.solve(Scenario.paper(), el, hessian_step_rad=0.0)
+    assert exact.converged and ref.options.hessian_step_rad == 0.2
+    assert exact.cost_N2s == pytest.approx(ref.cost_N2s, rel=1e-9)
+    np.testing.assert_allclose(exact.multipliers, ref.multipliers, rtol=1e-6, atol=1e-9 * np.abs(ref.multipliers).max())
+    np.testing.assert_allclose(exact.thrust_N, ref.thrust_N, rtol=0, atol=1e-6 * np.abs(ref.thrust_N).max())
+
+
 def test_continuation_with_several_steps(full):
     res = ddp_baseline.solve(Scenario.paper(), "mee", continuation_step_rad=0.05)
     assert res.converged

@@ -243,6 +243,8 @@ def test_eigenvalue_floor_clamps_only_what_is_below_it():
         {"line_search": ()},
         {"line_search": (1.0, 2.0)},
         {"max_iterations": 0},
+        {"hessian_step_rad": -0.1},
+        {"hessian_step_rad": float("inf")},
         {"second_order": "yes"},
         {"continuation_step_rad": float("nan")},
         {"terminal_penalty": -1.0},

@@ -298,3 +298,95 @@ def test_a_truncated_parameters_file_is_named_with_what_to_do(tmp_path):
                                          r"delete it and run again .*use another --out") as info:
         suite.open_suite(tmp_path, {"seed": 0, "revolutions": [1, 2]})
     assert "None" not in str(info.value)
+
+
+# ---------------------------------------------------------------------- the long raises
+def test_long_raise_draws_follow_their_documented_family():
+    from training.long_raise_cases import FAMILY
+
+    cases = [suite.draw_case(0, j, family=FAMILY) for j in range(60)]
+    paper = Scenario.paper()
+    for c in cases:
+        s = Scenario.from_dict(c["scenario"])
+        assert c["family"] == FAMILY and 2.0 <= c["days"] <= 20.0
+        assert s.tof_s == pytest.approx(86400.0 * c["days"]) and s.n_stages == round(600 * c["days"])
+        assert s.initial.a_km - R_EARTH_KM == pytest.approx(500.0)
+        assert s.target.a_km - s.initial.a_km == pytest.approx(300.0 * c["days"])
+        assert s.initial.e == s.target.e == 0.01 and 0.0 <= s.initial.i_deg <= 98.0
+        assert s.nominal_thrust_N == paper.nominal_thrust_N and s.m0_kg == paper.m0_kg and s.j2
+        assert s.u_max_N == (1.5 if c["bounded"] else None)
+        di = s.target.i_deg - s.initial.i_deg
+        assert abs(di) <= 0.5 + 1e-12 and (c["plane_change"] or di == 0.0)
+    for key in ("bounded", "plane_change"):
+        assert 0.3 < np.mean([c[key] for c in cases]) < 0.7, key
+    assert suite.draw_case(0, 3, family=FAMILY) == suite.draw_case(0, 3, family=FAMILY)
+    assert suite.draw_case(0, 3, family=FAMILY)["scenario"] != suite.draw_case(0, 3)["scenario"]
+    with pytest.raises(ValueError, match="family"):
+        suite.draw_case(0, 0, family="lunar")
+
+
+def test_long_raise_summary_groups_by_bound_plane_inclination_and_days():
+    from training.long_raise_cases import FAMILY, LONG_RAISE_GROUPS
+
+    cases = [{**suite.draw_case(1, j, family=FAMILY), "outcome": suite.OUTCOMES[j % 3], "iterations": j,
+              "iteration_0": False, "wall_s": 1.0, "cpu_s": 1.0 + j, "certificate": "energy" if j % 3 == 1 else None,
+              "failure": "max_iterations" if j % 3 == 2 else None} for j in range(12)]
+    summary = suite.summarize(cases)
+    groups = summary["groups"]
+    assert list(groups) == ["all", *LONG_RAISE_GROUPS]
+    for a, b in (("bounded", "unbounded"), ("plane change", "in plane")):
+        assert groups[a]["n"] + groups[b]["n"] == 12
+    assert sum(groups[g]["n"] for g in ("2-5 days", "5-10 days", "10-20 days")) == 12
+    assert sum(groups[g]["n"] for g in ("i < 30 deg", "30-60 deg", ">= 60 deg")) == 12
+    assert groups["all"]["cpu_s"]["p100"] == 12.0
+    meta = {"finished": 12, "n": 12, "workers": 1, "seed": 1, "revolutions": [10, 300], "budget": None,
+            "family": FAMILY, "machine": "m", "date_utc": "d"}
+    table = suite.markdown(summary, meta)
+    assert "the long raises (2-20 days" in table and "| 10-20 days |" in table
+    assert "Minimum propellant" not in table  # none solved for it
+
+
+# ---------------------------------------------------------------------- minimum propellant
+def test_propellant_fields_of_a_bounded_converged_case():
+    """The propellant solve of a feasible 3 h raise: converged, no more propellant than the
+    energy optimum, arcs counted; the summary's propellant table counts it."""
+    base = Scenario.paper(tof_s=3 * 3600.0, n_stages=60)
+    k = propagate(base, np.tile((0.6, 0.0, 0.0), (60, 1))).kepler[-1]
+    from orbit_env import KeplerianElements
+
+    scenario = base.replace(target=KeplerianElements(*[float(v) for v in k]))
+    fields = suite._propellant_fields(ddp_baseline.solve, scenario, 2.0, suite.BUDGET)
+    assert set(fields) <= set(suite.PROPELLANT_FIELDS)
+    assert fields["propellant_outcome"] == "converged", fields["propellant_status"]
+    assert 0.0 < fields["propellant_kg"] <= fields["energy_propellant_kg"]
+    assert fields["propellant_saving"] == pytest.approx(1.0 - fields["propellant_kg"] / fields["energy_propellant_kg"])
+    assert fields["burn_arcs"] >= 1 and fields["propellant_cpu_s"] > 0.0
+    record = {"index": 0, "revolutions": 2.0, "bounded": True, "equatorial_initial": False, "circular_initial": False,
+              "outcome": "converged", "iterations": 3, "iteration_0": False, "wall_s": 1.0, "cpu_s": 1.0,
+              "certificate": None, "failure": None, "status": "converged", **dict.fromkeys(suite.PROPELLANT_FIELDS),
+              **fields}
+    summary = suite.summarize([record, {**record, "index": 1, "bounded": False,
+                                        **dict.fromkeys(suite.PROPELLANT_FIELDS)}])
+    prop = summary["propellant"]
+    assert prop["all"]["n"] == prop["all"]["converged"] == 1 and prop["unbounded"]["n"] == 0
+    assert prop["all"]["saving_percent"]["p50"] == pytest.approx(100.0 * fields["propellant_saving"])
+    meta = {"finished": 2, "n": 2, "workers": 1, "seed": 0, "revolutions": [2, 4], "budget": None,
+            "propellant": True, "machine": "m", "date_utc": "d"}
+    table = suite.markdown(summary, meta)
+    assert "Minimum propellant" in table and "minimum-propellant solves" in table
+
+
+def test_propellant_suite_is_its_own_folder(tmp_path):
+    """``propellant=True`` is a parameter of the folder (a run without it is refused there),
+    and leaves the unbounded and unconverged cases' propellant fields unset."""
+    suite.run_suite(2, SLICE["seed"], tmp_path, revolutions=SLICE["revolutions"], budget=SLICE["budget"],
+                    propellant=True)
+    meta = json.loads((tmp_path / suite.SUITE_FILE).read_text())
+    assert meta["propellant"] is True
+    for c in json.loads((tmp_path / suite.RESULTS_FILE).read_text())["cases"]:
+        if not c["bounded"] or c["outcome"] != "converged":
+            assert all(c[k] is None for k in suite.PROPELLANT_FIELDS)
+    with pytest.raises(ValueError, match="parameters"):
+        suite.run_suite(2, SLICE["seed"], tmp_path, revolutions=SLICE["revolutions"], budget=SLICE["budget"])
+    with pytest.raises(ValueError, match="propellant must be a bool"):
+        suite.run_suite(1, 0, tmp_path / "x", propellant="yes")

@@ -61,6 +61,20 @@ does not depend on ``--n``, the workers or the order of solving; all draws indep
 
 The mean case has about 1,750 stages.
 
+``--family long-raise`` draws instead the raises of 2-20 days at 300 km a day of
+:mod:`training.long_raise_cases` (the revolution range is then not used), summarised by
+bound, plane change, inclination and duration.
+
+Minimum propellant (``--propellant``)
+-------------------------------------
+Every bounded case whose energy optimum converged is solved again with
+``solve(scenario, cost="propellant")`` (the smoothing continuation from the energy optimum,
+:mod:`ddp_baseline.propellant`), under its own CPU-time budget ``max(60 s, 2 s x R)`` (ten
+times the energy's per revolution: the continuation solves twelve problems). The record's
+``propellant_*`` fields hold its outcome, propellant, the energy optimum's propellant, the
+saving, the thrust arcs and the time; unbounded cases (whose minimum-propellant thrust is
+impulsive) and failed energy solves leave them unset. The summary adds a table of them.
+
 Outputs (in ``--out``)
 ----------------------
 * ``suite.json``: the suite's parameters (seed, revolution range, budget, version). A
@@ -99,6 +113,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from training.jobs.files import exclusive_lock
+from training.long_raise_cases import FAMILY as LONG_RAISE, LONG_RAISE_GROUPS, draw_long_raise
 
 logger = logging.getLogger(__name__)
 
@@ -117,6 +132,11 @@ OUTCOMES = ("converged", "infeasible", "failed")
 SOLVER = "ddp_baseline:solve"
 #: Default ``(min_s, per_rev_s)`` time budget of a case (:func:`case_budget_s`).
 BUDGET = (5.0, 0.2)
+#: ``(min_s, per_rev_s)`` time budget of a case's minimum-propellant solve (``--propellant``).
+PROPELLANT_BUDGET = (60.0, 2.0)
+#: The case families (``--family``): the random transfers of the module doc, the long raises.
+RANDOM = "random"
+FAMILIES = (RANDOM, LONG_RAISE)
 #: Status of a solve stopped by the per-case time budget.
 TIME_BUDGET = "time_budget"
 #: Replay: largest state difference (adimensional) still counted as the same trajectory.
@@ -147,15 +167,25 @@ def _check_count(name: str, value: Any, low: int) -> int:
     return int(value)
 
 
-def draw_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS) -> dict[str, Any]:
+def _check_family(family: Any) -> str:
+    if family not in FAMILIES:
+        raise ValueError(f"family must be one of {list(FAMILIES)}, got {family!r}")
+    return str(family)
+
+
+def draw_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
+              family: str = RANDOM) -> dict[str, Any]:
     """Case ``index`` of suite ``seed``: its draw parameters and ``scenario`` (a dict of
-    :meth:`orbit_env.Scenario.to_dict`). See the module docstring for the distribution."""
+    :meth:`orbit_env.Scenario.to_dict`). See the module docstring for the distribution;
+    ``family``: one of :data:`FAMILIES` (the long raises do not use ``revolutions``)."""
     from orbit_env import KeplerianElements, Scenario, propagate
     from orbit_env.constants import MU_KM3_S2, R_EARTH_KM
 
     seed = _check_count("seed", seed, 0)
     index = _check_count("index", index, 0)
     r_lo, r_hi = _check_revolutions(revolutions)
+    if _check_family(family) == LONG_RAISE:
+        return draw_long_raise(seed, index)
     rng = np.random.default_rng([SUITE_CODE, seed, index])
     u = lambda lo, hi: float(rng.uniform(lo, hi))  # noqa: E731
 
@@ -244,8 +274,14 @@ def _record(case: dict[str, Any], seed: int, **fields: Any) -> dict[str, Any]:
     empty = dict.fromkeys(("budget_s", "status", "outcome", "certificate", "failure", "iterations", "iteration_0",
                            "wall_s", "cpu_s", "cost_N2s",
                            "constraint_violation", "replay_completed", "replay_cost_N2s",
-                           "replay_max_abs_dx", "error"))
+                           "replay_max_abs_dx", "error") + PROPELLANT_FIELDS)
     return {**case, "version": SUITE_VERSION, "seed": seed, **empty, **fields}
+
+
+#: The record fields of the minimum-propellant solve (``--propellant``; unset otherwise).
+PROPELLANT_FIELDS = ("propellant_outcome", "propellant_status", "propellant_kg", "energy_propellant_kg",
+                     "propellant_saving", "propellant_bound_kg", "burn_arcs", "coast_arcs", "propellant_iterations",
+                     "propellant_wall_s", "propellant_cpu_s")
 
 
 def case_budget_s(revolutions: float, budget: Sequence[float] | None) -> float | None:
@@ -273,20 +309,11 @@ def solver_function(solver: str) -> Callable[..., Any]:
     return fn
 
 
-def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
-               budget: Sequence[float] | None = None, solver: str = SOLVER) -> tuple[dict[str, Any], Any]:
-    """Draws and solves one case: ``(record, DDPResult or None)`` (``None`` when the solve
-    raised or ran out of time). The record is what ``cases.jsonl`` holds; ``budget`` as for
-    :func:`case_budget_s`, ``solver`` as for :func:`solver_function`."""
-    from orbit_env import Scenario, propagate
-
-    solve = solver_function(solver)
-
-    _warm_up()
-    case = draw_case(seed, index, revolutions)
-    scenario = Scenario.from_dict(case["scenario"])
-    budget_s = case_budget_s(case["revolutions"], budget)
-    record = _record(case, seed, budget_s=budget_s)
+def _budgeted_solve(solve: Callable[..., Any], scenario: Any, budget_s: float | None,
+                    **kwargs: Any) -> tuple[Any, str | None, int, float, float]:
+    """``solve(scenario, elements="mee", callback=..., **kwargs)`` stopped past ``budget_s``
+    seconds of CPU time: ``(result or None, why it is None, iterations done, wall_s, cpu_s)``;
+    why: :data:`TIME_BUDGET` or the solver's ``"ValueError: ..."``."""
     t0, cpu0 = time.perf_counter(), time.process_time()
     done = [0]
 
@@ -295,15 +322,39 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
         if budget_s is not None and time.process_time() - cpu0 > budget_s:
             raise _OverBudget
 
-    result = None
+    result, stop = None, None
     try:
-        result = solve(scenario, elements="mee", callback=budget)
+        result = solve(scenario, elements="mee", callback=budget, **kwargs)
     except _OverBudget:
-        record.update(status=TIME_BUDGET, iterations=done[0])
+        stop = TIME_BUDGET
     except ValueError as exc:
-        record["status"] = f"error: {exc}"
-        record["error"] = f"ValueError: {exc}"
-    record.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - cpu0)
+        stop = f"ValueError: {exc}"
+    return result, stop, done[0], time.perf_counter() - t0, time.process_time() - cpu0
+
+
+def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
+               budget: Sequence[float] | None = None, solver: str = SOLVER, family: str = RANDOM,
+               propellant: bool = False) -> tuple[dict[str, Any], Any]:
+    """Draws and solves one case: ``(record, DDPResult or None)`` (``None`` when the solve
+    raised or ran out of time). The record is what ``cases.jsonl`` holds; ``budget`` as for
+    :func:`case_budget_s`, ``solver`` as for :func:`solver_function`, ``family`` as for
+    :func:`draw_case`; ``propellant``: also solve a bounded case's minimum-propellant
+    transfer (module doc)."""
+    from orbit_env import Scenario, propagate
+
+    solve = solver_function(solver)
+
+    _warm_up()
+    case = draw_case(seed, index, revolutions, family)
+    scenario = Scenario.from_dict(case["scenario"])
+    budget_s = case_budget_s(case["revolutions"], budget)
+    record = _record(case, seed, budget_s=budget_s)
+    result, stop, done, wall_s, cpu_s = _budgeted_solve(solve, scenario, budget_s)
+    if stop == TIME_BUDGET:
+        record.update(status=TIME_BUDGET, iterations=done)
+    elif stop is not None:
+        record.update(status=f"error: {stop.partition(': ')[2]}", error=stop)
+    record.update(wall_s=wall_s, cpu_s=cpu_s)
     if result is not None:
         record.update(status=result.status, iterations=int(result.iterations),
                       iteration_0=bool(result.iterations == 0), cost_N2s=float(result.cost_N2s),
@@ -318,13 +369,36 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
                 record["replay_max_abs_dx"] = float(np.max(np.abs(replay.states - result.states)))
     else:  # out of budget, or refused by the solver
         record.update(outcome="failed", failure=TIME_BUDGET if record["status"] == TIME_BUDGET else "error")
+    if propellant and case["bounded"] and result is not None and result.converged:
+        record.update(_propellant_fields(solve, scenario, case["revolutions"], budget))
     return record, result
 
 
+def _propellant_fields(solve: Callable[..., Any], scenario: Any, revolutions: float,
+                       budget: Sequence[float] | None) -> dict[str, Any]:
+    """The ``propellant_*`` fields of a bounded case whose energy optimum converged."""
+    budget_s = None if budget is None else case_budget_s(revolutions, PROPELLANT_BUDGET)
+    result, stop, done, wall_s, cpu_s = _budgeted_solve(solve, scenario, budget_s, cost="propellant")
+    fields: dict[str, Any] = {"propellant_wall_s": wall_s, "propellant_cpu_s": cpu_s}
+    if result is None:
+        return {**fields, "propellant_outcome": "failed", "propellant_iterations": done,
+                "propellant_status": stop if stop == TIME_BUDGET else f"error: {stop.partition(': ')[2]}"}
+    fields.update(propellant_outcome=str(result.outcome), propellant_status=result.status,
+                  propellant_iterations=int(result.iterations),
+                  energy_propellant_kg=None if result.energy_propellant_kg is None
+                  else float(result.energy_propellant_kg))
+    if result.converged:
+        burns, coasts = result.thrust_arcs
+        p, e = float(result.propellant_kg), fields["energy_propellant_kg"]
+        fields.update(propellant_kg=p, propellant_bound_kg=float(result.propellant_bound_kg), burn_arcs=int(burns),
+                      coast_arcs=int(coasts), propellant_saving=None if not e else (e - p) / e)
+    return fields
+
+
 def run_case(seed: int, index: int, revolutions: Sequence[float], budget: Sequence[float] | None,
-             solver: str = SOLVER) -> dict[str, Any]:
+             solver: str = SOLVER, family: str = RANDOM, propellant: bool = False) -> dict[str, Any]:
     """The worker's task: :func:`solve_case`'s record."""
-    return solve_case(seed, index, revolutions, budget, solver)[0]
+    return solve_case(seed, index, revolutions, budget, solver, family, propellant)[0]
 
 
 # ------------------------------------------------------------------------------ the folder
@@ -341,11 +415,20 @@ def _check_budget(budget: Sequence[float] | None) -> list[float] | None:
 
 
 def _suite_params(seed: int, revolutions: Sequence[float], budget: Sequence[float] | None,
-                  solver: str = SOLVER) -> dict[str, Any]:
+                  solver: str = SOLVER, family: str = RANDOM, propellant: bool = False) -> dict[str, Any]:
     solver_function(solver)  # validates
     params = {"version": SUITE_VERSION, "seed": seed, "revolutions": list(_check_revolutions(revolutions)),
               "budget": _check_budget(budget)}
-    return params if solver == SOLVER else {**params, "solver": solver}
+    # only what differs from the defaults, so that folders of the default suite keep their parameters
+    if solver != SOLVER:
+        params["solver"] = solver
+    if _check_family(family) != RANDOM:
+        params["family"] = family
+    if not isinstance(propellant, bool):
+        raise ValueError(f"propellant must be a bool, got {propellant!r}")
+    if propellant:
+        params["propellant"] = True
+    return params
 
 
 def checksum(rec: dict[str, Any]) -> str:
@@ -379,7 +462,8 @@ def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[st
             continue
         if rec["index"] in records:
             continue
-        drawn = draw_case(params["seed"], rec["index"], params["revolutions"]) if rec["index"] >= 0 else None
+        drawn = (draw_case(params["seed"], rec["index"], params["revolutions"], params.get("family", RANDOM))
+                 if rec["index"] >= 0 else None)
         if (rec.get("checksum") != checksum(rec) or drawn is None
                 or any(json.dumps(rec.get(k), sort_keys=True) != json.dumps(drawn[k], sort_keys=True) for k in drawn)):
             tampered.append(rec["index"])
@@ -424,7 +508,7 @@ def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str,
 def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
               revolutions: Sequence[float] = REVOLUTIONS, budget: Sequence[float] | None = BUDGET,
               progress: Callable[[dict[str, Any], int, int], None] | None = None,
-              solver: str = SOLVER) -> dict[str, Any]:
+              solver: str = SOLVER, family: str = RANDOM, propellant: bool = False) -> dict[str, Any]:
     """Solves cases ``0..n-1`` of suite ``seed`` not yet in ``out``; writes the outputs.
 
     Args:
@@ -436,6 +520,8 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
         budget: ``(min_s, per_rev_s)`` of :func:`case_budget_s`, or ``None`` (no budget).
         progress: Called ``progress(record, done, n)`` after each case is recorded.
         solver: The solve function, ``"module:function"`` (:func:`solver_function`).
+        family: The case family (:data:`FAMILIES`).
+        propellant: Also solve the bounded cases' minimum-propellant transfers.
 
     Returns:
         :func:`summarize` of the ``n`` cases. An exception (or ``KeyboardInterrupt``) leaves
@@ -448,7 +534,7 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
     n = _check_count("n", n, 1)
     seed = _check_count("seed", seed, 0)
     workers = _check_count("workers", workers, 1)
-    params = _suite_params(seed, revolutions, budget, solver)
+    params = _suite_params(seed, revolutions, budget, solver, family, propellant)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     busy = (f"another run is using {out} (it holds {out / LOCK_FILE}); wait for it, "
@@ -462,13 +548,15 @@ def _run_locked(n, seed, out, workers, params, progress, solver) -> dict[str, An
 
     records = open_suite(out, params)
     todo = [j for j in range(n) if j not in records]
-    tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"], solver)) for j in todo]
+    family, propellant = params.get("family", RANDOM), params.get("propellant", False)
+    tasks = [Task(str(j), (seed, j, tuple(params["revolutions"]), params["budget"], solver, family, propellant))
+             for j in todo]
     backend = "serial" if workers == 1 else "process"
     with open(out / CASES_FILE, "a") as fh:
         for outcome in run_tasks(run_case, tasks, backend=backend, workers=workers):
             rec = outcome.value
             if outcome.error is not None:  # the worker died or the task raised
-                case = draw_case(seed, int(outcome.key), params["revolutions"])
+                case = draw_case(seed, int(outcome.key), params["revolutions"], family)
                 rec = _record(case, seed, budget_s=case_budget_s(case["revolutions"], params["budget"]),
                               status=f"error: {outcome.error}", outcome="failed", wall_s=outcome.wall_s,
                               error=outcome.error)
@@ -553,9 +641,9 @@ def machine_description() -> str:
 
 
 # ------------------------------------------------------------------------------ the summary
-def _percentiles(values: Iterable[float]) -> dict[str, float | None]:
+def _percentiles(values: Iterable[float], qs: Sequence[int] = PERCENTILES) -> dict[str, float | None]:
     v = np.asarray([x for x in values if x is not None], dtype=float)
-    return {f"p{q}": (float(np.percentile(v, q)) if v.size else None) for q in PERCENTILES}
+    return {f"p{q}": (float(np.percentile(v, q)) if v.size else None) for q in qs}
 
 
 def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
@@ -576,18 +664,34 @@ def _group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
 REVOLUTION_BINS = ((0.0, 30.0), (30.0, 100.0), (100.0, math.inf))
 
 
+def _propellant_group(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The minimum-propellant solves among ``cases`` (those attempted): counts, the saving
+    against the energy optimum [%], the burn arcs and the CPU time."""
+    tried = [c for c in cases if c.get("propellant_outcome") is not None]
+    conv = [c for c in tried if c["propellant_outcome"] == "converged"]
+    return {"n": len(tried), **{k: sum(c["propellant_outcome"] == k for c in tried) for k in OUTCOMES},
+            "saving_percent": _percentiles((None if c["propellant_saving"] is None else 100.0 * c["propellant_saving"]
+                                            for c in conv), (0, 50, 100)),
+            "burn_arcs": _percentiles((c["burn_arcs"] for c in conv), (0, 50, 100)),
+            "cpu_s": _percentiles(c["propellant_cpu_s"] for c in tried)}
+
+
 def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Counts and percentiles, overall and by group; replay check of the converged cases."""
-    groups = {
-        "all": cases,
-        "bounded": [c for c in cases if c["bounded"]],
-        "unbounded": [c for c in cases if not c["bounded"]],
-        "equatorial initial": [c for c in cases if c["equatorial_initial"]],
-        "circular initial": [c for c in cases if c["circular_initial"]],
-    }
-    for lo, hi in REVOLUTION_BINS:
-        name = f"{lo:g}-{hi:g} rev" if math.isfinite(hi) else f">= {lo:g} rev"
-        groups[name] = [c for c in cases if lo <= c["revolutions"] < hi]
+    """Counts and percentiles, overall and by group (those of the cases' family); replay
+    check of the converged cases; the minimum-propellant solves by group, where any."""
+    groups: dict[str, Sequence[dict[str, Any]]] = {"all": cases}
+    if any(c.get("family") == LONG_RAISE for c in cases):
+        groups.update({name: [c for c in cases if keep(c)] for name, keep in LONG_RAISE_GROUPS.items()})
+    else:
+        groups.update({
+            "bounded": [c for c in cases if c["bounded"]],
+            "unbounded": [c for c in cases if not c["bounded"]],
+            "equatorial initial": [c for c in cases if c["equatorial_initial"]],
+            "circular initial": [c for c in cases if c["circular_initial"]],
+        })
+        for lo, hi in REVOLUTION_BINS:
+            name = f"{lo:g}-{hi:g} rev" if math.isfinite(hi) else f">= {lo:g} rev"
+            groups[name] = [c for c in cases if lo <= c["revolutions"] < hi]
     failures = Counter(c["failure"] for c in cases if c["outcome"] == "failed")
     certificates = Counter(c["certificate"] for c in cases if c["outcome"] == "infeasible")
     conv = [c for c in cases if c["outcome"] == "converged"]
@@ -598,7 +702,8 @@ def summarize(cases: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {"groups": {k: _group(v) for k, v in groups.items()},
             "failures": dict(failures.most_common()),
             "infeasible_certificates": dict(certificates.most_common()),
-            "replay_mismatch": replay_bad}
+            "replay_mismatch": replay_bad,
+            "propellant": {k: _propellant_group(v) for k, v in groups.items()}}
 
 
 def _budget_text(budget: Sequence[float] | None) -> str:
@@ -613,8 +718,11 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     """The summary as markdown (what ``results.md`` holds)."""
     done = "" if meta["finished"] == meta["n"] else f" ({meta['finished']} finished of the first {meta['n']})"
     workers = "" if meta["workers"] is None else f", {meta['workers']} worker(s)"
-    lines = [f"DDP suite: {meta['finished']} cases{done}, seed {meta['seed']}, revolutions "
-             f"{meta['revolutions'][0]:g}-{meta['revolutions'][1]:g} (1/R uniform), per-case budget "
+    drawn = ("the long raises (2-20 days at 300 km a day)" if meta.get("family") == LONG_RAISE else
+             f"revolutions {meta['revolutions'][0]:g}-{meta['revolutions'][1]:g} (1/R uniform)")
+    if meta.get("propellant"):
+        drawn += ", with the bounded cases' minimum-propellant solves"
+    lines = [f"DDP suite: {meta['finished']} cases{done}, seed {meta['seed']}, {drawn}, per-case budget "
              f"{_budget_text(meta['budget'])}{workers}; solver {meta.get('solver', SOLVER)} "
              f"({meta.get('solver_source', '?')}); {meta['machine']}; {meta['date_utc']} UTC.",
              "",
@@ -638,10 +746,31 @@ def markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     lines += ["", "| infeasible: certificate | cases |", "|---|---:|"]
     lines += ([f"| {k} | {v} |" for k, v in summary.get("infeasible_certificates", {}).items()]
               or ["| (none) | 0 |"])
+    lines += _propellant_markdown(summary.get("propellant", {}))
     bad = summary["replay_mismatch"]
     lines += ["", f"Replay through `orbit_env.propagate`: "
               f"{'every converged control reproduces its cost and states' if not bad else f'mismatch in cases {bad}'}."]
     return "\n".join(lines) + "\n"
+
+
+def _propellant_markdown(groups: dict[str, Any]) -> list[str]:
+    """The minimum-propellant table (no lines when no case was solved for it)."""
+    if not groups.get("all", {}).get("n"):
+        return []
+    lines = ["", "Minimum propellant (bounded cases whose energy optimum converged; saving: of the energy "
+             "optimum's propellant):", "",
+             "| group | solved | converged | infeasible | failed | saving min / p50 / max [%] "
+             "| burn arcs min / p50 / max | CPU time p50 / p90 / max [s] |",
+             "|---|---:|---:|---:|---:|---|---|---|"]
+    for name, g in groups.items():
+        if not g["n"]:
+            continue
+        sv, arcs, cpu = g["saving_percent"], g["burn_arcs"], g["cpu_s"]
+        lines.append(f"| {name} | {g['n']} | {g['converged']} | {g['infeasible']} | {g['failed']} "
+                     f"| {_fmt(sv['p0'], 2)} / {_fmt(sv['p50'], 2)} / {_fmt(sv['p100'], 2)} "
+                     f"| {_fmt(arcs['p0'], 0)} / {_fmt(arcs['p50'], 0)} / {_fmt(arcs['p100'], 0)} "
+                     f"| {_fmt(cpu['p50'])} / {_fmt(cpu['p90'])} / {_fmt(cpu['p100'])} |")
+    return lines
 
 
 def _folder_cases(out: pathlib.Path) -> dict[int, dict[str, Any]]:
@@ -699,6 +828,11 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--budget-per-rev-s", type=float, default=BUDGET[1],
                    help=f"CPU-time budget of a case: this [s] per revolution, if more (default {BUDGET[1]:g})")
     p.add_argument("--no-budget", action="store_true", help="no time budget: every solve runs to its end")
+    p.add_argument("--family", default=RANDOM, choices=FAMILIES,
+                   help=f"the cases: {RANDOM} (the module's distribution, default) or {LONG_RAISE} (raises of "
+                   "2-20 days at 300 km a day; the revolution range is not used)")
+    p.add_argument("--propellant", action="store_true",
+                   help="also solve each bounded case's minimum-propellant transfer (cost='propellant')")
     p.add_argument("--solver", default=SOLVER,
                    help=f"solve function as module:function, called like ddp_baseline.solve (default {SOLVER})")
     p.add_argument("--quiet", action="store_true", help="no line per case")
@@ -729,7 +863,16 @@ def _print_case(rec: dict[str, Any], done: int, n: int) -> None:
     its = "-" if rec["iterations"] is None else rec["iterations"]
     print(f"[{done:5d}/{n}] case {rec['index']:5d}  {rec['revolutions']:6.1f} rev  {rec['n_stages']:6d} stages  "
           f"{'bounded  ' if rec['bounded'] else 'unbounded'}  {rec['outcome']:>10}  it {its!s:>4}  "
-          f"{rec['wall_s']:7.2f} s  {rec['status'][:80]}", flush=True)
+          f"{rec['wall_s']:7.2f} s  {rec['status'][:80]}" + _propellant_text(rec), flush=True)
+
+
+def _propellant_text(rec: dict[str, Any]) -> str:
+    if rec.get("propellant_outcome") is None:
+        return ""
+    saving = rec.get("propellant_saving")
+    saved = "" if saving is None else f", {100.0 * saving:.2f} % saved"
+    return (f"  | propellant: {rec['propellant_outcome']}{saved}, {rec['propellant_cpu_s']:.1f} s"
+            + ("" if rec["propellant_outcome"] == "converged" else f" ({str(rec['propellant_status'])[:60]})"))
 
 
 def run_cli(args: argparse.Namespace) -> int:
@@ -745,7 +888,8 @@ def run_cli(args: argparse.Namespace) -> int:
     summary = run_suite(args.n, args.seed, args.out, workers=args.workers,
                         revolutions=(args.min_revolutions, args.max_revolutions),
                         budget=None if args.no_budget else (args.min_budget_s, args.budget_per_rev_s),
-                        progress=None if args.quiet else _print_case, solver=args.solver)
+                        progress=None if args.quiet else _print_case, solver=args.solver,
+                        family=args.family, propellant=args.propellant)
     print((out / TABLE_FILE).read_text())
     print(f"wrote {out / RESULTS_FILE} and {out / TABLE_FILE}")
     return 0 if summary["groups"]["all"]["failed"] == 0 else 1

@@ -127,7 +127,8 @@ SolveFn = Callable[..., DDPResult]
 #: valid for ``ddp_options={"revolution_search": 0}``.
 KEYED_ONLY_IF_SET = ("gauss_newton_switch_mu", "short_step", "fallback", "certify_infeasible",
                      "gauss_newton_return", "second_order_correction", "penalty_ratio", "penalty_max",
-                     "bound_step", "continuation_tol_cost", "converged_mu", "revolution_search")
+                     "bound_step", "continuation_tol_cost", "converged_mu", "revolution_search",
+                     "hessian_step_rad")
 
 #: The options a reference is solved with where ``ddp_options`` does not set them, unlike the
 #: solver's defaults: the revolution search over the counts ``k - 1, k, k + 1`` around the
