@@ -77,8 +77,9 @@ impulsive) and failed energy solves leave them unset. The summary adds a table o
 
 Outputs (in ``--out``)
 ----------------------
-* ``suite.json``: the suite's parameters (seed, revolution range, budget, version). A
-  folder holds one suite: resuming with other parameters is refused.
+* ``suite.json``: the suite's parameters (seed, revolution range, budget, version; the
+  solver, the family and ``propellant`` where they are not the defaults). A folder holds
+  one suite: resuming with other parameters is refused.
 * ``cases.jsonl``: one JSON line per finished case, appended (and flushed) as each case
   finishes, so an interrupted or failed run keeps what it finished; running the same
   command again solves only the missing cases (a torn last line is dropped). ``--n``
