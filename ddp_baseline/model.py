@@ -496,9 +496,11 @@ def hessian_substeps(stage_map: StageMap, states: np.ndarray, step_rad: float) -
     ``step_rad`` at the fastest angular rate of ``states`` (:func:`fastest_angular_rate`);
     0 (exact) for ``step_rad = 0`` or when that is not fewer than the map's own
     (:attr:`ddp_baseline.DDPOptions.hessian_step_rad`)."""
+    if step_rad <= 0.0:
+        return 0
     rate = fastest_angular_rate(states, stage_map.elements)
-    if step_rad <= 0.0 or not math.isfinite(rate):
-        return 0  # (non-finite states: the exact pass reports them)
+    if not math.isfinite(rate):
+        return 0  # non-finite states: the exact pass reports them
     steps = math.ceil(stage_map.dt * rate / step_rad)
     return max(1, steps) if steps < stage_map.n_substeps else 0
 

@@ -314,7 +314,7 @@ def _budgeted_solve(solve: Callable[..., Any], scenario: Any, budget_s: float | 
                     **kwargs: Any) -> tuple[Any, str | None, int, float, float]:
     """``solve(scenario, elements="mee", callback=..., **kwargs)`` stopped past ``budget_s``
     seconds of CPU time: ``(result or None, why it is None, iterations done, wall_s, cpu_s)``;
-    why: :data:`TIME_BUDGET` or the solver's ``"ValueError: ..."``."""
+    why: :data:`TIME_BUDGET` or the solver's ``"ValueError: ..."`` (:func:`_stop_status`)."""
     t0, cpu0 = time.perf_counter(), time.process_time()
     done = [0]
 
@@ -331,6 +331,12 @@ def _budgeted_solve(solve: Callable[..., Any], scenario: Any, budget_s: float | 
     except ValueError as exc:
         stop = f"ValueError: {exc}"
     return result, stop, done[0], time.perf_counter() - t0, time.process_time() - cpu0
+
+
+def _stop_status(stop: str) -> str:
+    """The record's status of a solve that :func:`_budgeted_solve` stopped: ``time_budget`` or
+    ``"error: <the ValueError's message>"``."""
+    return stop if stop == TIME_BUDGET else f"error: {stop.partition(': ')[2]}"
 
 
 def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS,
@@ -354,7 +360,7 @@ def solve_case(seed: int, index: int, revolutions: Sequence[float] = REVOLUTIONS
     if stop == TIME_BUDGET:
         record.update(status=TIME_BUDGET, iterations=done)
     elif stop is not None:
-        record.update(status=f"error: {stop.partition(': ')[2]}", error=stop)
+        record.update(status=_stop_status(stop), error=stop)
     record.update(wall_s=wall_s, cpu_s=cpu_s)
     if result is not None:
         record.update(status=result.status, iterations=int(result.iterations),
@@ -383,7 +389,7 @@ def _propellant_fields(solve: Callable[..., Any], scenario: Any, revolutions: fl
     fields: dict[str, Any] = {"propellant_wall_s": wall_s, "propellant_cpu_s": cpu_s}
     if result is None:
         return {**fields, "propellant_outcome": "failed", "propellant_iterations": done,
-                "propellant_status": stop if stop == TIME_BUDGET else f"error: {stop.partition(': ')[2]}"}
+                "propellant_status": _stop_status(stop)}
     fields.update(propellant_outcome=str(result.outcome), propellant_status=result.status,
                   propellant_iterations=int(result.iterations),
                   energy_propellant_kg=None if result.energy_propellant_kg is None
