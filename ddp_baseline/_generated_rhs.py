@@ -366,7 +366,7 @@ def derivs_kepler_tnh(x, u, j2c, F, J, H):
     c346 = c345*c46
     c347 = c344*c346
     c348 = (1/4)*c35
-    c349 = c37**(-3/2)
+    c349 = math.sqrt(c37)**(-3)
     c350 = c349*c96
     c351 = c350*c97
     c352 = c18*c21
@@ -614,7 +614,7 @@ def derivs_kepler_tnh(x, u, j2c, F, J, H):
     c594 = c207/c33**5
     c595 = c147*c15
     c596 = c142*c50
-    c597 = c19**(-3/2)
+    c597 = math.sqrt(c19)**(-3)
     c598 = c12*c203
     c599 = 1/c142
     c600 = c257*c599
@@ -793,7 +793,7 @@ def derivs_kepler_tnh(x, u, j2c, F, J, H):
     c773 = c349/x0**6
     c774 = c35*c97
     c775 = c773*c774
-    c776 = c37**(-5/2)
+    c776 = math.sqrt(c37)**(-5)
     c777 = c387*c74
     c778 = c67*c741
     c779 = c778*c84*c9
@@ -1592,7 +1592,7 @@ def jacobian_kepler_tnh(x, u, j2c, F, J):
     c346 = c345*c46
     c347 = c344*c346
     c348 = (1/4)*c35
-    c349 = c37**(-3/2)
+    c349 = math.sqrt(c37)**(-3)
     c350 = c349*c96
     c351 = c350*c97
     c352 = c18*c21
@@ -2143,7 +2143,7 @@ def derivs_kepler_rtn(x, u, j2c, F, J, H):
     c403 = c113*c130 + c118*c242
     c404 = 6*c403
     c405 = c402*c404
-    c406 = c41**(-3/2)
+    c406 = math.sqrt(c41)**(-3)
     c407 = c126*c406
     c408 = c34*c39
     c409 = c119*c121
@@ -2642,7 +2642,7 @@ def derivs_kepler_rtn(x, u, j2c, F, J, H):
     c902 = c263*c901
     c903 = c409*c663
     c904 = c34*c407
-    c905 = c41**(-5/2)
+    c905 = math.sqrt(c41)**(-5)
     c906 = c128*c905
     c907 = c34*c409
     c908 = c664*c907
@@ -3522,7 +3522,7 @@ def jacobian_kepler_rtn(x, u, j2c, F, J):
     c403 = c113*c130 + c118*c242
     c404 = 6*c403
     c405 = c402*c404
-    c406 = c41**(-3/2)
+    c406 = math.sqrt(c41)**(-3)
     c407 = c126*c406
     c408 = c34*c39
     c409 = c119*c121
@@ -3720,7 +3720,7 @@ def derivs_mee_tnh(x, u, j2c, F, J, H):
     c36 = c26*c35
     c37 = c16*c7 + c18 - c22*c36
     c38 = c37*c6
-    c39 = x0**(3/2)
+    c39 = math.sqrt(x0)**(3)
     c40 = 2*c39
     c41 = math.sqrt(x0)
     c42 = c8*u2
@@ -3763,7 +3763,7 @@ def derivs_mee_tnh(x, u, j2c, F, J, H):
     c79 = -c42 + c46*c78
     c80 = c48*c79
     c81 = c41*c80
-    c82 = x0**(-7/2)
+    c82 = math.sqrt(x0)**(-7)
     c83 = c5**3
     c84 = c83*j2c
     c85 = c82*c84
@@ -3773,7 +3773,7 @@ def derivs_mee_tnh(x, u, j2c, F, J, H):
     c89 = c11*c2
     c90 = c0*c5
     c91 = c89 + c90
-    c92 = c14**(-3/2)
+    c92 = math.sqrt(c14)**(-3)
     c93 = c8*c92
     c94 = c91*c93
     c95 = c0*c25
@@ -3813,7 +3813,7 @@ def derivs_mee_tnh(x, u, j2c, F, J, H):
     c129 = c126*c128
     c130 = c120 - c129 + c95
     c131 = 24*c34
-    c132 = x0**(-5/2)
+    c132 = math.sqrt(x0)**(-5)
     c133 = c132*c84
     c134 = c131*c133
     c135 = c0*c29
@@ -4046,7 +4046,7 @@ def derivs_mee_tnh(x, u, j2c, F, J, H):
     c362 = c140*c85
     c363 = c137*c29
     c364 = c157*c6
-    c365 = c14**(-5/2)
+    c365 = math.sqrt(c14)**(-5)
     c366 = c91**2
     c367 = c100*c94
     c368 = c103*c94
@@ -5031,7 +5031,7 @@ def jacobian_mee_tnh(x, u, j2c, F, J):
     c36 = c26*c35
     c37 = c16*c7 + c18 - c22*c36
     c38 = c37*c6
-    c39 = x0**(3/2)
+    c39 = math.sqrt(x0)**(3)
     c40 = 2*c39
     c41 = math.sqrt(x0)
     c42 = c8*u2
@@ -5074,7 +5074,7 @@ def jacobian_mee_tnh(x, u, j2c, F, J):
     c79 = -c42 + c46*c78
     c80 = c48*c79
     c81 = c41*c80
-    c82 = x0**(-7/2)
+    c82 = math.sqrt(x0)**(-7)
     c83 = c5**3
     c84 = c83*j2c
     c85 = c82*c84
@@ -5084,7 +5084,7 @@ def jacobian_mee_tnh(x, u, j2c, F, J):
     c89 = c11*c2
     c90 = c0*c5
     c91 = c89 + c90
-    c92 = c14**(-3/2)
+    c92 = math.sqrt(c14)**(-3)
     c93 = c8*c92
     c94 = c91*c93
     c95 = c0*c25
@@ -5124,7 +5124,7 @@ def jacobian_mee_tnh(x, u, j2c, F, J):
     c129 = c126*c128
     c130 = c120 - c129 + c95
     c131 = 24*c34
-    c132 = x0**(-5/2)
+    c132 = math.sqrt(x0)**(-5)
     c133 = c132*c84
     c134 = c131*c133
     c135 = c0*c29
@@ -5444,7 +5444,7 @@ def derivs_mee_rtn(x, u, j2c, F, J, H):
     c25 = c15*c24
     c26 = c11*c25 - c7*u1
     c27 = c26*c6
-    c28 = x0**(3/2)
+    c28 = math.sqrt(x0)**(3)
     c29 = 2*c28
     c30 = math.sqrt(x0)
     c31 = 2*c7
@@ -5491,14 +5491,14 @@ def derivs_mee_rtn(x, u, j2c, F, J, H):
     c72 = 1/c28
     c73 = c5**2
     c74 = c30*c53
-    c75 = x0**(-7/2)
+    c75 = math.sqrt(x0)**(-7)
     c76 = c5**3
     c77 = c76*j2c
     c78 = c75*c77
     c79 = 32*c78
     c80 = c14*c18
     c81 = c23*c80
-    c82 = x0**(-5/2)
+    c82 = math.sqrt(x0)**(-5)
     c83 = c82*j2c
     c84 = c14*c73
     c85 = c18*c84
@@ -6621,7 +6621,7 @@ def jacobian_mee_rtn(x, u, j2c, F, J):
     c25 = c15*c24
     c26 = c11*c25 - c7*u1
     c27 = c26*c6
-    c28 = x0**(3/2)
+    c28 = math.sqrt(x0)**(3)
     c29 = 2*c28
     c30 = math.sqrt(x0)
     c31 = 2*c7
@@ -6668,14 +6668,14 @@ def jacobian_mee_rtn(x, u, j2c, F, J):
     c72 = 1/c28
     c73 = c5**2
     c74 = c30*c53
-    c75 = x0**(-7/2)
+    c75 = math.sqrt(x0)**(-7)
     c76 = c5**3
     c77 = c76*j2c
     c78 = c75*c77
     c79 = 32*c78
     c80 = c14*c18
     c81 = c23*c80
-    c82 = x0**(-5/2)
+    c82 = math.sqrt(x0)**(-5)
     c83 = c82*j2c
     c84 = c14*c73
     c85 = c18*c84

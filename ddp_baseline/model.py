@@ -276,10 +276,15 @@ def light_scratch(lit):
 
 
 @njit(cache=True)
-def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant):
+def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
+                           exact_values=True):
     """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
     ``Fzz (7, 10, 10)`` (the latter only if ``second``); ``light``: the stage's light row;
     ``variant``: the problem's :mod:`ddp_baseline.variants` instance (its shadow that of ``light``).
+
+    With ``exact_values`` the RK values come from orbit_env's RHS, so ``xn`` is the stage
+    map's bit for bit; without, from the generated RHS that comes with the Jacobian (the same
+    equations, equal to round-off), which saves an RHS evaluation at every RK point.
 
     The sensitivities of an RK point ``y`` w.r.t. ``z = (x_k, u_k)`` are ``W = [Y; 0 I]``
     (the control is constant over the stage), so ``W' H W`` is formed from ``Y`` alone; the
@@ -332,8 +337,11 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
                         for l in range(j, NZ):
                             YY[i, j, l] = SS[i, j, l] + c * KKp[i, j, l]
             stage_rhs_derivatives(variant, y, u, elements, j2c, cmass, light, second, F, J, H, scratch)
-            # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
-            rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, kp)
+            if exact_values:
+                # the value itself from orbit_env's RHS, so x_next is rk4_stage's bit for bit
+                rhs_in_light(y, u, elements, frame, j2c, cmass, light, uw, kp)
+            else:
+                _copy1(F, kp)
             for i in range(NX):
                 kst[st, i] = kp[i]
             if start:
@@ -414,6 +422,12 @@ def _chain_first(J, Y, K):
 
 
 @njit(cache=True)
+def _copy1(src, dst):
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
+
+
+@njit(cache=True)
 def _copy2(src, dst):
     # element by element: an array assignment would compile numba's shape-mismatch error
     # formatting into every kernel (seconds of compilation for a message never raised)
@@ -431,10 +445,12 @@ def _copy3(src, dst):
 
 
 @njit(cache=True, parallel=True)
-def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant):
+def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
+                             exact_values):
     for k in prange(us.shape[0]):
         _stage_derivatives_one(
-            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k], variant
+            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k], variant,
+            exact_values,
         )
 
 
@@ -507,7 +523,7 @@ def hessian_substeps(stage_map: StageMap, states: np.ndarray, step_rad: float) -
 
 def stage_derivatives(
     stage_map: StageMap, states: np.ndarray, controls: np.ndarray, second_order: bool = True,
-    stages: np.ndarray | None = None, hessian_substeps: int = 0,
+    stages: np.ndarray | None = None, hessian_substeps: int = 0, exact_x_next: bool = True,
 ) -> StageDerivatives:
     """Exact first (and second) derivatives of the stage map of ``stage_map`` at every stage.
 
@@ -523,6 +539,10 @@ def stage_derivatives(
             ``fzz``). ``x_next`` and ``fz`` stay exact; ``fzz`` is then that of a coarser
             integration of the same stage, a Hessian approximation (see
             :attr:`ddp_baseline.DDPOptions.hessian_step_rad`).
+        exact_x_next: ``x_next`` from orbit_env's RHS, the stage map's bit for bit; ``False``
+            integrates the generated RHS that comes with the Jacobian instead (the same
+            equations, equal to round-off) and saves an RHS evaluation per RK point: for a
+            caller that has the states already (the solver, from its own rollout).
 
     Returns:
         :class:`StageDerivatives`, batched over the ``N`` stages (numba, parallel).
@@ -533,19 +553,20 @@ def stage_derivatives(
     light = np.ascontiguousarray(stage_map.light[:n] if stages is None else stage_map.light[np.asarray(stages)])
     coarse = bool(second_order) and 0 < hessian_substeps < stage_map.n_substeps
 
-    def batch(n_sub: int, second: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def batch(n_sub: int, second: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         xn = np.empty((n, NX))
         fz = np.empty((n, NX, NZ))
         fzz = np.empty((n, NX, NZ, NZ)) if second else np.empty((n, 1, 1, 1))
         _stage_derivatives_batch(
             xs, us, stage_map.dt, n_sub, element_code(stage_map.elements), frame_code(stage_map.frame),
             stage_map.j2_coefficient, stage_map.mass_flow, light, second, xn, fz, fzz, stage_variant(stage_map),
+            exact,
         )
         return xn, fz, fzz
 
-    xn, fz, fzz = batch(stage_map.n_substeps, bool(second_order) and not coarse)
+    xn, fz, fzz = batch(stage_map.n_substeps, bool(second_order) and not coarse, bool(exact_x_next))
     if coarse:
-        fzz = batch(int(hessian_substeps), True)[2]
+        fzz = batch(int(hessian_substeps), True, False)[2]  # its x_next is not returned
     return StageDerivatives(xn, fz, fzz if second_order else None)
 
 

@@ -44,7 +44,8 @@ class OrbitModel:
     def derivatives(self, states, controls, second, hessian_step_rad=0.0):
         sm = self.problem.stage_map
         steps = hessian_substeps(sm, states, hessian_step_rad) if second else 0
-        d = stage_derivatives(sm, states, controls, second, hessian_substeps=steps)
+        # the states are the solver's own rollout: x_next is not needed bit for bit
+        d = stage_derivatives(sm, states, controls, second, hessian_substeps=steps, exact_x_next=False)
         return d.fz, (d.fzz if second else np.empty((1, 1, 1, 1)))
 
     def forward(self, xbar, ubar, alpha, beta, gamma, db, eps):

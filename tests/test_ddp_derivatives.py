@@ -145,6 +145,27 @@ def test_batched_equals_single_and_gauss_newton(paper_states):
     np.testing.assert_array_equal(gn.fz, full.fz)
 
 
+def _assert_equal_to_round_off(fast, exact):
+    """``fast`` (``exact_x_next=False``) against the exact values: each row to 1e-12 of its scale."""
+    x_scale = np.maximum(np.abs(exact.x_next), 1.0)
+    assert np.max(np.abs(fast.x_next - exact.x_next) / x_scale) < 1e-13
+    for a, b in ((fast.fz, exact.fz), (fast.fzz, exact.fzz)):
+        axes = tuple(range(2, b.ndim))
+        scale = np.abs(b).max(axis=axes, keepdims=True) + 1e-300
+        assert np.max(np.abs(a - b) / scale) < 1e-12
+
+
+@pytest.mark.parametrize("el,fr", VARIANTS)
+def test_generated_values_give_the_derivatives_to_round_off(el, fr, paper_states):
+    """``exact_x_next=False`` integrates the generated RHS that comes with the Jacobian instead
+    of orbit_env's: the next states and both derivatives equal the exact ones to round-off."""
+    sm = StageMap.from_scenario(Scenario.paper(), el, fr)
+    xs, us = _sample_points(paper_states[el], np.random.default_rng(9), 8)
+    exact = stage_derivatives(sm, xs, us)
+    fast = stage_derivatives(sm, xs, us, exact_x_next=False)
+    _assert_equal_to_round_off(fast, exact)
+
+
 def test_zero_thrust_is_finite():
     """|u| is not differentiable at 0: the surrogate keeps every derivative finite."""
     sc = Scenario.paper()

@@ -320,6 +320,24 @@ def test_sunlit_fraction_derivatives_vs_fd(elements, model):
 
 @pytest.mark.parametrize("elements", ["kepler", "mee"])
 @pytest.mark.parametrize("model", ["cylindrical", "conical"])
+def test_generated_values_in_the_shadow_give_the_derivatives_to_round_off(elements, model):
+    """Across a shadow edge too, ``exact_x_next=False`` (the generated RHS, its thrust scaled by
+    the sunlit fraction) gives the exact next states and derivatives to round-off."""
+    from ddp_baseline.model import stage_derivatives
+
+    sc, xs, stages, _ = _penumbra_points(elements, model, n=2)
+    sm = StageMap.from_scenario(sc, elements)
+    us = np.tile(np.asarray(sc.nominal_thrust_N) / sc.reference.force_N, (len(xs), 1))
+    exact = stage_derivatives(sm, xs, us, stages=stages)
+    fast = stage_derivatives(sm, xs, us, stages=stages, exact_x_next=False)
+    assert np.max(np.abs(fast.x_next - exact.x_next) / np.maximum(np.abs(exact.x_next), 1.0)) < 1e-13
+    for a, b in ((fast.fz, exact.fz), (fast.fzz, exact.fzz)):
+        scale = np.abs(b).max(axis=tuple(range(2, b.ndim)), keepdims=True) + 1e-300
+        assert np.max(np.abs(a - b) / scale) < 1e-12
+
+
+@pytest.mark.parametrize("elements", ["kepler", "mee"])
+@pytest.mark.parametrize("model", ["cylindrical", "conical"])
 def test_stage_map_derivatives_in_the_shadow_vs_fd(elements, model):
     """The exact first and second derivatives of the discrete map across a shadow edge."""
     from ddp_baseline.model import NX, NZ, stage_derivatives

@@ -29,6 +29,7 @@ import pathlib
 import time
 
 import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
 
 X = sp.symbols("x0:7", real=True)
 U = sp.symbols("u0:3", real=True)
@@ -147,12 +148,24 @@ def _expansion(exprs):
     return outputs, repl, reduced, hess_pairs
 
 
+class _Printer(PythonCodePrinter):
+    """Python code with half-integer powers ``b**(n/2)`` (``|n| > 1``) as ``sqrt(b)**n``:
+    numba calls ``pow()`` for a fractional exponent (without fast-math LLVM may not rewrite
+    it), but unrolls an integer one into multiplications."""
+
+    def _print_Pow(self, expr, rational=False):
+        base, exp = expr.as_base_exp()
+        if exp.is_Rational and exp.q == 2 and abs(exp.p) > 1:
+            return f"math.sqrt({self._print(base)})**({exp.p})"
+        return super()._print_Pow(expr, rational=rational)
+
+
 def assignments(repl, outputs) -> list[str]:
     """The body lines of a generated function: the common subexpressions ``repl``, then the
     ``(target, expr)`` outputs, as Python."""
-    printer = sp.printing.pycode
-    return ([f"    {sym} = {printer(expr, fully_qualified_modules=True)}" for sym, expr in repl]
-            + [f"    {target} = {printer(expr, fully_qualified_modules=True)}" for target, expr in outputs])
+    printer = _Printer({"fully_qualified_modules": True}).doprint
+    return ([f"    {sym} = {printer(expr)}" for sym, expr in repl]
+            + [f"    {target} = {printer(expr)}" for target, expr in outputs])
 
 
 def _emit(name: str, expansion, hessian: bool = True) -> str:
