@@ -139,3 +139,14 @@ class LinearModel:
         out = np.zeros((len(self.idx), self.A.shape[0]))
         out[np.arange(len(self.idx)), list(self.idx)] = 1.0
         return out
+
+
+def assert_equal_to_round_off(fast, exact):
+    """Stage derivatives ``fast`` (``exact_x_next=False``) against ``exact`` (both
+    :class:`ddp_baseline.model.StageDerivatives`): the next states to 1e-13 of ``max(|x|, 1)``,
+    ``fz`` and ``fzz`` to 1e-12 of each row's scale."""
+    x_scale = np.maximum(np.abs(exact.x_next), 1.0)
+    assert np.max(np.abs(fast.x_next - exact.x_next) / x_scale) < 1e-13
+    for a, b in ((fast.fz, exact.fz), (fast.fzz, exact.fzz)):
+        scale = np.abs(b).max(axis=tuple(range(2, b.ndim)), keepdims=True) + 1e-300
+        assert np.max(np.abs(a - b) / scale) < 1e-12

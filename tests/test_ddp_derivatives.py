@@ -15,6 +15,8 @@ from orbit_env.propagate import propagate
 from ddp_baseline.model import NX, NZ, hessian_substeps, rhs_derivatives, rhs_jacobian, stage_derivatives
 from ddp_baseline.solver import DDPOptions
 
+from helpers import assert_equal_to_round_off
+
 VARIANTS = [(e, f) for e in ("mee", "kepler") for f in ("tnh", "rtn")]
 
 
@@ -145,16 +147,6 @@ def test_batched_equals_single_and_gauss_newton(paper_states):
     np.testing.assert_array_equal(gn.fz, full.fz)
 
 
-def _assert_equal_to_round_off(fast, exact):
-    """``fast`` (``exact_x_next=False``) against the exact values: each row to 1e-12 of its scale."""
-    x_scale = np.maximum(np.abs(exact.x_next), 1.0)
-    assert np.max(np.abs(fast.x_next - exact.x_next) / x_scale) < 1e-13
-    for a, b in ((fast.fz, exact.fz), (fast.fzz, exact.fzz)):
-        axes = tuple(range(2, b.ndim))
-        scale = np.abs(b).max(axis=axes, keepdims=True) + 1e-300
-        assert np.max(np.abs(a - b) / scale) < 1e-12
-
-
 @pytest.mark.parametrize("el,fr", VARIANTS)
 def test_generated_values_give_the_derivatives_to_round_off(el, fr, paper_states):
     """``exact_x_next=False`` integrates the generated RHS that comes with the Jacobian instead
@@ -163,7 +155,7 @@ def test_generated_values_give_the_derivatives_to_round_off(el, fr, paper_states
     xs, us = _sample_points(paper_states[el], np.random.default_rng(9), 8)
     exact = stage_derivatives(sm, xs, us)
     fast = stage_derivatives(sm, xs, us, exact_x_next=False)
-    _assert_equal_to_round_off(fast, exact)
+    assert_equal_to_round_off(fast, exact)
 
 
 def test_zero_thrust_is_finite():

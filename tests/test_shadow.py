@@ -20,6 +20,7 @@ from orbit_env.shadow import (LIGHT_SIZE, SHADOW_CODES, light_params, stage_ligh
 from orbit_env.sun import AU_KM, R_SUN_KM, parse_epoch_utc, sun_of_date, sun_position_km
 
 from cartesian_reference import propagate_cartesian_lit, sunlit_reference
+from helpers import assert_equal_to_round_off
 
 EPOCH = "2024-03-20T03:06:00Z"
 
@@ -330,10 +331,7 @@ def test_generated_values_in_the_shadow_give_the_derivatives_to_round_off(elemen
     us = np.tile(np.asarray(sc.nominal_thrust_N) / sc.reference.force_N, (len(xs), 1))
     exact = stage_derivatives(sm, xs, us, stages=stages)
     fast = stage_derivatives(sm, xs, us, stages=stages, exact_x_next=False)
-    assert np.max(np.abs(fast.x_next - exact.x_next) / np.maximum(np.abs(exact.x_next), 1.0)) < 1e-13
-    for a, b in ((fast.fz, exact.fz), (fast.fzz, exact.fzz)):
-        scale = np.abs(b).max(axis=tuple(range(2, b.ndim)), keepdims=True) + 1e-300
-        assert np.max(np.abs(a - b) / scale) < 1e-12
+    assert_equal_to_round_off(fast, exact)
 
 
 @pytest.mark.parametrize("elements", ["kepler", "mee"])
