@@ -5,6 +5,7 @@ Usage::
     python benchmarks/ddp_scale.py                      # 100, 300 and 1000 revolutions
     python benchmarks/ddp_scale.py --revs 300 --stages-per-rev 40 --first-guess nominal
     python benchmarks/ddp_scale.py --hessian-step-rad 0   # the exact stage-map Hessians
+    python benchmarks/ddp_scale.py --revs 1000 --stages-per-rev 25 --substeps 8   # another discretisation
     PYTHONPATH=/path/to/other/checkout python benchmarks/ddp_scale.py   # another checkout's solver
 
 Each transfer raises a 500 km, e = 0.01, i = 51.6 deg orbit by ``--raise-km`` (default
@@ -58,18 +59,23 @@ def main() -> None:
     ap.add_argument("--first-guess", default="auto", choices=ddp_baseline.api.FIRST_GUESSES)
     ap.add_argument("--hessian-step-rad", type=float, default=None,
                     help="DDPOptions.hessian_step_rad (default: the solver's)")
+    ap.add_argument("--substeps", type=int, default=None,
+                    help="Scenario.n_substeps, RK4 steps a stage (default: the scenario's, 4)")
     args = ap.parse_args()
     options = {} if args.hessian_step_rad is None else {"hessian_step_rad": args.hessian_step_rad}
     hessian = getattr(ddp_baseline.DDPOptions(**options), "hessian_step_rad", "exact (no option)")
     ddp_baseline.solve(Scenario.paper(n_stages=60), max_iterations=2)  # numba warm-up
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; solver "
-          f"{os.path.dirname(ddp_baseline.__file__)}, hessian_step_rad {hessian}")
+          f"{os.path.dirname(ddp_baseline.__file__)}, hessian_step_rad {hessian}, RK4 steps a stage "
+          f"{Scenario.paper().n_substeps if args.substeps is None else args.substeps}")
     print("| revs | stages | first guess | status | iterations | cost [N^2 s] | max abs(u) [N] "
           "| wall [s] | CPU [s] | wall / iteration [s] | wall / (stage iteration) [us] | peak RSS [MB] |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for revs in args.revs:
         s = leo_raise(revs, args.stages_per_rev, args.raise_km)
+        if args.substeps is not None:  # the target stays aimed with the scenario's own steps
+            s = s.replace(n_substeps=args.substeps)
         c0, t0 = time.process_time(), time.perf_counter()
         res = ddp_baseline.solve(s, "mee", first_guess=args.first_guess, **options)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -81,7 +81,8 @@ def test_revolution_costs_survive_the_result_file(default_and_searched, tmp_path
 
 
 #: The paper case at 60 stages as the solver gave it before the search existed (commit
-#: 3a07940): its cost [N^2 s] and iterations.
+#: 3a07940): its cost [N^2 s] and iterations (a count another machine's round-off may change
+#: by a line-search decision, so it bounds the count rather than pins it).
 PAPER_60_COST_N2S = 51472.019461097516
 PAPER_60_ITERATIONS = 7
 
@@ -91,7 +92,8 @@ def test_zero_is_the_solve_without_the_search():
     plain, zero = solve(s), solve(s, revolution_search=0)
     for name in ("thrust_N", "states", "multipliers", "feedback_beta", "feedback_gamma"):
         assert np.array_equal(getattr(plain, name), getattr(zero, name)), name
-    assert (zero.status, zero.revolutions, zero.iterations) == ("converged", 14, PAPER_60_ITERATIONS)
+    assert (zero.status, zero.revolutions, zero.iterations) == ("converged", 14, plain.iterations)
+    assert zero.iterations <= PAPER_60_ITERATIONS + 1
     assert zero.attempts == plain.attempts and [r.cost for r in zero.history] == [r.cost for r in plain.history]
     assert zero.revolution_costs is None and zero.summary() == {**plain.summary(), "wall_s": zero.wall_s}
     assert zero.cost_N2s == pytest.approx(PAPER_60_COST_N2S, rel=1e-9)

@@ -59,13 +59,16 @@ def test_sensitivities_are_the_gauss_rates_at_the_stage_midpoint():
     a_target = s.target.a_km / ref.length_km
     base = state_derivative(x_mid, np.zeros(3), "mee", "tnh", ref.j2_coefficient, 0.0)
     sens = obs[G.SENSITIVITY:G.SENSITIVITY + 18].reshape(6, 3)
-    eps = 1e-7  # a finite difference in a (the kernel uses the chain rule through p, f, g)
+    # a central difference in a (the kernel uses the chain rule through p, f, g); its step
+    # keeps the cancellation (a zero rate for the normal and out-of-plane thrust) far below
+    # the tolerance
+    eps = 1e-5
     for d in range(3):
         u = np.zeros(3)
         u[d] = umax
         rate = state_derivative(x_mid, u, "mee", "tnh", ref.j2_coefficient, 0.0) - base
         a_of = lambda q: q[0] / (1.0 - q[1] ** 2 - q[2] ** 2)
-        da = (a_of(x_mid[:3] + eps * rate[:3]) - a_of(x_mid[:3])) / eps
+        da = (a_of(x_mid[:3] + eps * rate[:3]) - a_of(x_mid[:3] - eps * rate[:3])) / (2.0 * eps)
         expected = np.array([da * 10.0 / a_target, *(10.0 * rate[1:5]), rate[5]]) * tof
         np.testing.assert_allclose(sens[:, d], expected, rtol=1e-5, atol=1e-6)
 

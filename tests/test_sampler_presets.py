@@ -19,14 +19,22 @@ from training.references.sets import default_out
 from training.references.scenarios import random_scenarios, scenario_set
 from training.rl.train import training_sampler
 
-#: SHA-256 of the JSON of 12 default draws (random_scenarios(6, 0, "train"),
-#: random_scenarios(3, 5, "test"), 3 draws of default_rng(11)) before presets existed:
-#: reference sets, tests and shipped models depend on these draws.
-DEFAULT_DRAWS_SHA256 = "0bdf175d4fcfc65e4784fb0926a6c3872433feefc5e5b7fa931883c1e06ed5fd"
+#: 12 default draws (random_scenarios(6, 0, "train"), random_scenarios(3, 5, "test"), 3 draws
+#: of default_rng(11)) as they were before presets existed: reference sets, tests and shipped
+#: models depend on them. SHA-256 of their JSON without the target node, which alone is not
+#: drawn bit for bit: it is aimed where a propagation of the nominal control takes the node
+#: (sin / cos over 600 stages, the last bits the machine's libm's), so it is compared to
+#: 1e-9 deg instead.
+DEFAULT_DRAWS_SHA256 = "1678b1025956326d09dd4f571552c66012be9674405df6bcf66bcdb6e5342fdb"
+DEFAULT_TARGET_RAAN_DEG = (28.483880754014336, 315.54758092139775, 77.19202466583236, 34.82506627134353,
+                           247.50657585164964, 327.1685983784176, 294.8839148278586, 149.40292150903363,
+                           168.3675650992008, 10.570537809330661, 282.92783032884006, 288.45762712630335)
 
 
-def _digest(scenarios) -> str:
-    return hashlib.sha256(json.dumps([s.to_dict() for s in scenarios]).encode()).hexdigest()
+def _digest_and_nodes(scenarios) -> tuple[str, np.ndarray]:
+    dicts = [s.to_dict() for s in scenarios]
+    nodes = np.array([d["target"].pop("raan_deg") for d in dicts])
+    return hashlib.sha256(json.dumps(dicts).encode()).hexdigest(), nodes
 
 
 @pytest.mark.parametrize("sampler", [ScenarioSampler(), ScenarioSampler.preset("paper")])
@@ -34,7 +42,10 @@ def test_the_default_draws_are_unchanged(sampler):
     draws = random_scenarios(6, 0, "train", sampler) + random_scenarios(3, 5, "test", sampler)
     rng = np.random.default_rng(11)
     draws += [sampler.sample(rng) for _ in range(3)]
-    assert _digest(draws) == DEFAULT_DRAWS_SHA256
+    digest, nodes = _digest_and_nodes(draws)
+    assert digest == DEFAULT_DRAWS_SHA256
+    off = np.mod(nodes - np.array(DEFAULT_TARGET_RAAN_DEG) + 180.0, 360.0) - 180.0
+    np.testing.assert_allclose(off, 0.0, atol=1e-9)
     assert scenario_set("random", 6, 0, "train") == scenario_set("random", 6, 0, "train", preset="paper")
 
 

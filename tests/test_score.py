@@ -127,12 +127,16 @@ def _first_draws(kind: str, n: int, seed: int = 123) -> list:
 
 @pytest.mark.parametrize("kind", ["circular", "equatorial"])
 def test_ddp_optimum_to_a_singular_target_is_a_success(kind):
-    # the optimum lands on the target to round-off in the MEE; the Keplerian comparison
-    # calls it a miss by up to 180 deg in the undefined angles, the score does not
+    # the optimum lands on the target to round-off in the MEE; its Keplerian angles there
+    # are those of a round-off vector (a plain comparison calls it a miss by up to 180 deg,
+    # on this machine or another), the score does not
     scenario = _first_draws(kind, 2)[1]
     res = ddp_baseline.solve(scenario)
     assert res.converged, res.status
-    assert np.any(np.abs(res.terminal_error) > TOL), "the Keplerian elements of this optimum look like a hit"
+    if kind == "circular":
+        assert res.kepler[-1, 1] < 1e-12  # e at round-off: the pericentre is undefined
+    else:
+        assert res.kepler[-1, 2] < 1e-9  # i at round-off [deg]: the node is undefined
     env = gym.make(orbit_env.ENV_ID, scenario=scenario)
     env.reset(seed=0)
     for thrust in res.thrust_N:
