@@ -56,7 +56,7 @@ from numba.extending import overload
 from orbit_env.dynamics import element_code, frame_code
 from orbit_env.shadow import SHADOW_CYLINDRICAL, rhs_in_light, sunlit_fraction_of_state
 from orbit_env.scenario import Scenario
-from orbit_env.stage_map import NO_LIGHT, StageMap
+from orbit_env.stage_map import NO_LIGHT, StageMap, parallel_chunks
 
 from . import _generated_light as genl
 from . import _generated_rhs as gen
@@ -276,11 +276,32 @@ def light_scratch(lit):
 
 
 @njit(cache=True)
+def derivative_workspace():
+    """Scratch arrays of :func:`stage_derivatives_into`: one set per thread, so that no memory
+    is allocated per stage (allocating them took about a tenth of the first-order pass, and
+    allocation serialises numba's threads)."""
+    return (light_scratch(False), np.empty(NX), np.empty((NX, NZ)), np.empty((NX, NZ, NZ)),
+            np.empty(NX), np.empty((NX, NZ)), np.empty((NX, NZ, NZ)),
+            np.empty(NX), np.empty((NX, NZ)), np.empty((NX, NZ, NZ)), np.empty((NZ, NZ)),
+            np.empty(NX), np.empty((NX, NZ)), np.empty((NX, NZ, NZ)), np.empty((4, NX)),
+            np.empty((NX, NZ)), np.empty((NX, NZ, NZ)))
+
+
+@njit(cache=True)
 def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
                            exact_values=True):
+    """:func:`stage_derivatives_into` with its own scratch space (convenient, not for hot loops)."""
+    stage_derivatives_into(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
+                           exact_values, derivative_workspace())
+
+
+@njit(cache=True)
+def stage_derivatives_into(x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
+                           exact_values, work):
     """Exact derivatives of ``n_sub`` RK4 steps from ``(x, u)``: ``xn (7,)``, ``Fz (7, 10)``,
     ``Fzz (7, 10, 10)`` (the latter only if ``second``); ``light``: the stage's light row;
-    ``variant``: the problem's :mod:`ddp_baseline.variants` instance (its shadow that of ``light``).
+    ``variant``: the problem's :mod:`ddp_baseline.variants` instance (its shadow that of ``light``);
+    ``work``: :func:`derivative_workspace`.
 
     With ``exact_values`` the RK values come from orbit_env's RHS, so ``xn`` is the stage
     map's bit for bit; without, from the generated RHS that comes with the Jacobian (the same
@@ -295,26 +316,19 @@ def _stage_derivatives_one(x, u, dt, n_sub, elements, frame, j2c, cmass, light, 
     """
     h = dt / n_sub
     lit = light[0] != 0.0
-    scratch = light_scratch(lit)
+    dark, F, J, H, y, Y, YY, kp, Kp, KKp, T, s, S, SS, kst, Sacc, SSacc = work
+    # a shadow's scratch starts from zeros at every stage; without one it is empty
+    scratch = light_scratch(True) if lit else dark
     uw = scratch[0]
-    F = np.empty(NX)
-    J = np.empty((NX, NZ))
-    H = np.empty((NX, NZ, NZ))
-    y = np.empty(NX)
-    Y = np.empty((NX, NZ))
-    YY = np.empty((NX, NZ, NZ))
-    kp = np.zeros(NX)
-    Kp = np.zeros((NX, NZ))
-    KKp = np.zeros((NX, NZ, NZ))
-    T = np.empty((NZ, NZ))
-    s = x.copy()
-    S = np.zeros((NX, NZ))
     for i in range(NX):
-        S[i, i] = 1.0
-    SS = np.zeros((NX, NZ, NZ))
-    kst = np.empty((4, NX))
-    Sacc = np.empty((NX, NZ))
-    SSacc = np.zeros((NX, NZ, NZ))
+        s[i] = x[i]
+        kp[i] = 0.0
+        for j in range(NZ):
+            S[i, j] = 1.0 if i == j else 0.0
+            Kp[i, j] = 0.0
+    if second:
+        SS[:, :, :] = 0.0
+        KKp[:, :, :] = 0.0
     m = NX - 1  # the mass row
     rows = NX if lit else m  # the rows whose second-order terms are chained in general
     for sub in range(n_sub):
@@ -446,12 +460,15 @@ def _copy3(src, dst):
 
 @njit(cache=True, parallel=True)
 def _stage_derivatives_batch(xs, us, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz, variant,
-                             exact_values):
-    for k in prange(us.shape[0]):
-        _stage_derivatives_one(
-            xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k], variant,
-            exact_values,
-        )
+                             exact_values, n_chunks):
+    n = us.shape[0]
+    for c in prange(n_chunks):
+        work = derivative_workspace()
+        for k in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            stage_derivatives_into(
+                xs[k], us[k], dt, n_sub, elements, frame, j2c, cmass, light[k], second, xn[k], Fz[k], Fzz[k],
+                variant, exact_values, work,
+            )
 
 
 def stage_derivatives_at(variant, x, u, dt, n_sub, elements, frame, j2c, cmass, light, second, xn, Fz, Fzz):
@@ -560,7 +577,7 @@ def stage_derivatives(
         _stage_derivatives_batch(
             xs, us, stage_map.dt, n_sub, element_code(stage_map.elements), frame_code(stage_map.frame),
             stage_map.j2_coefficient, stage_map.mass_flow, light, second, xn, fz, fzz, stage_variant(stage_map),
-            exact,
+            exact, parallel_chunks(n),
         )
         return xn, fz, fzz
 

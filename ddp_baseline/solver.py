@@ -39,8 +39,10 @@ when the line search rejects a full second-order step (the fixed-multiplier Lagr
 indefinite where that model was trusted: the penalty convexifies it along the constraint
 normals, which ``mu`` does not), and ``mu`` rises by ``mu_increase^(k+1)`` on the ``k``-th
 rejected iteration in a row (whose derivatives are reused: the trajectory is unchanged).
-Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` the sub-problem goes on with Gauss-Newton sweeps only, until
-``max |psi|`` has fallen by ``gauss_newton_return``. ``mu > mu_max`` stops the run (status
+Once the full second-order sweep needs ``mu >= gauss_newton_switch_mu`` and its steps crawl
+(rejected, short, or regularised ever more: :func:`gauss_newton_switch`) the sub-problem goes
+on with Gauss-Newton sweeps only, until ``max |psi|`` has fallen by ``gauss_newton_return``.
+``mu > mu_max`` stops the run (status
 ``"regularisation_limit"`` or ``"line_search_failed"``); :func:`solve_robust` then tries
 the fallback strategies.
 
@@ -116,10 +118,13 @@ class DDPOptions:
             sub-problems (their optima only start the next one, which optimises on).
         gauss_newton_switch_mu: When the full second-order sweep needs a regularisation
             ``mu >= gauss_newton_switch_mu`` (relative to ``2 w``: the dynamics curvature then
-            outweighs the control cost), the rest of the sub-problem uses Gauss-Newton sweeps
-            only (``inf``: never). Far from the optimum the second-order terms make the
-            fixed-multiplier Lagrangian indefinite and the regularised steps crawl; the
-            Gauss-Newton model stays convex and reaches the same optimum.
+            outweighs the control cost) and its steps crawl, the rest of the sub-problem uses
+            Gauss-Newton sweeps only (``inf``: never). Far from the optimum the second-order
+            terms make the fixed-multiplier Lagrangian indefinite and the regularised steps
+            crawl; the Gauss-Newton model stays convex and reaches the same optimum. After a
+            regularised second-order step of useful length (``eps >= short_step``) the switch
+            waits for the next full sweep: made there if that sweep needs more regularisation
+            still, dropped if it needs less (:func:`gauss_newton_switch`).
         gauss_newton_return: After the Gauss-Newton switch, the full second-order sweep is used
             again (from ``mu_init``) once ``max |psi|`` has fallen to this fraction of its value
             at the switch (0: never).
@@ -691,6 +696,29 @@ def _regularise_after(mu: dict[bool, float], penalty: float, tried: list[bool], 
     return penalty
 
 
+#: :func:`gauss_newton_switch` outcomes.
+SWITCH, DEFER, STAY = "switch", "defer", "stay"
+
+
+def gauss_newton_switch(options: DDPOptions, mu_full: float, chosen: Candidate | None) -> str:
+    """The Gauss-Newton switch after an iteration, given the full second-order regularisation
+    ``mu_full`` (as the iteration leaves it) and the step ``chosen`` (``None``: none taken).
+
+    :data:`STAY` below ``options.gauss_newton_switch_mu`` (or without the second order);
+    at or above it :data:`SWITCH` when the second-order steps crawl (the iteration took no
+    step, a Gauss-Newton one, or one shorter than ``options.short_step``), else
+    :data:`DEFER`: a regularised second-order step of useful length, and the next full sweep
+    says whether its damping still climbs (then the switch is made there, before that
+    sweep's step: the path is the one of a switch made now) or not (the second order goes
+    on: the switch would trade its quadratic convergence for Gauss-Newton's linear one).
+    """
+    if not options.second_order or mu_full < options.gauss_newton_switch_mu:
+        return STAY
+    if chosen is None or not chosen.second or chosen.eps < options.short_step:
+        return SWITCH
+    return DEFER
+
+
 def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray | None, options: DDPOptions,
                 callback, phase: str, cost_scale: float, t0: float, tol_constraint: float | None,
                 tol_cost: float | None) -> tuple[CoreResult, float]:
@@ -729,6 +757,8 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
     sweeps = _sweep_sequence(options, bounded=bounded)
     switched_at = None  # max|psi| when the Gauss-Newton switch was made
     cached = None  # (fz, fzz, with second order) of the current trajectory
+    deferred = None  # max|psi| of a deferred Gauss-Newton switch (gauss_newton_switch)
+    deferred_mu = 0.0  # the regularisation of the step that deferred it
     rejected = 0
     final_mu = 0.0  # the regularisation of the sweep that ended the solve converged
     unphysical = getattr(model, "unphysical", None)  # models without a physical domain: None
@@ -750,7 +780,9 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
         stop = False
         checked = False
         plain_db = None  # the multiplier step of the plain sweep just run (gains in alpha, gamma)
-        for glob, second, hold in sweeps:
+        order = list(sweeps)
+        while order:
+            glob, second, hold = order.pop(0)
             if mu[second] > options.mu_max:
                 continue  # this sweep kind has been given up in this problem
             pinned = None
@@ -761,10 +793,23 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
                 pinned = pinned_stages(us, alpha, gamma, plain_db, model.u_max)
                 if not pinned.any():
                     continue  # nothing to hold: the held sweep would repeat the plain one
-            swept = _backward(model, fz, fzz, options, us, xs, b, jac_psi, psi, mu[second], penalty,
-                              hess_scale, glob, second, alpha, beta, gamma, value0,
-                              vxb_stage, vbb_stage, pinned, plain_db if hold else None)
+            deciding = deferred is not None and second and not hold
+            # a sweep deciding a deferred switch need not try more damping than the step
+            # that deferred it had: needing more is the answer
+            swept = _backward(model, fz, fzz, replace(options, mu_max=deferred_mu) if deciding else options, us,
+                              xs, b, jac_psi, psi, mu[second], penalty, hess_scale, glob, second, alpha, beta,
+                              gamma, value0, vxb_stage, vbb_stage, pinned, plain_db if hold else None)
             plain_db = None
+            if deciding:
+                if swept is None:
+                    # the deferred switch: this sweep needs more damping still, so no step of
+                    # it is taken and the iteration goes on with Gauss-Newton from the same
+                    # state as a switch made at the last iteration's end
+                    sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
+                    switched_at, deferred = deferred, None
+                    order = list(sweeps)
+                    continue
+                deferred = None  # the damping no longer climbs: no switch
             if swept is None:
                 mu[second] = math.inf
                 continue
@@ -801,9 +846,13 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
             break
         chosen = _choose(candidates, J, psi, sigma)
         penalty = _regularise_after(mu, penalty, tried, candidates, chosen, options, b, psi, rejected)
-        if options.second_order and mu[True] >= options.gauss_newton_switch_mu and switched_at is None:
+        deferred = None
+        switch = STAY if switched_at is not None else gauss_newton_switch(options, mu[True], chosen)
+        if switch == SWITCH:
             sweeps = _sweep_sequence(options, gauss_newton=True, bounded=bounded)
             switched_at = float(np.max(np.abs(psi), initial=0.0))
+        elif switch == DEFER:
+            deferred, deferred_mu = float(np.max(np.abs(psi), initial=0.0)), chosen.mu
         rejected = 0 if chosen is not None else rejected + 1  # iterations in a row without a step
         accepted = 0.0
         if chosen is not None:

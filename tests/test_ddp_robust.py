@@ -10,7 +10,9 @@ import pytest
 from orbit_env import KeplerianElements, Scenario, propagate
 
 import ddp_baseline
-from ddp_baseline.solver import DDPOptions, fallback_strategies, solve_problem, solve_robust
+from ddp_baseline.solver import (
+    DEFER, STAY, SWITCH, Candidate, DDPOptions, fallback_strategies, gauss_newton_switch, solve_problem, solve_robust,
+)
 from ddp_baseline.sweeps import BACKWARD_NOT_PD, FORWARD_NOT_FINITE, backward_sweep
 
 from helpers import LinearModel
@@ -124,6 +126,28 @@ def test_switch_disabled_still_ends_with_a_status():
                              fallback=False, max_iterations=8)
     assert res.iterations == 8 and "max_iterations" in res.status
     assert np.all(np.isfinite(res.thrust_N))
+
+
+def _step(eps: float, second: bool) -> Candidate:
+    return Candidate(eps, np.zeros((2, 7)), np.zeros((1, 3)), 0.0, np.zeros(5), np.zeros(5), second, False, False,
+                     0, 1.0, ())
+
+
+def test_gauss_newton_switch_waits_while_the_second_order_steps_go_through():
+    opts = DDPOptions()
+    level, short = opts.gauss_newton_switch_mu, opts.short_step
+    # below the switch level: never, whatever the iteration took
+    assert gauss_newton_switch(opts, 0.5 * level, None) == STAY
+    # at the level: at once when the iteration took no step, a Gauss-Newton one or a short one
+    assert gauss_newton_switch(opts, level, None) == SWITCH
+    assert gauss_newton_switch(opts, level, _step(1.0, second=False)) == SWITCH
+    assert gauss_newton_switch(opts, 10.0 * level, _step(0.5 * short, second=True)) == SWITCH
+    # a regularised second-order step of useful length: the next sweep decides
+    assert gauss_newton_switch(opts, level, _step(1.0, second=True)) == DEFER
+    assert gauss_newton_switch(opts, 10.0 * level, _step(short, second=True)) == DEFER
+    # nothing to switch from without the second order, or with the switch off
+    assert gauss_newton_switch(DDPOptions(second_order=False), 10.0 * level, None) == STAY
+    assert gauss_newton_switch(DDPOptions(gauss_newton_switch_mu=math.inf), 1e30, None) == STAY
 
 
 @pytest.mark.parametrize("bad", [dict(gauss_newton_switch_mu=0.0), dict(gauss_newton_switch_mu=-1.0),
@@ -284,10 +308,8 @@ def test_outcome_is_read_from_the_structure_not_the_text(paper):
 
 
 # ------------------------------------------------------------------------ many revolutions
-@pytest.mark.slow
-def test_hundred_revolution_raise_converges_from_the_default_guess():
-    """100 revolutions at 50 stages a revolution (5000 stages) with J2: converged from the
-    default first guess, replaying exactly; its rendezvous revolution count is 100."""
+def _leo_raise(revs: float, stages_per_rev: int = 50) -> Scenario:
+    """The many-revolution raise of ``benchmarks/ddp_scale.py``."""
     import importlib.util
     import pathlib
 
@@ -295,10 +317,29 @@ def test_hundred_revolution_raise_converges_from_the_default_guess():
     spec = importlib.util.spec_from_file_location("ddp_scale", path)
     scale = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(scale)
-    s = scale.leo_raise(100)
+    return scale.leo_raise(revs, stages_per_rev)
+
+
+@pytest.mark.slow
+def test_hundred_revolution_raise_converges_from_the_default_guess():
+    """100 revolutions at 50 stages a revolution (5000 stages) with J2: converged from the
+    default first guess, replaying exactly; its rendezvous revolution count is 100."""
+    s = _leo_raise(100)
     res = ddp_baseline.solve(s)
     assert res.status == "converged", res.status
     assert res.revolutions == 100 and res.iterations < 30
+    _check_replay(res)
+
+
+def test_one_heavily_damped_second_order_step_does_not_hand_the_raise_to_gauss_newton():
+    """1,000 revolutions at 10 stages a revolution: the second-order sweep needs ``mu = 10``
+    on one iteration and less from the next on. The Gauss-Newton switch waits for that next
+    sweep and is dropped, so the solve keeps the second order's fast convergence (made at
+    once, the switch hands it to Gauss-Newton steps of 1-10 % for some twenty iterations:
+    33 in all). Converged in the slow stage and the rendezvous, replaying exactly."""
+    res = ddp_baseline.solve(_leo_raise(1000, 10))
+    assert res.status == "converged", res.status
+    assert res.iterations < 20
     _check_replay(res)
 
 
