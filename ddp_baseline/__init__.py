@@ -12,6 +12,9 @@ Public API:
   ``"failed"``), ``DDPResult.certificate`` the :class:`Certificate` of an infeasible target
   and ``DDPResult.attempts`` every sub-problem solved (:class:`Attempt`); ``DDPResult.status``
   is the same as readable text (an infeasible one starts with :data:`INFEASIBLE_PREFIX`).
+* :func:`minimum_time` ``(scenario, elements="mee", rendezvous=False, **options) -> DDPResult``:
+  the shortest time of flight within the thrust bound, bracketed between a converged
+  transfer and a certified infeasible one (``DDPResult.time_search``, a :class:`TimeSearch`).
 * :class:`DDPResult` (``save``/``load`` one ``.npz``; ``load`` validates the file and raises
   :class:`ResultFileError`, a ``ValueError``, for any broken or foreign one), :class:`DDPOptions`,
   :class:`IterationRecord` (what callbacks receive).
@@ -21,10 +24,10 @@ Public API:
   :mod:`ddp_baseline.sweeps` (numba backward/forward kernels).
 """
 
-from .api import INFEASIBLE_PREFIX, DDPResult, solve
-from .outcome import Attempt, Certificate, CertificateKind, Outcome
+from .api import INFEASIBLE_PREFIX, DDPResult, minimum_time, solve
+from .outcome import Attempt, Certificate, CertificateKind, Outcome, TimeSearch
 from .result_file import ResultFileError
 from .solver import DDPOptions, IterationRecord
 
 __all__ = ["INFEASIBLE_PREFIX", "Attempt", "Certificate", "CertificateKind", "DDPOptions", "DDPResult",
-           "IterationRecord", "Outcome", "ResultFileError", "solve"]
+           "IterationRecord", "Outcome", "ResultFileError", "TimeSearch", "minimum_time", "solve"]

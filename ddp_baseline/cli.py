@@ -10,6 +10,10 @@ problem twice (:func:`timed_solve`): a warm-up solve, then the identical solve i
 one-off compilation or cache loading). Both are in the printed summary and ``summary.json``.
 With ``--cost propellant`` the warm-up is the energy optimum (the continuation's start, which
 compiles every kernel the propellant solve runs): it is drawn against the propellant optimum.
+With ``--cost time`` the warm-up is the fixed-time solve at the paper's 24 h, then
+:func:`ddp_baseline.minimum_time` searches the shortest time of flight (``solve_s`` is the
+whole search; ``compile_s`` what the warm-up took more than the search's identical first
+solve).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from typing import Any, Callable
 
 from orbit_env.scenario import Scenario
 
-from .api import TERMINAL_ERROR_NAMES, DDPResult, solve
+from .api import TERMINAL_ERROR_NAMES, DDPResult, minimum_time, solve
 from .solver import IterationRecord
 
 
@@ -77,9 +81,11 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="stop after the slow-element stage (true anomaly free)")
     p.add_argument("--gauss-newton", action="store_true",
                    help="drop the second-order dynamics terms (iLQR-like)")
-    p.add_argument("--cost", choices=("energy", "propellant"), default="energy",
-                   help="minimise the paper's energy sum|u|^2 dt (default) or the propellant, by a "
-                   "smoothing continuation from the energy optimum (also draws the two thrust profiles)")
+    p.add_argument("--cost", choices=("energy", "propellant", "time"), default="energy",
+                   help="minimise the paper's energy sum|u|^2 dt (default); the propellant, by a "
+                   "smoothing continuation from the energy optimum (also draws the two thrust profiles); "
+                   "or the time of flight within the 1.5 N bound (a bracketing search of fixed-time "
+                   "solves, the shorter end certified infeasible; the energy optimum at that time)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
     p.set_defaults(handler=run_paper)
@@ -98,7 +104,8 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
     s = result.summary()
     lines = [
         "DDP solution of the paper case (Nugnes & Colombo, Tables 1-2)"
-        + ("" if result.cost == "energy" else ", minimum propellant"),
+        + ("" if result.cost == "energy" else ", minimum propellant")
+        + ("" if result.time_search is None else ", minimum time"),
         f"  elements            : {s['elements']}   variant: {result.options.variant}",
         f"  rendezvous          : {s['rendezvous']}   revolutions k: {s['revolutions']}",
         f"  status              : {s['status']}",
@@ -107,7 +114,8 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
         *([] if compile_s is None else
           [f"  one-off compilation : {compile_s:.2f} s (numba compiling, or loading its disk cache, "
            "in the first solve; not in the solve time)"]),
-        f"  minimised           : {s['cost']}",
+        *([] if result.time_search is None else _time_lines(result)),
+        f"  minimised           : {s['cost'] if result.time_search is None else 'time, then energy at that time'}",
         f"  cost sum|u|^2 dt    : {s['cost_N2s']:.6f} N^2 s",
         f"  final mass          : {s['final_mass_kg']:.6f} kg",
         f"  propellant          : {s['propellant_kg']:.6f} kg",
@@ -126,6 +134,39 @@ def format_summary(result: DDPResult, compile_s: float | None = None) -> str:
     return "\n".join(lines)
 
 
+def _time_lines(result: DDPResult) -> list[str]:
+    search = result.time_search
+    certified = (f"certified infeasible ({search.certificate.kind.value})" if search.certified
+                 else "not certified: the solve there failed without a certificate")
+    return [f"  minimum time        : {search.feasible_tof_s:.1f} s ({search.feasible_tof_s / 3600:.4f} h, "
+            f"{len(search.solves)} fixed-time solves)",
+            f"  shorter time        : {search.infeasible_tof_s:.1f} s, {certified}; the minimum lies within "
+            f"{search.gap_s:.1f} s ({100 * search.rel_gap:.3f} %) below"]
+
+
+def timed_minimum_time(scenario: Scenario, progress: Callable[[float, DDPResult], None] | None = None,
+                       **kwargs: Any) -> tuple[DDPResult, float]:
+    """A warm-up fixed-time solve of ``scenario``, then :func:`ddp_baseline.minimum_time` from
+    its ``tof_s``: ``(result, compile_s)`` as :func:`timed_solve`, ``compile_s`` against the
+    search's first (identical) solve."""
+    warm_up = solve(scenario, **kwargs)
+    first: list[float] = []
+
+    def record(tof_s: float, result: DDPResult) -> None:
+        first.append(result.wall_s)
+        if progress is not None:
+            progress(tof_s, result)
+
+    result = minimum_time(scenario, progress=record, **kwargs)
+    return result, max(warm_up.wall_s - first[0], 0.0)
+
+
+def _time_progress(tof_s: float, result: DDPResult) -> None:
+    kind = "" if result.certificate is None else f" ({result.certificate.kind.value} certificate)"
+    print(f"  tof {tof_s:10.1f} s ({tof_s / 3600:7.4f} h): {result.outcome.value}{kind}, "
+          f"{result.iterations} iterations, {result.wall_s:6.2f} s", flush=True)
+
+
 def run_paper(args: argparse.Namespace) -> int:
     """Handler of ``orbit-raising paper``."""
     out = pathlib.Path(getattr(args, "out", "outputs/paper"))
@@ -135,12 +176,16 @@ def run_paper(args: argparse.Namespace) -> int:
           f"elements={args.elements}, variant={getattr(args, 'variant', 'local')})", flush=True)
     print("Warm-up solve (compiles the numba kernels on first use; timed separately)", flush=True)
     cost = getattr(args, "cost", "energy")
-    result, compile_s, warm_up = timed_solve_with_warm_up(
-        scenario, elements=args.elements, rendezvous=not getattr(args, "no_rendezvous", False),
-        callback=None if getattr(args, "quiet", False) else _progress,
-        variant=getattr(args, "variant", "local"),
-        second_order=not getattr(args, "gauss_newton", False), cost=cost,
-    )
+    quiet = getattr(args, "quiet", False)
+    options = dict(elements=args.elements, rendezvous=not getattr(args, "no_rendezvous", False),
+                   variant=getattr(args, "variant", "local"), second_order=not getattr(args, "gauss_newton", False))
+    warm_up = None
+    if cost == "time":
+        print("Minimum time: fixed-time solves from 24 h, bracketing then bisecting", flush=True)
+        result, compile_s = timed_minimum_time(scenario, progress=None if quiet else _time_progress, **options)
+    else:
+        result, compile_s, warm_up = timed_solve_with_warm_up(
+            scenario, callback=None if quiet else _progress, cost=cost, **options)
     text = format_summary(result, compile_s)
     print(text)
     result_path = result.save(out / "result.npz")

@@ -87,6 +87,38 @@ def _casadi_sunlit(elements: str, model: int):
     return ca.Function("nu", [x, light], [nu])
 
 
+def _stage_function(sm):
+    """``F(x, u, light, dt)``: the stage map of ``sm`` (its ``n_substeps`` RK4 steps) over a
+    stage of length ``dt``, a CasADi function; with a shadow the thrust in each evaluation is
+    scaled by the smoothed sunlit fraction under the stage's light row."""
+    import casadi as ca
+
+    rhs = _casadi_rhs(sm.elements, sm.frame, sm.j2_coefficient, sm.mass_flow)
+    lit = sm.has_shadow
+    nu = _casadi_sunlit(sm.elements, int(sm.light[0, 0])) if lit else None
+    x = ca.SX.sym("x", 7)
+    u = ca.SX.sym("u", 3)
+    light = ca.SX.sym("light", 7)
+    dt = ca.SX.sym("dt")
+
+    def f(y):
+        if not lit:
+            return rhs(y, u)
+        # the mass row as nu |u| (= |nu u|, nu >= 0), whose derivative stays finite where nu = 0
+        fraction = nu(y, light)
+        return ca.vertcat(rhs(y, u * fraction)[:6], -sm.mass_flow * fraction * ca.sqrt(ca.sumsqr(u)))
+
+    h = dt / sm.n_substeps
+    y = x
+    for _ in range(sm.n_substeps):
+        k1 = f(y)
+        k2 = f(y + 0.5 * h * k1)
+        k3 = f(y + 0.5 * h * k2)
+        k4 = f(y + h * k3)
+        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("F", [x, u, light, dt], [y])
+
+
 def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
                  print_level: int = 0, cost: str = "energy", ipopt_options: dict | None = None) -> DirectResult:
     """Solves ``problem`` by IPOPT from ``controls`` (adimensional ``(N, 3)``). With a shadow the
@@ -103,34 +135,12 @@ def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
         raise ValueError("the propellant problem needs a finite thrust bound u_max")
 
     sm = problem.stage_map
-    rhs = _casadi_rhs(sm.elements, sm.frame, sm.j2_coefficient, sm.mass_flow)
-    lit = sm.has_shadow
-    nu = _casadi_sunlit(sm.elements, int(sm.light[0, 0])) if lit else None
-    x = ca.SX.sym("x", 7)
-    u = ca.SX.sym("u", 3)
-    light = ca.SX.sym("light", 7)
-
-    def f(y):
-        if not lit:
-            return rhs(y, u)
-        # the mass row as nu |u| (= |nu u|, nu >= 0), whose derivative stays finite where nu = 0
-        fraction = nu(y, light)
-        return ca.vertcat(rhs(y, u * fraction)[:6], -sm.mass_flow * fraction * ca.sqrt(ca.sumsqr(u)))
-
-    h = sm.dt / sm.n_substeps
-    y = x
-    for _ in range(sm.n_substeps):
-        k1 = f(y)
-        k2 = f(y + 0.5 * h * k1)
-        k3 = f(y + 0.5 * h * k2)
-        k4 = f(y + h * k3)
-        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    stage = ca.Function("F", [x, u, light], [y])
+    stage = _stage_function(sm)
     n = problem.n_stages
     X = ca.MX.sym("X", 7, n)  # x_1 .. x_N
     U = ca.MX.sym("U", 3, n)
     x_start = ca.horzcat(ca.DM(problem.x0), X[:, :-1])
-    defects = stage.map(n)(x_start, U, ca.DM(sm.light[:n].T)) - X
+    defects = stage.map(n)(x_start, U, ca.DM(sm.light[:n].T), ca.DM.ones(1, n) * sm.dt) - X
     idx = list(problem.idx)
     g = [ca.vec(defects), X[idx, -1] - ca.DM(problem.target[idx])]
     lbg = [np.zeros(7 * n), np.zeros(len(idx))]
@@ -176,3 +186,59 @@ def solve_direct(problem: Problem, controls: np.ndarray, max_iter: int = 200,
     Uv = wv[7 * n:10 * n].reshape(n, 3)
     return DirectResult(Uv, float(sol["f"]), wall, int(stats.get("iter_count", -1)),
                         str(stats.get("return_status", "")))
+
+
+def solve_direct_min_time(problem: Problem, controls: np.ndarray, max_iter: int = 500,
+                          print_level: int = 0) -> DirectResult:
+    """The minimum-time problem on the stage map of ``problem`` by IPOPT, with a free final
+    time: ``min T  s.t.  x_{k+1} = F(x_k, u_k; T / N), x_0 fixed, x_N[idx] = target[idx]``,
+    the ``N`` stages of equal length ``T / N`` (as the fixed-time solves of
+    :func:`ddp_baseline.minimum_time` space them) and the thrust at its bound, ``u_k = u_max
+    (cos a_k cos b_k, sin a_k cos b_k, sin b_k)`` (a minimum-time transfer never throttles:
+    the thrust's magnitude enters the Hamiltonian linearly with a coefficient
+    ``-|lambda_v B| <= 0``). Started from the directions of ``controls`` (adimensional
+    ``(N, 3)``) at the problem's own time of flight. :attr:`DirectResult.cost` is the minimum
+    ``T`` [s], :attr:`DirectResult.controls` the thrust. A shadow is refused: its light rows
+    are tied to the fixed stage times."""
+    import casadi as ca
+
+    sm = problem.stage_map
+    if sm.has_shadow:
+        raise ValueError("the free-final-time transcription needs a scenario without a shadow")
+    if not np.isfinite(problem.u_max):
+        raise ValueError("the minimum-time problem needs a finite thrust bound u_max")
+    stage = _stage_function(sm)
+    n = problem.n_stages
+    X = ca.MX.sym("X", 7, n)
+    A = ca.MX.sym("A", 2, n)  # in-plane angle from the first axis, out-of-plane angle
+    ratio = ca.MX.sym("ratio")  # T over the problem's own time of flight
+    U = problem.u_max * ca.vertcat(ca.cos(A[0, :]) * ca.cos(A[1, :]), ca.sin(A[0, :]) * ca.cos(A[1, :]),
+                                   ca.sin(A[1, :]))
+    x_start = ca.horzcat(ca.DM(problem.x0), X[:, :-1])
+    defects = stage.map(n)(x_start, U, ca.DM(sm.light[:n].T), ca.repmat(ratio * sm.dt, 1, n)) - X
+    idx = list(problem.idx)
+    g = ca.vertcat(ca.vec(defects), X[idx, -1] - ca.DM(problem.target[idx]))
+    w = ca.vertcat(ca.vec(X), ca.vec(A), ratio)
+    solver = ca.nlpsol("ipopt", "ipopt", {"x": w, "f": ratio, "g": g}, {
+        "ipopt.print_level": print_level, "print_time": False, "ipopt.max_iter": max_iter,
+        "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-10,
+    })
+    controls = np.asarray(controls, dtype=float)
+    angles = np.stack([np.arctan2(controls[:, 1], controls[:, 0]),
+                       np.arctan2(controls[:, 2], np.hypot(controls[:, 0], controls[:, 1]))])
+    full = problem.u_max * np.stack([np.cos(angles[0]) * np.cos(angles[1]), np.sin(angles[0]) * np.cos(angles[1]),
+                                     np.sin(angles[1])], axis=1)
+    xs0 = problem.rollout(full)
+    w0 = np.concatenate([xs0[1:].T.ravel(order="F"), angles.ravel(order="F"), [1.0]])
+    lbx = np.concatenate([np.full(9 * n, -np.inf), [0.05]])
+    ubx = np.concatenate([np.full(9 * n, np.inf), [20.0]])
+    t0 = time.perf_counter()
+    sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=np.zeros(7 * n + len(idx)), ubg=np.zeros(7 * n + len(idx)))
+    wall = time.perf_counter() - t0
+    stats = solver.stats()
+    wv = np.asarray(sol["x"]).ravel()
+    a = wv[7 * n:9 * n].reshape(n, 2).T
+    thrust = problem.u_max * np.stack([np.cos(a[0]) * np.cos(a[1]), np.sin(a[0]) * np.cos(a[1]), np.sin(a[1])],
+                                      axis=1)
+    tof_s = float(wv[-1]) * n * sm.dt * sm.reference.time_s
+    return DirectResult(thrust, tof_s, wall, int(stats.get("iter_count", -1)), str(stats.get("return_status", "")))

@@ -143,3 +143,76 @@ class Attempt:
                 raise ValueError(f"attempt.{name} must be of type {kind.__name__}"
                                  f"{' (>= 0)' if kind is int else ''}, got {value!r}")
         return cls(**data)
+
+
+@dataclass(frozen=True)
+class TimeSearch:
+    """The bracket a minimum-time search ended with (:func:`ddp_baseline.minimum_time`).
+
+    Attributes:
+        feasible_tof_s: The shortest time of flight solved to a converged transfer [s] (the
+            result's ``scenario.tof_s``); ``nan`` when no time tried was feasible.
+        infeasible_tof_s: The longest time below it at which no transfer was found [s]
+            (``nan`` when none was tried).
+        certificate: The evidence at :attr:`infeasible_tof_s` that the bound cannot reach
+            the target in that time (:class:`Certificate`); ``None`` when the solve there
+            failed without one: the bracket's lower end is then not proven.
+        solves: ``(tof_s, outcome)`` of every fixed-time solve, in the order solved.
+        rel_tol: The relative width of the bracket the search aimed at.
+    """
+
+    feasible_tof_s: float
+    infeasible_tof_s: float
+    certificate: Certificate | None
+    solves: tuple[tuple[float, Outcome], ...]
+    rel_tol: float
+
+    @property
+    def certified(self) -> bool:
+        """Whether the bracket's lower end is certified infeasible."""
+        return self.certificate is not None
+
+    @property
+    def gap_s(self) -> float:
+        """``feasible_tof_s - infeasible_tof_s`` [s]: how far the minimum time can lie below
+        the result's (``nan`` without a bracket)."""
+        return self.feasible_tof_s - self.infeasible_tof_s
+
+    @property
+    def rel_gap(self) -> float:
+        """:attr:`gap_s` relative to :attr:`feasible_tof_s`."""
+        return self.gap_s / self.feasible_tof_s
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (``nan`` as ``None``)."""
+        def number(v: float) -> float | None:
+            return None if math.isnan(v) else v
+
+        return {"feasible_tof_s": number(self.feasible_tof_s), "infeasible_tof_s": number(self.infeasible_tof_s),
+                "certificate": None if self.certificate is None else self.certificate.to_dict(),
+                "solves": [[t, o.value] for t, o in self.solves], "rel_tol": self.rel_tol}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> "TimeSearch":
+        """The inverse of :meth:`to_dict`; ``ValueError`` naming the field for bad data."""
+        names = ("feasible_tof_s", "infeasible_tof_s", "certificate", "solves", "rel_tol")
+        if not isinstance(data, dict) or set(data) != set(names):
+            raise ValueError(f"time_search must be an object with the fields {sorted(names)}, got {data!r}")
+        ends = {}
+        for name in ("feasible_tof_s", "infeasible_tof_s"):
+            value = data[name]
+            if value is not None and not (is_real(value) and value > 0):
+                raise ValueError(f"time_search.{name} must be a number > 0 or null, got {value!r}")
+            ends[name] = math.nan if value is None else float(value)
+        if not (is_real(data["rel_tol"]) and 0 < data["rel_tol"] < 1):
+            raise ValueError(f"time_search.rel_tol must be a number in (0, 1), got {data['rel_tol']!r}")
+        solves = data["solves"]
+        outcomes = [o.value for o in Outcome]
+        if not isinstance(solves, list) or not all(
+                isinstance(s, list) and len(s) == 2 and is_real(s[0]) and s[0] > 0 and s[1] in outcomes
+                for s in solves):
+            raise ValueError(f"time_search.solves must be a list of [tof_s > 0, one of {outcomes}] pairs, "
+                             f"got {solves!r}")
+        certificate = None if data["certificate"] is None else Certificate.from_dict(data["certificate"])
+        return cls(ends["feasible_tof_s"], ends["infeasible_tof_s"], certificate,
+                   tuple((float(t), Outcome(o)) for t, o in solves), float(data["rel_tol"]))

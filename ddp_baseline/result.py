@@ -17,8 +17,8 @@ from orbit_env.propagate import control_cost_N2s, states_to_kepler, terminal_err
 from orbit_env.scenario import Scenario
 
 from .feedback import neighbouring_feedback
-from .outcome import Attempt, Certificate, Outcome
-from .result_file import RESULT_FORMAT, read_result_file
+from .outcome import Attempt, Certificate, Outcome, TimeSearch
+from .result_file import OPTIONAL_ARRAYS, REQUIRED_ARRAYS, RESULT_FORMAT, content_checksum, read_result_file
 from .solver import DDPOptions, IterationRecord
 
 ELEMENT_NAMES = {
@@ -108,6 +108,9 @@ class DDPResult:
         propellant_bound_kg: For ``cost="propellant"``: how much more propellant than the
             non-smooth optimum the answer can use, ``sum_k (|T_k| - l_s(T_k)) dt / (Isp g0)``
             [kg] (:mod:`ddp_baseline.propellant`).
+        time_search: For a result of :func:`ddp_baseline.minimum_time`: the bracket of the
+            minimum time and every fixed-time solve (:class:`~ddp_baseline.outcome.TimeSearch`);
+            else ``None``.
     """
 
     scenario: Scenario
@@ -144,6 +147,7 @@ class DDPResult:
     energy_propellant_kg: float | None = None
     smoothing_N: float | None = None
     propellant_bound_kg: float | None = None
+    time_search: TimeSearch | None = None
 
     @property
     def propellant_kg(self) -> float:
@@ -217,6 +221,7 @@ class DDPResult:
                     self.multipliers.tolist())
             ),
             "max_thrust_N": float(np.max(np.linalg.norm(self.thrust_N, axis=1))),
+            **({} if self.time_search is None else {"time_search": self.time_search.to_dict()}),
         }
 
     # -------------------------------------------------------------------------------- I/O
@@ -260,15 +265,13 @@ class DDPResult:
                         propellant_bound_kg=self.propellant_bound_kg)
         if self.revolution_costs is not None:  # absent without a revolution search
             meta["revolution_costs"] = [[k, c] for k, c in self.revolution_costs.items()]
-        np.savez_compressed(
-            path, meta=np.array(json.dumps(meta)), thrust_N=self.thrust_N, t_s=self.t_s,
-            kepler=self.kepler, mass_kg=self.mass_kg, states=self.states,
-            multipliers=self.multipliers, target_state=self.target_state,
-            feedback_beta=self.feedback_beta, feedback_gamma=self.feedback_gamma,
-            terminal_error=self.terminal_error,
-            **{name: getattr(self, name) for name in ("feedback_neighbouring", "value_vxb", "value_vbb")
-               if getattr(self, name) is not None},
-        )
+        if self.time_search is not None:  # absent but from a minimum-time search
+            meta["time_search"] = self.time_search.to_dict()
+        arrays = {name: np.asarray(getattr(self, name), dtype=float) for name in REQUIRED_ARRAYS}
+        arrays.update({name: np.asarray(getattr(self, name), dtype=float) for name in OPTIONAL_ARRAYS
+                       if getattr(self, name) is not None})
+        meta["checksum"] = content_checksum(meta, arrays)
+        np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
         return path
 
     @classmethod

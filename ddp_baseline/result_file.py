@@ -14,11 +14,15 @@ present, ``cost_N2s`` a finite real >= 0, ``constrained`` the slow elements
 ``0..4`` or all ``0..5``, ...); the scenario and the solver options are valid; the arrays
 present are exactly the expected ones, of floating type, with the shapes the stored
 scenario fixes (``N = n_stages``, ``nc = len(constrained)``) and finite values; the thrust
-respects ``u_max_N``, the mass stays positive and ``cost_N2s`` is the thrust's cost.
+respects ``u_max_N``, the mass stays positive and ``cost_N2s`` is the thrust's cost; and
+the ``checksum`` of the metadata and arrays matches (files written before it existed have
+none and are read without it), so a hand-edited scenario (a moved epoch, a removed shadow)
+does not pass as the scenario its trajectory was solved for.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import pathlib
@@ -31,7 +35,7 @@ from orbit_env.validation import is_real
 from orbit_env.propagate import control_cost_N2s
 from orbit_env.scenario import Scenario
 
-from .outcome import Attempt, Certificate, CertificateKind
+from .outcome import Attempt, Certificate, CertificateKind, TimeSearch
 from .solver import DDPOptions, IterationRecord
 
 #: Version of the file :meth:`DDPResult.save` writes (3: adds the neighbouring-optimal
@@ -60,6 +64,29 @@ def _shapes(n: int, nc: int) -> dict[str, tuple[int, ...]]:
             "states": (n + 1, 7), "multipliers": (nc,), "target_state": (6,),
             "feedback_beta": (n, 3, 7), "feedback_gamma": (n, 3, nc), "terminal_error": (6,),
             "feedback_neighbouring": (n, 3, 7), "value_vxb": (n, 7, nc), "value_vbb": (n, nc, nc)}
+
+
+def content_checksum(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 of a result's metadata (as canonical JSON, without its ``checksum``) and its
+    arrays (names, dtypes, shapes and bytes, in name order)."""
+    digest = hashlib.sha256()
+    body = {k: v for k, v in meta.items() if k != "checksum"}
+    digest.update(json.dumps(body, sort_keys=True, allow_nan=True).encode())
+    for name in sorted(arrays):
+        value = np.ascontiguousarray(arrays[name])
+        digest.update(f"|{name}|{value.dtype.str}|{value.shape}|".encode())
+        digest.update(value.tobytes())
+    return digest.hexdigest()
+
+
+def _check_checksum(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """Refuses a file whose stored checksum is not that of its content."""
+    if "checksum" not in meta:  # written before results carried one
+        return
+    stored = meta["checksum"]
+    if not isinstance(stored, str) or stored != content_checksum(meta, arrays):
+        raise ValueError("the checksum does not match the content: the metadata or arrays were edited "
+                         "after the result was saved (solve the scenario again)")
 
 
 def _open(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -150,7 +177,21 @@ def _metadata(meta: dict[str, Any]) -> dict[str, Any]:
             out[name] = build(raw)
         except (ValueError, TypeError) as exc:
             raise ValueError(f"metadata field {name!r} is invalid: {exc}") from None
+    if "time_search" in meta:  # absent but from a minimum-time search
+        out["time_search"] = _time_search(meta["time_search"], out)
     return out
+
+
+def _time_search(raw: Any, out: dict[str, Any]) -> TimeSearch:
+    """The file's minimum-time bracket, whose feasible end is the stored scenario's time."""
+    try:
+        search = TimeSearch.from_dict(raw)
+    except ValueError as exc:
+        raise ValueError(f"metadata field 'time_search' is invalid: {exc}") from None
+    if out["converged"] and search.feasible_tof_s != out["scenario"].tof_s:
+        raise ValueError(f"metadata field 'time_search' is invalid: its feasible_tof_s {search.feasible_tof_s} "
+                         f"is not the scenario's tof_s {out['scenario'].tof_s}")
+    return search
 
 
 def _revolution_costs(raw: Any, revolutions: int | None) -> dict[int, float | None]:
@@ -248,6 +289,7 @@ def read_result_file(path: str | pathlib.Path) -> dict[str, Any]:
         fields = _metadata(meta)
         fields.update(_arrays(raw, fields["scenario"], len(fields["constrained"])))
         _physics(fields)
+        _check_checksum(meta, raw)  # last: a broken field is named by its own check
     except ValueError as exc:
         raise ResultFileError(f"{path}: not a valid DDPResult file: {exc}") from None
     return fields

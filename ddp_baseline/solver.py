@@ -71,6 +71,12 @@ from .sweeps import BACKWARD_OK, FORWARD_OK, ON_SPHERE_TOL, backward_sweep
 #: Regularisation restarts per sub-problem after heavily damped converged steps
 #: (:attr:`DDPOptions.converged_mu`).
 REGULARISATION_RESTARTS = 2
+#: Largest :attr:`DDPOptions.revolution_search`: each count is a continuation of its own, so
+#: a wider search costs more solves than any transfer repays.
+MAX_REVOLUTION_SEARCH = 100
+#: Smallest :attr:`DDPOptions.continuation_step_rad`: a thousandth of a radian already takes
+#: 6,283 sub-problems a revolution of the fast angle.
+MIN_CONTINUATION_STEP_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -110,7 +116,8 @@ class DDPOptions:
             multipliers). ``0`` is the paper's plain multiplier form.
         eig_floor: Per-stage eigenvalue floor of ``Quu`` (relative to ``2 w``) applied before
             the global ``mu``; 0 disables it.
-        continuation_step_rad: Largest change of the fast-angle target per continuation step.
+        continuation_step_rad: Largest change of the fast-angle target per continuation step,
+            at least :data:`MIN_CONTINUATION_STEP_RAD`.
         continuation_tol: Constraint tolerance of intermediate sub-problems (the slow stage
             before a rendezvous, intermediate continuation steps in the fast angle and in the
             thrust bound).
@@ -158,9 +165,11 @@ class DDPOptions:
         certify_infeasible: After a failed solve with a thrust bound, :func:`ddp_baseline.solve`
             solves the bound-relaxed problem to tell an unreachable target (status
             ``"infeasible: ..."``) from a solver failure (see its *Statuses*).
-        revolution_search: ``n >= 0``: the rendezvous continuation is solved for every
-            revolution count ``k - n, ..., k + n`` of the fast-angle target around the
-            nearest one ``k`` (:func:`ddp_baseline.strategy.nearest_revolution`), each from
+        revolution_search: ``0 <= n <= MAX_REVOLUTION_SEARCH``: the rendezvous continuation
+            is solved for every revolution count ``k - n, ..., k + n`` of the fast-angle
+            target around the nearest one ``k``
+            (:func:`ddp_baseline.strategy.nearest_revolution`) whose target lies ahead of
+            the initial fast angle (:func:`ddp_baseline.strategy.revolution_counts`), each from
             the same slow-stage solution, and the converged one of least cost is kept (see
             :func:`ddp_baseline.solve`); ``0`` (default): the nearest count only. The nearest
             count is not always the cheapest: a transfer can be cheaper drifting one
@@ -209,10 +218,13 @@ class DDPOptions:
         for name in ("second_order", "gauss_newton_fallback", "fallback", "certify_infeasible"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        for name, low in (("max_iterations", 1), ("second_order_correction", 0), ("revolution_search", 0)):
+        for name, low, high in (("max_iterations", 1, None), ("second_order_correction", 0, None),
+                                ("revolution_search", 0, MAX_REVOLUTION_SEARCH)):
             it = getattr(self, name)
-            if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {it!r}")
+            if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < low or (
+                    high is not None and it > high):
+                allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+                raise ValueError(f"{name} must be an integer {allowed}, got {it!r}")
 
         def number(name: str, low: float, high: float = math.inf, open_low: bool = True) -> None:
             value = getattr(self, name)
@@ -222,10 +234,10 @@ class DDPOptions:
                 bracket = "(" if open_low else "["
                 raise ValueError(f"{name} must be a finite number in {bracket}{low}, {high}), got {value!r}")
 
-        for name in ("tol_constraint", "tol_cost", "mu_min", "continuation_step_rad", "continuation_tol",
-                     "continuation_tol_cost",
+        for name in ("tol_constraint", "tol_cost", "mu_min", "continuation_tol", "continuation_tol_cost",
                      "merit_factor"):
             number(name, 0.0)
+        number("continuation_step_rad", MIN_CONTINUATION_STEP_RAD, open_low=False)
         if self.gauss_newton_switch_mu != math.inf:
             number("gauss_newton_switch_mu", 0.0)
         if self.converged_mu != math.inf:
@@ -239,6 +251,9 @@ class DDPOptions:
         number("mu_max", self.mu_min)
         number("mu_increase", 1.0)
         number("mu_decrease", 0.0, 1.0)
+        if isinstance(self.line_search, (str, bytes)) or not np.iterable(self.line_search):
+            raise ValueError("line_search must be a non-empty sequence of step lengths in (0, 1], "
+                             f"got {self.line_search!r}")
         steps = tuple(self.line_search)
         if not steps or not all(is_real(e) and 0.0 < e <= 1.0 for e in steps):
             raise ValueError(f"line_search must be a non-empty sequence of step lengths in (0, 1], got {steps!r}")

@@ -327,12 +327,18 @@ class _GuessRun:
     revolution_costs: dict[int, float | None] | None = None
 
 
-def revolution_counts(nearest: int, search: int) -> list[int]:
+def revolution_counts(nearest: int, search: int, fast_start: float = -math.inf,
+                      fast_target: float = 0.0) -> list[int]:
     """The revolution counts a search of ``search`` solves, in order: the nearest count
-    first, then ``nearest - 1, nearest + 1, nearest - 2, ...`` (``search = 0``: ``[nearest]``)."""
+    first, then ``nearest - 1, nearest + 1, nearest - 2, ...`` (``search = 0``: ``[nearest]``).
+
+    A count other than the nearest is left out when it is below 1 or its fast-angle target
+    ``fast_target + 2 pi k`` is not ahead of the initial fast angle ``fast_start``: the
+    spacecraft cannot fly its orbit backwards, and a count of fewer revolutions than the
+    transfer's own motion gives is only worth trying while it still flies at least one."""
     out = [nearest]
     for d in range(1, search + 1):
-        out += [nearest - d, nearest + d]
+        out += [k for k in (nearest - d, nearest + d) if k >= 1 and fast_target + 2.0 * math.pi * k > fast_start]
     return out
 
 
@@ -384,7 +390,8 @@ def _solve_from(problem: Problem, u_init: np.ndarray, target: np.ndarray, rendez
         nearest = nearest_revolution(f0, float(target[5]))
         costs = {} if opts.revolution_search else None
         best = None
-        for k in revolution_counts(nearest, opts.revolution_search):
+        counts = revolution_counts(nearest, opts.revolution_search, float(res.states[0, 5]), float(target[5]))
+        for k in counts:
             label = "" if k == nearest else f" (k = {k})"
             above = best[1].res.cost if best is not None and best[1].converged else None
             leg = _rendezvous(problem, res, target, k, opts.continuation_step_rad, run, label, above)

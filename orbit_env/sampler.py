@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -90,14 +90,32 @@ class ScenarioSampler:
         """The sampler of preset ``name`` (:data:`SAMPLER_PRESETS`), with fields replaced by
         ``overrides`` (e.g. ``ScenarioSampler.preset("wide-leo", initial_i_deg=(0, 90))``).
 
+        A ``base`` override is merged into the preset's own base, not put in its place, so
+        the preset keeps what makes it the preset (``"eclipse"``: its shadow; ``"many-rev"``:
+        its 10 days, 6,000 stages and 0.2 N nominal thrust) unless the override changes it:
+
+        * a mapping of :class:`Scenario` fields (``base={"n_stages": 1200}``) replaces those
+          fields of the preset's base, and only those;
+        * a :class:`Scenario` is read as :meth:`Scenario.paper` with changes: the fields in
+          which it differs from the paper case replace the preset's, the others keep the
+          preset's (``base=Scenario.paper(tof_s=2 * 86400, n_stages=1200)`` on ``"eclipse"``
+          is a two-day transfer in the shadow). To set one of the preset's base fields back
+          to the paper's value, pass a mapping (``base={"shadow": "none",
+          "shadow_smoothing_deg": 0.0}``: a smoothing needs a shadow).
+
         Raises:
-            ValueError: unknown preset (the allowed names are listed) or invalid field.
+            ValueError: unknown preset (the allowed names are listed), unknown field, a
+                ``base`` that is neither a Scenario nor a mapping of its fields, or an
+                invalid value.
         """
         unknown = set(overrides) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown ScenarioSampler field(s) {sorted(unknown)}; allowed: "
                              f"{[f.name for f in fields(cls)]}")
-        return cls(**{**preset_fields(name), **overrides})
+        merged = {**preset_fields(name), **overrides}
+        if "base" in overrides:
+            merged["base"] = preset_base(name, overrides["base"])
+        return cls(**merged)
 
     def __post_init__(self) -> None:
         if not isinstance(self.base, Scenario):
@@ -220,6 +238,30 @@ SAMPLER_PRESETS: dict[str, dict[str, Any]] = {
 }
 #: The preset names.
 PRESET_NAMES = tuple(SAMPLER_PRESETS)
+
+
+def preset_base(name: str, base: Any) -> Scenario:
+    """Preset ``name``'s base with the user's ``base`` merged in (see :meth:`ScenarioSampler.preset`):
+    the changes to :meth:`Scenario.paper` of the preset, then those of ``base`` (a mapping of
+    :class:`Scenario` fields, or a :class:`Scenario`'s fields that differ from the paper case).
+
+    Raises:
+        ValueError: ``base`` is neither, names a field :class:`Scenario` does not have, or
+            the merged scenario is invalid.
+    """
+    own = dict(SAMPLER_PRESETS[name]["fields"].get("base", {})) if name in SAMPLER_PRESETS else {}
+    names = [f.name for f in fields(Scenario)]
+    if isinstance(base, Scenario):
+        paper = Scenario.paper()
+        changes = {k: getattr(base, k) for k in names if getattr(base, k) != getattr(paper, k)}
+    elif isinstance(base, Mapping):
+        changes = dict(base)
+        unknown = sorted(set(map(str, changes)) - set(names))
+        if unknown:
+            raise ValueError(f"base has unknown Scenario field(s) {unknown}; allowed: {names}")
+    else:
+        raise ValueError(f"base must be an orbit_env.Scenario or a mapping of its fields, got {type(base)!r}")
+    return Scenario.paper(**{**own, **changes})
 
 
 def preset_fields(name: str) -> dict[str, Any]:

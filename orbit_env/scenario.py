@@ -55,14 +55,16 @@ class Scenario:
         n_substeps: Fixed Runge-Kutta (RK4) steps per stage, >= 1. Part of the problem's
             discretisation: the environment and the optimiser both integrate with it, so the
             discrete problem they solve is the same.
-        epoch_utc: Start of the transfer, an ISO 8601 UTC string (``"2024-06-20T20:51:00Z"``,
-            1950-2049), or ``None``: it places the Sun (:mod:`orbit_env.sun`). Needed by a
-            shadow.
+        epoch_utc: Start of the transfer, an ISO 8601 date-time (``"2024-06-20T20:51:00Z"``;
+            another zone is converted, a naive one read as UTC), or ``None``: it places the
+            Sun (:mod:`orbit_env.sun`). Needed by a shadow. The transfer must start and end
+            within 1950-2049 UTC. Stored in one spelling (:func:`orbit_env.sun.canonical_epoch`).
         shadow: The Earth's shadow on the solar-electric thrust: ``"none"`` (default),
             ``"cylindrical"`` (umbra) or ``"conical"`` (umbra and penumbra); the thrust
             applied is the commanded one times the sunlit fraction (:mod:`orbit_env.shadow`).
-        shadow_smoothing_deg: Half-width [deg] of the smoothed shadow switch, in ``[0, 30]``;
-            0 is the exact model. The optimiser needs it > 0.
+        shadow_smoothing_deg: Half-width [deg] of the smoothed shadow switch: 0 (the exact
+            model) or in ``[MIN_SMOOTHING_DEG, 30]`` (:data:`orbit_env.shadow.MIN_SMOOTHING_DEG`);
+            0 without a shadow. The optimiser needs it > 0.
     """
 
     m0_kg: float
@@ -118,18 +120,22 @@ class Scenario:
         object.__setattr__(self, "nominal_thrust_N", tuple(float(v) for v in nominal))
 
     def _check_light(self) -> None:
-        from .shadow import SHADOW_CODES
-        from .sun import parse_epoch_utc
+        from .shadow import MIN_SMOOTHING_DEG, SHADOW_CODES
+        from .sun import canonical_epoch, check_epoch_span
 
         if self.epoch_utc is not None:
-            parse_epoch_utc(self.epoch_utc)
-        if self.shadow not in SHADOW_CODES:
+            object.__setattr__(self, "epoch_utc", canonical_epoch(self.epoch_utc))
+            check_epoch_span(self.epoch_utc, self.tof_s)
+        if not isinstance(self.shadow, str) or self.shadow not in SHADOW_CODES:
             raise ValueError(f"shadow must be one of {tuple(SHADOW_CODES)}, got {self.shadow!r}")
         if self.shadow != "none" and self.epoch_utc is None:
             raise ValueError(f"shadow {self.shadow!r} needs epoch_utc (the date places the Sun), got None")
         width = finite_float("shadow_smoothing_deg", self.shadow_smoothing_deg)
-        if not 0.0 <= width <= 30.0:
-            raise ValueError(f"shadow_smoothing_deg must be in [0, 30], got {width}")
+        if not (width == 0.0 or MIN_SMOOTHING_DEG <= width <= 30.0):
+            raise ValueError(f"shadow_smoothing_deg must be 0 (the exact switch) or in [{MIN_SMOOTHING_DEG:g}, 30], "
+                             f"got {width}")
+        if self.shadow == "none" and width != 0.0:
+            raise ValueError(f"shadow_smoothing_deg smooths a shadow: with shadow 'none' it must be 0, got {width}")
         object.__setattr__(self, "shadow_smoothing_deg", width)
 
     # ------------------------------------------------------------------------------------

@@ -58,6 +58,10 @@ LP_EPOCH, LP_TREF_DAYS, LP_LREF_KM = 4, 5, 6
 #: Beyond this many ``w_z`` outside the penumbra the smoothed conical switch is 0 or 1 to
 #: within 1e-12 and is returned as such (its derivatives underflow there).
 SATURATION_WIDTHS = 14.0
+#: Narrowest smoothed switch [deg] besides the exact one (0): a millionth of a degree is
+#: already the exact switch to the stage map's resolution, and far narrower widths (subnormal
+#: ones) overflow the conical switch's ``log cosh`` to NaN.
+MIN_SMOOTHING_DEG = 1e-6
 
 
 @njit(cache=True, error_model="numpy")

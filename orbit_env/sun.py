@@ -37,14 +37,13 @@ VALID_YEARS = (1950, 2050)
 _OBLIQUITY_J2000_DEG = 23.439291
 
 
-def parse_epoch_utc(epoch_utc: str, name: str = "epoch_utc") -> float:
-    """Days from J2000.0 of an ISO 8601 UTC date-time (``"2024-03-20T03:06:00Z"``).
+#: The instants between which the solar coordinates hold: 1950-01-01 and 2050-01-01, 00:00 UTC.
+VALID_RANGE_UTC = tuple(_dt.datetime(year, 1, 1, tzinfo=_dt.timezone.utc) for year in VALID_YEARS)
 
-    A time zone other than UTC is converted; a naive string is read as UTC.
 
-    Raises:
-        ValueError: not a string, not ISO 8601, or outside :data:`VALID_YEARS` (named).
-    """
+def _utc_datetime(epoch_utc: str, name: str) -> _dt.datetime:
+    """The UTC instant of an ISO 8601 date-time (another time zone converted, a naive string
+    read as UTC), checked to lie in :data:`VALID_RANGE_UTC`."""
     if not isinstance(epoch_utc, str):
         raise ValueError(f"{name} must be an ISO 8601 UTC string such as '2024-03-20T03:06:00Z', "
                          f"got {epoch_utc!r}")
@@ -53,12 +52,42 @@ def parse_epoch_utc(epoch_utc: str, name: str = "epoch_utc") -> float:
     except ValueError:
         raise ValueError(f"{name} must be an ISO 8601 UTC string such as '2024-03-20T03:06:00Z', "
                          f"got {epoch_utc!r}") from None
-    if when.tzinfo is None:
-        when = when.replace(tzinfo=_dt.timezone.utc)
-    if not VALID_YEARS[0] <= when.year < VALID_YEARS[1]:
-        raise ValueError(f"{name} must lie in {VALID_YEARS[0]}-{VALID_YEARS[1]} (where the solar "
+    when = when.replace(tzinfo=_dt.timezone.utc) if when.tzinfo is None else when.astimezone(_dt.timezone.utc)
+    if not VALID_RANGE_UTC[0] <= when < VALID_RANGE_UTC[1]:
+        raise ValueError(f"{name} must lie in {VALID_YEARS[0]}-{VALID_YEARS[1]} UTC (where the solar "
                          f"coordinates hold to 0.01 deg), got {epoch_utc!r}")
-    return (when - J2000).total_seconds() / 86_400.0
+    return when
+
+
+def parse_epoch_utc(epoch_utc: str, name: str = "epoch_utc") -> float:
+    """Days from J2000.0 of an ISO 8601 UTC date-time (``"2024-03-20T03:06:00Z"``).
+
+    A time zone other than UTC is converted; a naive string is read as UTC.
+
+    Raises:
+        ValueError: not a string, not ISO 8601, or outside :data:`VALID_RANGE_UTC` (named).
+    """
+    return (_utc_datetime(epoch_utc, name) - J2000).total_seconds() / 86_400.0
+
+
+def canonical_epoch(epoch_utc: str, name: str = "epoch_utc") -> str:
+    """The one spelling of an instant: ``YYYY-MM-DDTHH:MM:SS.ffffffZ`` in UTC, so that
+    ``"...Z"``, ``"...+00:00"``, another zone or a naive string of the same instant are
+    equal (and name the same reference).
+
+    Raises:
+        ValueError: as :func:`parse_epoch_utc`.
+    """
+    return _utc_datetime(epoch_utc, name).isoformat(timespec="microseconds").replace("+00:00", "Z")
+
+
+def check_epoch_span(epoch_utc: str, duration_s: float, name: str = "epoch_utc") -> None:
+    """Refuses a flight of ``duration_s`` from ``epoch_utc`` that ends past
+    :data:`VALID_RANGE_UTC` (the Sun formula would be used where it does not hold)."""
+    end = _utc_datetime(epoch_utc, name) + _dt.timedelta(seconds=float(duration_s))
+    if end > VALID_RANGE_UTC[1]:
+        raise ValueError(f"{name} {epoch_utc!r} plus tof_s ends at {end.isoformat().replace('+00:00', 'Z')}, past "
+                         f"{VALID_YEARS[1]}-01-01 UTC (where the solar coordinates stop holding to 0.01 deg)")
 
 
 def shift_epoch(epoch_utc: str, seconds: float) -> str:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 
+import math
+
 import numpy as np
 import pytest
 
@@ -74,7 +76,7 @@ def test_revolution_costs_survive_the_result_file(default_and_searched, tmp_path
         np.savez(tmp_path / "bad.npz", **data)
         with pytest.raises(ResultFileError, match="revolution_costs"):
             DDPResult.load(tmp_path / "bad.npz")
-    del meta["revolution_costs"]
+    del meta["revolution_costs"], meta["checksum"]  # such files predate the checksum too
     data["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "old.npz", **data)
     assert DDPResult.load(tmp_path / "old.npz").revolution_costs is None
@@ -118,9 +120,18 @@ def test_revolution_counts_order():
     assert revolution_counts(14, 2) == [14, 13, 15, 12, 16]
 
 
-@pytest.mark.parametrize("bad", [-1, 1.5, True, "1", None])
+def test_revolution_counts_fly_forward():
+    """A 2-revolution raise searched 4 counts wide: no count below 1 nor behind the start."""
+    assert revolution_counts(2, 4, fast_start=0.3, fast_target=1.0) == [2, 1, 3, 4, 5, 6]
+    # an unwrapped start far along: counts whose target lies behind it are left out
+    start = 0.3 + 2 * math.pi * 10
+    assert revolution_counts(11, 2, fast_start=start, fast_target=1.0) == [11, 10, 12, 13]
+    assert revolution_counts(0, 1, fast_start=0.3, fast_target=1.0) == [0, 1]  # the nearest always stays
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "1", None, 101, 10**9])
 def test_revolution_search_is_validated(bad):
-    with pytest.raises(ValueError, match=r"revolution_search must be an integer >= 0"):
+    with pytest.raises(ValueError, match=r"revolution_search must be an integer in \[0, 100\]"):
         DDPOptions(revolution_search=bad)
     with pytest.raises(ValueError, match="revolution_search"):
         solve(Scenario.paper().replace(n_stages=60), revolution_search=bad)

@@ -146,7 +146,7 @@ def test_a_version_3_file_is_read_without_its_outcome_data(saved, tmp_path, stat
     certificate is ``unrecorded`` (its status holds the evidence)."""
     meta, arrays = _contents(saved)
     meta.update(format="ddp_baseline.DDPResult/3", status=status, converged=status == "converged")
-    del meta["certificate"], meta["attempts"]
+    del meta["certificate"], meta["attempts"], meta["checksum"]  # none of them in version 3
     back = DDPResult.load(_write(tmp_path / "v3.npz", meta, arrays))
     assert back.attempts == []
     assert (None if back.certificate is None else back.certificate.kind) == kind
@@ -161,3 +161,31 @@ def test_save_into_a_directory_is_refused_and_writes_nothing(saved, tmp_path):
         result.save(folder)
     assert list(tmp_path.iterdir()) == [folder] and not any(folder.iterdir())
     assert result.save(folder / "result").name == "result.npz"  # the suffix is added
+
+
+@pytest.mark.parametrize("edit", [
+    lambda m: m["scenario"].update(epoch_utc="2025-06-01T00:00:00.000000Z"),
+    lambda m: m["scenario"]["initial"].update(raan_deg=m["scenario"]["initial"]["raan_deg"] + 1.0),
+    lambda m: m.update(iterations=m["iterations"] + 1),
+])
+def test_edited_metadata_is_refused_by_the_checksum(saved, tmp_path, edit):
+    """Metadata edited after saving (a moved epoch, another orbit) passes every field check
+    but not the checksum: the trajectory no longer belongs to the scenario."""
+    meta, arrays = _contents(saved)
+    assert isinstance(meta["checksum"], str)
+    edit(meta)
+    _refused(_write(tmp_path / "edited.npz", meta, arrays), "checksum does not match")
+
+
+def test_edited_arrays_are_refused_by_the_checksum(saved, tmp_path):
+    meta, arrays = _contents(saved)
+    arrays["feedback_beta"] = arrays["feedback_beta"] * 1.5  # no physics check sees this one
+    _refused(_write(tmp_path / "edited.npz", meta, arrays), "checksum does not match")
+
+
+def test_a_file_without_a_checksum_still_loads(saved, tmp_path):
+    """Results saved before they carried a checksum."""
+    meta, arrays = _contents(saved)
+    del meta["checksum"]
+    back = DDPResult.load(_write(tmp_path / "old.npz", meta, arrays))
+    assert np.array_equal(back.thrust_N, DDPResult.load(saved).thrust_N)

@@ -76,7 +76,7 @@ def test_scenario_light_fields_are_validated():
         Scenario.paper(epoch_utc=EPOCH, shadow="penumbra")
     with pytest.raises(ValueError, match="shadow 'conical' needs epoch_utc"):
         Scenario.paper(shadow="conical")
-    with pytest.raises(ValueError, match=r"shadow_smoothing_deg must be in \[0, 30\]"):
+    with pytest.raises(ValueError, match=r"shadow_smoothing_deg must be 0 \(the exact switch\) or in \[1e-06, 30\]"):
         Scenario.paper(epoch_utc=EPOCH, shadow="conical", shadow_smoothing_deg=-1.0)
     s = Scenario.paper(epoch_utc=EPOCH, shadow="conical", shadow_smoothing_deg=2)
     assert Scenario.from_dict(s.to_dict()) == s

@@ -11,7 +11,9 @@ knows of it:
 
 The long ones (references, train, evaluate, ddp-suite) set an ``interrupted`` default,
 ``args -> str``: the line :func:`main` prints after ``Ctrl-C`` or ``SIGTERM`` (what was kept,
-how to resume).
+how to resume). The subcommands of the lower packages, which cannot use
+:mod:`training.jobs.files`, get a ``check_outputs`` default here, ``args -> None``: their
+outputs are checked (``ValueError``) before the handler runs.
 """
 
 from __future__ import annotations
@@ -34,20 +36,23 @@ def build_parser() -> argparse.ArgumentParser:
         description="Low-thrust orbit raising: dynamics, Gymnasium environment and DDP optimiser.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    orbit_env.cli.register(sub)
-    ddp_baseline.cli.register(sub)
+    orbit_env.cli.register(sub).set_defaults(check_outputs=_simulate_outputs)
+    ddp_baseline.cli.register(sub).set_defaults(check_outputs=_paper_outputs)
     register(sub)
     ddp_suite.register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Runs one subcommand; returns its exit status (2: bad input; 130 after ``Ctrl-C``,
-    143 after ``SIGTERM``, with one line saying what was kept and how to resume)."""
+    """Runs one subcommand (after its ``check_outputs``, where it has one); returns its exit
+    status (2: bad input, one line; 130 after ``Ctrl-C``, 143 after ``SIGTERM``, with one
+    line saying what was kept and how to resume)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         with sigterm_raises():
+            if getattr(args, "check_outputs", None) is not None:
+                args.check_outputs(args)
             return int(args.handler(args) or 0)
     except ValueError as exc:  # bad user input: say what and exit non-zero, no traceback
         print(f"orbit-raising {args.command}: error: {exc}", file=sys.stderr)
@@ -73,10 +78,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     packaged.register_cli(subparsers)
 
 
-def _references_kept(args: argparse.Namespace) -> str:
-    from training.references.sets import default_out
+#: The files ``paper`` writes in its ``--out`` besides the figures.
+PAPER_FILES = ("result.npz", "summary.txt", "summary.json")
 
-    out = args.out or default_out(args.scenarios, args.split, args.seed)
+
+def _simulate_outputs(args: argparse.Namespace) -> None:
+    """``simulate``'s ``--json`` can be written (not a folder; opened now)."""
+    from training.jobs.files import check_output_file
+
+    if args.json:
+        check_output_file(args.json, "--json")
+
+
+def _paper_outputs(args: argparse.Namespace) -> None:
+    """``paper``'s ``--out`` is a folder it can write (created now), its files not folders."""
+    from training.jobs.files import check_output_dir, check_output_file
+
+    out = check_output_dir(args.out, "--out")
+    for name in PAPER_FILES:
+        check_output_file(out / name, "--out")
+
+
+def _references_kept(args: argparse.Namespace) -> str:
+    from training.references.sets import out_of
+
+    out = out_of(args)
     return (f"kept: every result finished before the interrupt, in {out}; resume: run the same "
             "command again (finished scenarios are skipped)")
 

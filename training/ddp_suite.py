@@ -113,7 +113,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from training.jobs.files import exclusive_lock
+from training.jobs.files import check_output_dir, check_output_file, check_own_folder, exclusive_lock
 from training.long_raise_cases import FAMILY as LONG_RAISE, LONG_RAISE_GROUPS, draw_long_raise
 
 logger = logging.getLogger(__name__)
@@ -459,7 +459,7 @@ def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[st
     if not path.exists():
         return records
     tampered = []
-    for line in path.read_text().splitlines():
+    for line in path.read_text(errors="replace").splitlines():  # undecodable: a torn line
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
@@ -482,8 +482,37 @@ def _read_cases(path: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[st
     return records
 
 
+def _compared(params: dict[str, Any]) -> dict[str, Any]:
+    """The parameters that must agree to resume a suite: all but the revolution range of a
+    family that does not use it (the long raises)."""
+    if params.get("family", RANDOM) == LONG_RAISE:
+        return {k: v for k, v in params.items() if k != "revolutions"}
+    return params
+
+
+def check_folder(out: str | os.PathLike, what: str = "out") -> pathlib.Path:
+    """``out`` as a suite folder a run can write, checked before any case is solved: a
+    folder (created now) that is new, empty or a suite's (it holds ``suite.json``), not one of
+    another program or command, with ``cases.jsonl``, ``results.json`` and ``results.md``
+    writable.
+
+    Raises:
+        ValueError: ``out`` (or a folder above it) is a file, cannot be written, or holds
+            files and no ``suite.json``; or an output file cannot be written (``what`` named).
+    """
+    out = pathlib.Path(out)
+    check_own_folder(out, what, "a ddp-suite folder", lambda p: (p / SUITE_FILE).exists(),
+                     ignore=(LOCK_FILE, SUITE_FILE + ".tmp"))
+    check_output_dir(out, what)
+    for name in (CASES_FILE, RESULTS_FILE, TABLE_FILE):
+        check_output_file(out / name, what)
+    return out
+
+
 def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str, Any]]:
-    """Creates or reopens a suite folder; returns the finished records by index.
+    """Creates or reopens a suite folder; returns the finished records by index. A folder
+    of the long raises resumes whatever revolution range it is given (:func:`_compared`):
+    ``params`` then takes the stored range.
 
     Raises:
         ValueError: the folder holds a suite with other parameters (named).
@@ -492,14 +521,14 @@ def open_suite(out: pathlib.Path, params: dict[str, Any]) -> dict[int, dict[str,
     meta = out / SUITE_FILE
     if meta.exists():
         try:
-            stored = json.loads(meta.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{meta} (the suite's parameters) is unreadable: {exc}; if this folder was "
-                             f"started with the parameters given now, delete it and run again (finished cases "
-                             f"are kept); otherwise use another --out") from None
-        if stored != params:
+            stored = read_params(out)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; if this folder was started with the parameters given now, delete it "
+                             f"and run again (finished cases are kept); otherwise use another --out") from None
+        if _compared(stored) != _compared(params):
             raise ValueError(f"{out} holds a suite with parameters {stored}, not {params}; "
                              "use another --out, or the same seed, revolution range and budget")
+        params.update(revolutions=stored["revolutions"])  # the same, or unused by the family
     else:  # written whole or not at all
         tmp_meta = out / (SUITE_FILE + ".tmp")
         tmp_meta.write_text(json.dumps(params, indent=2) + "\n")
@@ -542,8 +571,7 @@ def run_suite(n: int, seed: int, out: str | os.PathLike, workers: int = 1,
     seed = _check_count("seed", seed, 0)
     workers = _check_count("workers", workers, 1)
     params = _suite_params(seed, revolutions, budget, solver, family, propellant)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_folder(out)
     busy = (f"another run is using {out} (it holds {out / LOCK_FILE}); wait for it, "
             "or read its progress with --report")
     with exclusive_lock(out / LOCK_FILE, busy):
@@ -603,7 +631,7 @@ def report(out: str | os.PathLike, n: int | None = None) -> dict[str, Any]:
     """
     out = pathlib.Path(out)
     records = _folder_cases(out)
-    params = json.loads((out / SUITE_FILE).read_text())
+    params = read_params(out)
     limit = max(records, default=-1) + 1 if n is None else _check_count("n", n, 1)
     cases = [records[j] for j in sorted(records) if j < limit]
     if not cases:
@@ -780,12 +808,30 @@ def _propellant_markdown(groups: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _folder_cases(out: pathlib.Path) -> dict[int, dict[str, Any]]:
+def read_params(out: pathlib.Path) -> dict[str, Any]:
+    """The suite parameters that ``out/suite.json`` holds.
+
+    Raises:
+        ValueError: the file is missing, not a file, not UTF-8 JSON, or not a JSON object
+            with the suite's ``seed`` and ``revolutions`` (the file named).
+    """
+    meta = out / SUITE_FILE
     try:
-        params = json.loads((out / SUITE_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{out} holds no readable suite ({SUITE_FILE}): {exc}") from None
-    return _read_cases(out / CASES_FILE, params)
+        params = json.loads(meta.read_text())
+    except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ValueError(f"{meta} (the suite's parameters) is unreadable: {why}") from None
+    if not (isinstance(params, dict) and isinstance(params.get("seed"), int)
+            and isinstance(params.get("revolutions"), list)):
+        raise ValueError(f"{meta} (the suite's parameters) is unreadable: not a JSON object with the "
+                         "suite's seed and revolutions")
+    return params
+
+
+def _folder_cases(out: pathlib.Path) -> dict[int, dict[str, Any]]:
+    if not (out / SUITE_FILE).exists():
+        raise ValueError(f"{out} holds no readable suite (no {SUITE_FILE})")
+    return _read_cases(out / CASES_FILE, read_params(out))
 
 
 def compare(out_a: str | os.PathLike, out_b: str | os.PathLike) -> str:
@@ -892,6 +938,7 @@ def run_cli(args: argparse.Namespace) -> int:
         summary = report(out)
         print((out / TABLE_FILE).read_text())
         return 0 if summary["groups"]["all"]["failed"] == 0 else 1
+    check_folder(out, "--out")  # named as the user gave it, before the cases are drawn
     summary = run_suite(args.n, args.seed, args.out, workers=args.workers,
                         revolutions=(args.min_revolutions, args.max_revolutions),
                         budget=None if args.no_budget else (args.min_budget_s, args.budget_per_rev_s),

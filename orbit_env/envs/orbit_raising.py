@@ -11,6 +11,7 @@ from gymnasium import spaces
 from ..dynamics import STATE_SIZE
 from ..sampler import ScenarioSampler
 from ..scenario import Scenario
+from ..validation import is_real
 from . import kernels as K
 from ..propagate import terminal_error
 from ..score import score_error
@@ -19,13 +20,45 @@ from .episode import (check_scenario, configure, cost_scale, episode_setup, is_s
 
 
 def check_action(action: Any, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
-    """The action as float64 of shape ``batch_shape + (3,)``; refuses non-finite values."""
-    a = np.asarray(action, dtype=np.float64)
+    """The action as float64 of shape ``batch_shape + (3,)``.
+
+    Refuses (``ValueError`` naming ``action``) an action that is not real numbers (strings,
+    booleans, complex numbers, ``None``: NumPy would convert the first, drop the imaginary
+    part of the third), of another shape, or not finite.
+    """
+    expected = f"real numbers (float32 thrust in TNH / u_max) of shape {batch_shape + (3,)}"
+    try:
+        raw = np.asarray(action)
+    except ValueError:  # ragged nesting
+        raise ValueError(f"action must be {expected}, got {action!r}") from None
+    if raw.dtype.kind == "O":
+        if not all(is_real(v) for v in raw.ravel()):
+            raise ValueError(f"action must be {expected}, got {action!r}")
+    elif raw.dtype.kind not in "iuf":
+        raise ValueError(f"action must be {expected}, got dtype {raw.dtype} ({action!r})")
+    a = raw.astype(np.float64, copy=False)
     if a.shape != batch_shape + (3,):
         raise ValueError(f"action must have shape {batch_shape + (3,)}, got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"action must be finite (thrust in TNH / u_max), got {a.tolist()}")
     return a
+
+
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` as a Python ``int`` (or ``None``) for ``reset(seed=...)``.
+
+    Gymnasium takes ``None`` or a Python integer >= 0 (and lets ``True`` through, as an
+    ``int``); here NumPy integers are taken too, and booleans, floats, strings and
+    negative integers are refused.
+
+    Raises:
+        ValueError: naming ``name`` and what is allowed.
+    """
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{name} must be None or an integer >= 0, got {seed!r} ({type(seed).__name__})")
+    return int(seed)
 
 
 def observation_space(size: int = K.OBS_SIZE) -> spaces.Box:
@@ -222,7 +255,7 @@ class OrbitRaisingEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         options = options or {}
         unknown = set(options) - {"scenario"}
         if unknown:

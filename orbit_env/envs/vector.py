@@ -25,6 +25,12 @@ from .vector_info import add_masked, object_array
 _REASON_NAMES = np.array([K.END_REASONS[c] for c in sorted(K.END_REASONS)], dtype=object)
 _AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 
+#: The most sub-environments one :class:`OrbitRaisingVectorEnv` takes. Its buffers grow by
+#: about 1 kB per spacecraft (tens of MB at this bound), far beyond the batches that pay
+#: (the benchmarks stop gaining well below it); a larger count is a mistake (``10**12``
+#: would otherwise fail with a bare ``MemoryError`` while allocating).
+MAX_NUM_ENVS = 65_536
+
 
 def check_seeds(seed: Any, n: int) -> list[int | None]:
     """The per-sub-environment seeds of ``reset(seed=...)``, or a ``ValueError`` saying what is wrong.
@@ -52,6 +58,15 @@ def check_seeds(seed: Any, n: int) -> list[int | None]:
         if value is not None and not (is_int(value) and value >= 0):
             raise ValueError(f"seed[{i}] must be None or an integer >= 0, got {value!r}")
     return [None if value is None else int(value) for value in seeds]
+
+
+def check_num_envs(num_envs: Any) -> int:
+    """``int(num_envs)``, or a ``ValueError`` naming ``num_envs`` unless it is an integer
+    (Python or NumPy, not a bool) in ``[1, MAX_NUM_ENVS]``."""
+    if (isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer))
+            or not 1 <= num_envs <= MAX_NUM_ENVS):
+        raise ValueError(f"num_envs must be an integer in [1, {MAX_NUM_ENVS}] (MAX_NUM_ENVS), got {num_envs!r}")
+    return int(num_envs)
 
 
 @dataclass
@@ -161,8 +176,7 @@ class OrbitRaisingVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         parallel: bool = False,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        check_num_envs(num_envs)
         if render_mode is not None:
             raise ValueError("the native vector environment does not render; use render_mode=None")
         if max_episode_steps is not None and (

@@ -29,6 +29,15 @@ Definitions (all costs ``J = sum_k |u_k|^2 dt`` in N^2 s, the paper's eq. 1):
 * ``mean_score_error``: mean score error (:mod:`orbit_env.score`, the quantities the
   success test compares, defined at every target) over all episodes.
 * ``preset``: the scenario preset the episodes were drawn from (``None``: scenarios given).
+  A label given to :func:`evaluate` is checked against the scenarios: one that no draw of the
+  preset could be (:func:`training.references.scenarios.preset_mismatch`) is refused. A
+  policy that declares the presets it is meant for (a trained run's ``presets``) is warned
+  about (``UserWarning``) when scored on another preset.
+* top level, ``cost``: what the environment charges and the reference minimises
+  (``"energy"`` or ``"propellant"``); ``mean_energy_gap``: the summary's ``mean_gap`` (the
+  energy ``J`` against the reference's); ``mean_gap``: the gap of what the reference
+  minimises, the headline: ``mean_energy_gap`` for the energy, ``mean_propellant_gap`` for
+  the propellant (where the energy of a propellant optimum is no optimum to compare with).
 * ``policy_stats`` (rows of a policy that keeps them, e.g. ``ddp-mpc``): the episode's
   compute, ``n_solves``, ``n_failed`` and ``solve_wall_s`` of its DDP re-solves.
 
@@ -46,6 +55,7 @@ import math
 import pathlib
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -470,7 +480,9 @@ def evaluate(
         ddp_options: DDP options of the references (``None``: the defaults).
         progress: Called with every finished episode row (plus its ``policy`` name).
         preset: The sampler preset the scenarios were drawn from, recorded in the
-            evaluation (``None``: not from a preset; :func:`evaluate_preset` draws them).
+            evaluation (``None``: not from a preset; :func:`evaluate_preset` draws them);
+            checked: a scenario that no draw of the preset could be is refused
+            (:func:`check_preset_label`).
         batch_episodes: Episodes flown at once by a policy that predicts batches
             (:func:`predicts_batches`; the others fly one at a time): each step's
             observations go through one forward pass (:func:`run_episodes`). 1: one at a time.
@@ -479,14 +491,19 @@ def evaluate(
         The evaluation (see :func:`write_json` for the format): ``policy``, ``seed``,
         ``episodes_per_scenario``, ``perturbation`` (dict), ``env_kwargs``, ``scenarios``
         (``Scenario.to_dict`` list), ``episodes`` (rows), ``summary``, ``success_rate``,
-        ``mean_gap``, ``preset``, ``format``.
+        ``cost``, ``mean_gap``, ``mean_energy_gap``, ``preset``, ``format`` (the headline
+        keys: module docstring).
+
+    Raises:
+        ValueError: a bad argument (named), or a ``preset`` the scenarios disagree with.
     """
-    if preset is not None:
-        check_preset(preset)
     policy = resolve_policy(policy)
     scenarios = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
     if not scenarios:
         raise ValueError("scenarios must not be empty")
+    if preset is not None:
+        check_preset_label(preset, scenarios)
+        warn_if_preset_undeclared(policy, preset)
     check_int("episodes_per_scenario", episodes_per_scenario, 1)
     check_int("seed", seed, 0)
     check_int("batch_episodes", batch_episodes, 1)
@@ -548,7 +565,7 @@ def evaluate(
         "summary": summarize(rows, wall_s=time.perf_counter() - t0),
     }
     out["success_rate"] = out["summary"]["success_rate"]
-    out["mean_gap"] = out["summary"]["mean_gap"]
+    out.update(headline_gaps(out["summary"], kwargs.get("cost", "energy")))
     if trajectories:
         out["trajectories"] = histories
     return out
@@ -561,6 +578,52 @@ def evaluate_preset(policy: str | Policy, preset: str = "paper", episodes: int =
     ``kwargs`` are those of :func:`evaluate`. The evaluation records the preset."""
     scenarios, per = scenarios_for("random", episodes, seed, check_preset(preset))
     return evaluate(policy, scenarios, episodes_per_scenario=per, seed=seed, preset=preset, **kwargs)
+
+
+def headline_gaps(summary: Mapping[str, Any], cost: str) -> dict[str, Any]:
+    """The evaluation's top-level gaps of a ``summary`` scored under the env ``cost``:
+    ``cost``, ``mean_energy_gap`` (the energy against the reference's) and ``mean_gap`` (the
+    gap of what the reference minimises: the energy's, or the propellant's for
+    ``cost="propellant"``)."""
+    headline = summary["mean_propellant_gap"] if cost == "propellant" else summary["mean_gap"]
+    return {"cost": cost, "mean_gap": headline, "mean_energy_gap": summary["mean_gap"]}
+
+
+def check_preset_label(preset: str, scenarios: Sequence[Scenario]) -> str:
+    """``preset`` if every scenario could be a draw of it, else ``ValueError`` naming the
+    first scenario that could not and why."""
+    from training.references.scenarios import preset_mismatch
+
+    check_preset(preset)
+    for i, scenario in enumerate(scenarios):
+        why = preset_mismatch(scenario, preset)
+        if why is not None:
+            raise ValueError(f"preset {preset!r} does not describe the scenarios: scenario {i} is no draw "
+                             f"of it ({why}); give the preset the scenarios were drawn from, or none")
+    return preset
+
+
+def declared_presets(policy: Any) -> list[str] | None:
+    """The sampler presets a policy says it is meant for: its ``presets``, or its training
+    configuration's (a trained run's ``config.presets``); ``None`` where it says none."""
+    presets = getattr(policy, "presets", None)
+    if presets is None:
+        presets = getattr(getattr(policy, "config", None), "presets", None)
+    return None if presets is None else [str(p) for p in presets]
+
+
+class UndeclaredPresetWarning(UserWarning):
+    """A policy is scored on a preset it does not declare (:func:`warn_if_preset_undeclared`)."""
+
+
+def warn_if_preset_undeclared(policy: Any, preset: str) -> None:
+    """An :class:`UndeclaredPresetWarning` (a ``UserWarning``) when ``policy`` declares its
+    presets and ``preset`` is not among them (the scores are then of scenarios it was not made
+    for)."""
+    declared = declared_presets(policy)
+    if declared and preset not in declared:
+        warnings.warn(f"model {policy_name(policy)!r} declares presets {declared}; scored on preset "
+                      f"{preset!r}, which it was not trained for", UndeclaredPresetWarning, stacklevel=3)
 
 
 def _predictor_factory(policy: Policy, scenario: Scenario, reference: Any) -> Callable[[dict[str, Any]], Predictor]:
@@ -686,10 +749,13 @@ def to_json_dict(evaluation: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def write_json(evaluation: Mapping[str, Any], path: str | pathlib.Path) -> pathlib.Path:
-    """Writes :func:`to_json_dict` of ``evaluation`` (format :data:`FORMAT`)."""
+    """Writes :func:`to_json_dict` of ``evaluation`` (format :data:`FORMAT`) atomically: a
+    reader sees the old file or the new one, never half of one."""
+    from training.jobs.files import write_json_atomic
+
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_json_dict(evaluation), indent=2, allow_nan=False) + "\n")
+    write_json_atomic(path, to_json_dict(evaluation), indent=2)
     return path
 
 
@@ -788,16 +854,8 @@ def _cli(args: argparse.Namespace) -> int:
         raise ValueError(f"perturbation must be one of {PERTURBATIONS}, got {args.perturbation!r}")
     check_int("episodes", args.episodes, 1)
     check_int("seed", args.seed, 0)
-    # every output is checked before the episodes fly, not found unusable after them
-    from training.jobs.files import check_output_dir, check_output_file
-
-    check_output_file(args.json, "--json")
-    if args.markdown:
-        check_output_file(args.markdown, "--markdown")
-    if args.plots:
-        check_output_dir(args.plots, "--plots")
-    if pathlib.Path(args.cache).exists() and not pathlib.Path(args.cache).is_dir():
-        raise ValueError(f"--cache {args.cache!r} is a file, not a folder")
+    check_int("batch-episodes", args.batch_episodes, 1)
+    _check_cli_outputs(args)
     policy = resolve_policy(args.model)
     if not isinstance(policy, Baseline):
         import torch
@@ -815,13 +873,17 @@ def _cli(args: argparse.Namespace) -> int:
                   f"cost={row['cost_N2s']:.2f} N^2 s gap={100 * row['gap']:.3f}%", file=sys.stderr)
 
     drawn_from = (preset or "paper") if args.scenarios == "random" else None
+    if drawn_from is not None:
+        _print_preset_warning(policy, drawn_from)
     common = {"episodes_per_scenario": per, "seed": args.seed, "perturbation": args.perturbation,
               "cache_root": args.cache, "trajectories": bool(args.plots), "progress": progress,
-              "preset": drawn_from}
-    if others:
-        result = compare([policy, *others], scenarios, **common)
-    else:
-        result = evaluate(policy, scenarios, **common)
+              "preset": drawn_from, "batch_episodes": args.batch_episodes}
+    with warnings.catch_warnings():  # said once above, before the episodes
+        warnings.simplefilter("ignore", UndeclaredPresetWarning)
+        if others:
+            result = compare([policy, *others], scenarios, **common)
+        else:
+            result = evaluate(policy, scenarios, **common)
     result["scenario_set"] = {"kind": args.scenarios, "episodes": args.episodes, "seed": args.seed,
                               "split": "test", "preset": drawn_from}
     write_json(result, args.json)
@@ -839,11 +901,44 @@ def _cli(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_cli_outputs(args: argparse.Namespace) -> None:
+    """Refuses, before any episode flies, outputs that would be found unusable after them:
+    two outputs of one path, a ``--json``/``--markdown`` file that cannot be opened for writing
+    (:func:`~training.jobs.files.check_output_file`), a ``--plots`` folder that cannot be
+    written, a ``--cache`` that is a file."""
+    from training.jobs.files import check_distinct_outputs, check_output_dir, check_output_file
+
+    check_distinct_outputs({"--json": args.json, "--markdown": args.markdown, "--plots": args.plots,
+                            "--cache": args.cache})
+    check_output_file(args.json, "--json")
+    if args.markdown:
+        check_output_file(args.markdown, "--markdown")
+    if args.plots:
+        check_output_dir(args.plots, "--plots")
+    if pathlib.Path(args.cache).exists() and not pathlib.Path(args.cache).is_dir():
+        raise ValueError(f"--cache {args.cache!r} is a file, not a folder")
+
+
+def _print_preset_warning(policy: Policy, preset: str) -> None:
+    """Prints :func:`warn_if_preset_undeclared`'s warning, if any, as one line on stderr."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UndeclaredPresetWarning)
+        warn_if_preset_undeclared(policy, preset)
+    for w in caught:
+        print(f"orbit-raising evaluate: warning: {w.message}", file=sys.stderr)
+
+
+def model_help() -> str:
+    """The ``--model`` help: what each registered loader accepts
+    (:func:`~training.evaluation.loaders.registered_loaders`) and the baselines."""
+    from training.evaluation.loaders import registered_loaders
+
+    accepted = "; ".join(loader.describe() for loader in registered_loaders())
+    return f"{accepted}; or a baseline: {', '.join(BASELINES)}".replace("%", "%%")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", required=True,
-                        help="trained run directory / model zip, an RLlib checkpoint directory (algo.save), "
-                             "a packaged model (orbit-raising models), "
-                             f"or a baseline: {', '.join(BASELINES)}")
+    parser.add_argument("--model", required=True, help=model_help())
     parser.add_argument("--scenarios", default=None,
                         help="paper (the paper case, repeated --episodes times) or random "
                              "(--episodes held-out scenarios of --preset, split 'test'); default "
@@ -852,6 +947,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"sampler preset of the held-out scenarios: {', '.join(PRESET_NAMES)} "
                              "(default paper; implies --scenarios random)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes (see --scenarios); default 1")
+    parser.add_argument("--batch-episodes", type=int, default=1, metavar="N",
+                        help="episodes flown at once by a model that predicts batches (one forward pass "
+                             "a step for all of them), >= 1; default 1")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the scenarios and episode resets")
     parser.add_argument("--json", required=True, metavar="FILE", help="write the evaluation JSON here")
     parser.add_argument("--markdown", metavar="FILE", help="also write the markdown report here")

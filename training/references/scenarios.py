@@ -64,6 +64,47 @@ def scenario_set(kind: str, n: int = 1, seed: int = 0, split: str = "test",
     raise ValueError(f"scenarios must be one of {SCENARIO_KINDS}, got {kind!r}")
 
 
+#: Relative slack of the range checks of :func:`preset_mismatch` (an altitude is drawn, then
+#: added to the Earth's radius: subtracting it again may round just outside its range).
+_RANGE_SLACK = 1e-9
+
+
+def preset_mismatch(scenario: Scenario, preset: str) -> str | None:
+    """Why ``scenario`` cannot be a draw of the sampler preset ``preset``, or ``None`` if it can.
+
+    A draw keeps every field of the preset's base scenario but the orbits (and the epoch, where
+    the preset draws it), and its initial and target altitude, eccentricity and inclination
+    lie in the preset's ranges; :func:`preset_mismatch` checks exactly that (the angles and the
+    node are not checked: every value is a possible draw).
+    """
+    from orbit_env.constants import R_EARTH_KM
+
+    sampler = sampler_of(preset)
+    drawn = {"initial", "target"} | ({"epoch_utc"} if sampler.epoch_range_utc is not None else set())
+    want, got = sampler.base.to_dict(), scenario.to_dict()
+    for key in sorted((set(want) | set(got)) - drawn):
+        if want.get(key) != got.get(key):
+            return f"its {key} is {got.get(key)!r}, the preset's {want.get(key)!r}"
+    if sampler.epoch_range_utc is not None:
+        from orbit_env.sun import parse_epoch_utc
+
+        start, end = (parse_epoch_utc(b) for b in sampler.epoch_range_utc)
+        if scenario.epoch_utc is None or not start <= parse_epoch_utc(scenario.epoch_utc) <= end:
+            return f"its epoch_utc {scenario.epoch_utc!r} is outside the preset's {list(sampler.epoch_range_utc)}"
+    circular = sampler.circular_fraction > 0.0
+    checks = (("initial altitude [km]", scenario.initial.a_km - R_EARTH_KM, sampler.initial_altitude_km, False),
+              ("initial e", scenario.initial.e, sampler.initial_e, circular),
+              ("initial inclination [deg]", scenario.initial.i_deg, sampler.initial_i_deg,
+               sampler.equatorial_fraction > 0.0),
+              ("target altitude [km]", scenario.target.a_km - R_EARTH_KM, sampler.target_altitude_km, False),
+              ("target e", scenario.target.e, sampler.target_e, circular))
+    for name, value, (lo, hi), zero_allowed in checks:
+        slack = _RANGE_SLACK * max(1.0, abs(lo), abs(hi))
+        if not (lo - slack <= value <= hi + slack or (zero_allowed and value == 0.0)):
+            return f"its {name} {value:g} is outside the preset's range [{lo:g}, {hi:g}]"
+    return None
+
+
 def check_disjoint(held_out: Sequence[Scenario], training: Iterable[Scenario]) -> None:
     """Raises ``ValueError`` if a held-out scenario is also a training scenario."""
     seen = {repr(s.to_dict()) for s in training}

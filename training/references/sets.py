@@ -731,6 +731,14 @@ def default_out(scenarios: str, split: str, seed: int, preset: str = "paper") ->
     return pathlib.Path("outputs") / "references" / f"{name}-{split}-seed{seed}"
 
 
+def out_of(args: argparse.Namespace) -> pathlib.Path:
+    """The folder an ``orbit-raising references`` command writes: ``--out``, else
+    :func:`default_out` of its scenarios, split, seed and preset."""
+    if args.out:
+        return pathlib.Path(args.out)
+    return default_out(args.scenarios, args.split, args.seed, getattr(args, "preset", "paper"))
+
+
 def _check_cli(args: argparse.Namespace) -> None:
     for name, low in (("n", 1), ("seed", 0)):
         value = getattr(args, name)
@@ -746,14 +754,16 @@ def run_cli(args: argparse.Namespace) -> int:
     """Handler of ``orbit-raising references``: 0 if no scenario failed, else 1."""
     from training.references.scenarios import scenario_set
 
-    from training.jobs.files import check_output_dir
+    from training.jobs.files import check_output_dir, check_own_folder
 
     _check_cli(args)
     preset = getattr(args, "preset", "paper")
     if args.scenarios == "paper" and preset != "paper":
         raise ValueError(f"--preset {preset} draws random scenarios; it needs --scenarios random "
                          "(--scenarios paper is the paper case itself)")
-    out = pathlib.Path(args.out) if args.out else default_out(args.scenarios, args.split, args.seed, preset)
+    out = out_of(args)
+    check_own_folder(out, "--out", "a reference set", lambda p: (p / INDEX_NAME).exists(),
+                     ignore=(RUN_LOCK_NAME, LOCK_NAME, RESULTS_DIR))
     check_output_dir(out, "--out")  # before the draws and the solves
     busy = (f"another 'orbit-raising references' run is generating into {out} (it holds "
             f"{out / RUN_LOCK_NAME}); wait for it to finish, then run again to add what it did not "

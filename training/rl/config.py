@@ -10,7 +10,9 @@ The scalar keys and the ``[references]``, ``[normalize]``, ``[bc]`` and ``[dagge
 checked against it; ``presets``, ``perturbation``, ``[env]`` (keyword arguments of
 :class:`orbit_env.envs.OrbitRaisingEnv`, checked as the environment checks them) and
 ``[algo_kwargs]`` (the SB3 algorithm's keywords, checked by
-:func:`training.rl.train.check_algo_kwargs` before a run writes anything) by their own rules,
+:func:`training.rl.train.check_algo_kwargs` before a run writes anything; in mode ``"dagger"``
+the guidance policy's ``correction_fade``, ``trust_radius`` and ``correction_bound`` are
+checked here, by the policy's own validators) by their own rules,
 and the combinations (``mode = "bc"`` or ``"dagger"`` needs ``algo = "ppo"``, ...) here.
 """
 
@@ -58,6 +60,24 @@ def check_env_table(env: Any) -> None:
         configure(None, None, **values)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"[env]: {exc}") from None
+
+
+def check_guidance_policy_kwargs(policy_kwargs: dict[str, Any]) -> None:
+    """Validates the guidance policy's correction fade and guards in
+    ``[algo_kwargs.policy_kwargs]`` (``correction_fade``, ``trust_radius``,
+    ``correction_bound``; mode ``"dagger"``) with the policy's own check
+    (:func:`training.rl.guidance_policy.check_guard_kwargs`), so a bad value is refused when
+    the configuration is read, before any reference is solved.
+
+    Raises:
+        ValueError: naming the key (``algo_kwargs.policy_kwargs.<key>``) and what is allowed.
+    """
+    from training.rl.guidance_policy import GUARD_KWARGS, check_guard_kwargs
+
+    try:
+        check_guard_kwargs(**{k: v for k, v in policy_kwargs.items() if k in GUARD_KWARGS})
+    except ValueError as exc:
+        raise ValueError(f"algo_kwargs.policy_kwargs.{exc}") from None
 
 
 @dataclass(frozen=True)
@@ -111,6 +131,8 @@ class TrainConfig:
         check_env_table(self.env)
         if not isinstance(self.algo_kwargs, dict) or not isinstance(self.algo_kwargs.get("policy_kwargs", {}), dict):
             raise ValueError("[algo_kwargs] and [algo_kwargs.policy_kwargs] must be tables")
+        if self.mode == "dagger":
+            check_guidance_policy_kwargs(self.algo_kwargs.get("policy_kwargs", {}))
         self.perturbation_spec()  # validates
         reason = batched_unsupported(self)
         if self.vec_env == "batched" and reason:

@@ -168,8 +168,10 @@ FIELDS: tuple[Field, ...] = (
     _f("", "algo_kwargs", "checked", {},
        "Keyword arguments of the SB3 algorithm (learning_rate, n_steps, gamma, ...) and an "
        "[algo_kwargs.policy_kwargs] table (net_arch: the network sizes; in mode \"dagger\" pi is the "
-       "multiplier network, vf the critic); names and values are checked against the algorithm and "
-       "the policy before anything is written."),
+       "multiplier network, vf the critic; correction_fade, trust_radius and correction_bound: the "
+       "CostateGuidancePolicy's correction fade and guards, checked by the policy's own validators when "
+       "the configuration is read); names and values are checked against the algorithm and the policy "
+       "before anything is written."),
     # ---------------------------------------------------------------- [references]
     _f("references", "n_scenarios", "int", 64, "Train-split scenarios solved by the DDP for the run.", low=1),
     _f("references", "seed", "int", 0, "Seed of the train-split draws.", low=0),

@@ -33,10 +33,15 @@ standardised inputs reach hundreds and the correction many times the law):
   out, by ``clip(2 - |correction| / (c |lambda^|), 0, 1)`` (none from ``2 c`` on): the
   correction that acts is never larger than ``c |lambda^|``, and one far larger than any
   seen in training (the symptom of inputs it was not trained on) leaves the law alone.
+
+The guards judge finite inputs only: :meth:`CostateGuidancePolicy.predict` refuses an
+observation with a NaN or infinite entry with a ``ValueError`` (the law's own multipliers and
+sensitivities are entries of the observation, so nothing is left to fly).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -46,6 +51,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
 from orbit_env.envs.guidance import GUIDANCE_SIZE, MULTIPLIERS, SENSITIVITY
+from orbit_env.validation import is_real
 
 #: Observation entries the multiplier network does not see: ``cos L, sin L`` (the fast
 #: angle) and the sensitivity block (it enters through the product instead).
@@ -56,11 +62,59 @@ TIME_TO_GO = 15  # observation entry: fraction of the time of flight left
 
 
 def _positive_or_none(name: str, value: Any) -> float | None:
+    """``float(value)``, ``None`` for ``None``, or a ``ValueError`` naming ``name`` unless it is
+    a finite real number > 0 (Python or NumPy; not a bool or a string)."""
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+    if not is_real(value) or not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
     return float(value)
+
+
+def _fraction(name: str, value: Any) -> float:
+    """``float(value)``, or a ``ValueError`` naming ``name`` unless it is a real number in [0, 1]."""
+    if not is_real(value) or not 0.0 <= float(value) <= 1.0:  # NaN fails the comparison
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    return float(value)
+
+
+#: The keyword arguments of :class:`CostateGuidancePolicy` that :func:`check_guard_kwargs` checks.
+GUARD_KWARGS = ("correction_fade", "trust_radius", "correction_bound")
+
+
+def check_guard_kwargs(correction_fade: Any = 0.0, trust_radius: Any = None,
+                       correction_bound: Any = None) -> dict[str, float | None]:
+    """The correction's fade and guards (:class:`CostateExtractor`), checked, as floats.
+
+    ``correction_fade`` must be a number in ``[0, 1]``; ``trust_radius`` and
+    ``correction_bound`` a finite number > 0 or ``None``. NumPy scalars count as numbers;
+    booleans and strings do not. The policy and the training configuration's check
+    (:class:`training.rl.config.TrainConfig`) both call this.
+
+    Raises:
+        ValueError: naming the keyword and what is allowed.
+    """
+    return {"correction_fade": _fraction("correction_fade", correction_fade),
+            "trust_radius": _positive_or_none("trust_radius", trust_radius),
+            "correction_bound": _positive_or_none("correction_bound", correction_bound)}
+
+
+def check_finite_observation(observation: Any) -> None:
+    """Refuses a guidance observation (or batch of them) with a NaN or infinite entry.
+
+    Raises:
+        ValueError: naming the observation's first non-finite entries (batch row and entry).
+    """
+    try:
+        obs = np.asarray(observation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"observation must be an array of real numbers, got {type(observation).__name__}") from None
+    bad = np.argwhere(~np.isfinite(obs))
+    if bad.size:
+        where = ", ".join(str(tuple(int(j) for j in b)) if len(b) > 1 else str(int(b[0])) for b in bad[:5])
+        raise ValueError(f"observation must be finite, got {bad.shape[0]} NaN or infinite entr"
+                         f"{'y' if bad.shape[0] == 1 else 'ies'} (at {where}{', ...' if bad.shape[0] > 5 else ''}): "
+                         "the guidance policy cannot act on it, neither its correction nor the analytic law")
 
 
 def _mlp(sizes: list[int], activation: type[nn.Module], last_activation: bool) -> nn.Sequential:
@@ -92,11 +146,10 @@ class CostateExtractor(nn.Module):
                  activation_fn: type[nn.Module], correction_fade: float = 0.0,
                  trust_radius: float | None = None, correction_bound: float | None = None) -> None:
         super().__init__()
-        if not 0.0 <= float(correction_fade) <= 1.0:
-            raise ValueError(f"correction_fade must be in [0, 1], got {correction_fade!r}")
-        self.correction_fade = float(correction_fade)
-        self.trust_radius = _positive_or_none("trust_radius", trust_radius)
-        self.correction_bound = _positive_or_none("correction_bound", correction_bound)
+        guards = check_guard_kwargs(correction_fade, trust_radius, correction_bound)
+        self.correction_fade = guards["correction_fade"]
+        self.trust_radius = guards["trust_radius"]
+        self.correction_bound = guards["correction_bound"]
         if feature_dim != GUIDANCE_SIZE:
             raise ValueError(
                 f"CostateGuidancePolicy needs the guidance observation ({GUIDANCE_SIZE} entries, "
@@ -159,9 +212,10 @@ class CostateGuidancePolicy(ActorCriticPolicy):
                  trust_radius: float | None = None, correction_bound: float | None = None,
                  **kwargs: Any) -> None:
         kwargs.setdefault("ortho_init", False)
-        self.correction_fade = correction_fade
-        self.trust_radius = trust_radius
-        self.correction_bound = correction_bound
+        guards = check_guard_kwargs(correction_fade, trust_radius, correction_bound)  # before any network
+        self.correction_fade = guards["correction_fade"]
+        self.trust_radius = guards["trust_radius"]
+        self.correction_bound = guards["correction_bound"]
         super().__init__(observation_space, action_space, lr_schedule, net_arch=net_arch, **kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -204,6 +258,19 @@ class CostateGuidancePolicy(ActorCriticPolicy):
         with th.no_grad():
             last.weight.mul_(float(factor))
             last.bias.mul_(float(factor))
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[np.ndarray, Any]:
+        """SB3's :meth:`~stable_baselines3.common.policies.BasePolicy.predict`, after checking
+        that every entry of ``observation`` is finite.
+
+        Raises:
+            ValueError: ``observation`` has a NaN or infinite entry (named): the law's
+                multipliers and sensitivities are part of the observation, so neither the
+                guards nor the law can answer it.
+        """
+        check_finite_observation(observation)
+        return super().predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
 
     def mean_actions(self, observations: th.Tensor) -> th.Tensor:
         """The deterministic action ``(batch, 3)`` (before the environment's norm bound)."""
