@@ -12,6 +12,13 @@ J2 drift of the node then differs by degrees from the target's). The guess built
   ``u_max_N``; raising or lowering sets the sign. A transfer with no change of semi-major
   axis gets a zero guess.
 
+* **guidance** (asked for by name): the thrust of the minimum-energy linear-guidance law
+  (:mod:`orbit_env.envs.guidance_law`) flown in closed loop through the environment, whose
+  stage map is the optimiser's. It steers every slow element to the target over the time
+  left, so on a transfer that the constant guesses miss by far (GTO to GEO: the nominal ends
+  at twice GEO's semi-major axis) it starts the optimiser next to a feasible transfer. It
+  needs a thrust bound (the law's action is a fraction of it).
+
 :func:`guess_miss_km` is the cheap test :func:`ddp_baseline.solve` uses for
 ``first_guess="auto"``: how far the guess's final semi-major axis lands from the target's.
 """
@@ -28,7 +35,7 @@ from orbit_env.scenario import Scenario
 from orbit_env.stage_map import StageMap
 
 #: ``first_guess`` values of :func:`ddp_baseline.solve`.
-FIRST_GUESSES = ("auto", "nominal", "tangential")
+FIRST_GUESSES = ("auto", "nominal", "tangential", "guidance")
 
 
 def circular_velocity_change_km_s(scenario: Scenario) -> float:
@@ -47,6 +54,35 @@ def tangential_thrust_N(scenario: Scenario) -> np.ndarray:
     out = np.zeros((scenario.n_stages, 3))
     out[:, 0] = sign * force
     return out
+
+
+def guidance_thrust_N(scenario: Scenario) -> np.ndarray:
+    """The guidance guess ``(n_stages, 3)`` [N] TNH (see the module doc): the law's thrust at
+    every stage of one episode of the environment on ``scenario`` (no rendezvous; the
+    sunlit fraction applied where the scenario has a shadow).
+
+    Raises:
+        ValueError: the scenario has no thrust bound, or the law's flight ends before the
+            last stage (the environment's reason named).
+    """
+    from orbit_env.envs import OrbitRaisingEnv
+    from orbit_env.envs.guidance_law import law_actions
+
+    if scenario.u_max_N is None:
+        raise ValueError("first_guess='guidance' needs a thrust bound (scenario.u_max_N): the law's "
+                         "action is a fraction of it")
+    observation = "guidance" if scenario.shadow == "none" else "guidance-light"
+    env = OrbitRaisingEnv(scenario=scenario, observation=observation, rendezvous=False)
+    obs, _ = env.reset(seed=0)
+    thrust = np.empty((scenario.n_stages, 3))
+    for k in range(scenario.n_stages):
+        obs, _, terminated, truncated, info = env.step(law_actions(obs))
+        thrust[k] = info["thrust_N"]
+        if (terminated or truncated) and k + 1 < scenario.n_stages:
+            raise ValueError(f"the guidance law's flight ends at stage {k + 1} of {scenario.n_stages} "
+                             f"({info.get('end_reason')}); choose another first guess")
+    env.close()
+    return thrust
 
 
 def nominal_thrust_N(scenario: Scenario) -> np.ndarray:
@@ -68,6 +104,7 @@ def first_guesses(scenario: Scenario, first_guess: str) -> list[tuple[str, np.nd
     """The first guesses ``solve`` tries, in order, as ``(name, thrust_N)``.
 
     ``"nominal"``: the nominal, then the tangential guess; ``"tangential"``: that one only;
+    ``"guidance"``: the guidance guess, then the tangential one;
     ``"auto"``: both, the tangential first when the nominal is poor: its final semi-major
     axis misses the target's by more than the whole change ``|af - a0|`` (worse than not
     thrusting) and the tangential misses by less than half as much.
@@ -77,6 +114,8 @@ def first_guesses(scenario: Scenario, first_guess: str) -> list[tuple[str, np.nd
     """
     if first_guess not in FIRST_GUESSES:
         raise ValueError(f"first_guess must be one of {FIRST_GUESSES}, got {first_guess!r}")
+    if first_guess == "guidance":
+        return [("guidance", guidance_thrust_N(scenario)), ("tangential", tangential_thrust_N(scenario))]
     nominal = ("nominal", nominal_thrust_N(scenario))
     tangential = ("tangential", tangential_thrust_N(scenario))
     if first_guess == "tangential":

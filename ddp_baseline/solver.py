@@ -734,6 +734,14 @@ def gauss_newton_switch(options: DDPOptions, mu_full: float, chosen: Candidate |
     return DEFER
 
 
+def deciding_options(options: DDPOptions, deferred_mu: float) -> DDPOptions:
+    """The options of a sweep that decides a deferred Gauss-Newton switch: no more damping
+    than the step that deferred it had (``mu_max = deferred_mu``), and at least the smallest
+    schedule the options allow (that step may have had ``mu`` at or below ``mu_min``, even 0,
+    and ``mu_max`` must exceed ``mu_min``)."""
+    return replace(options, mu_max=max(deferred_mu, math.nextafter(options.mu_min, math.inf)))
+
+
 def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray | None, options: DDPOptions,
                 callback, phase: str, cost_scale: float, t0: float, tol_constraint: float | None,
                 tol_cost: float | None) -> tuple[CoreResult, float]:
@@ -811,7 +819,7 @@ def _solve_once(model: StageModel, controls: np.ndarray, multipliers: np.ndarray
             deciding = deferred is not None and second and not hold
             # a sweep deciding a deferred switch need not try more damping than the step
             # that deferred it had: needing more is the answer
-            swept = _backward(model, fz, fzz, replace(options, mu_max=deferred_mu) if deciding else options, us,
+            swept = _backward(model, fz, fzz, deciding_options(options, deferred_mu) if deciding else options, us,
                               xs, b, jac_psi, psi, mu[second], penalty, hess_scale, glob, second, alpha, beta,
                               gamma, value0, vxb_stage, vbb_stage, pinned, plain_db if hold else None)
             plain_db = None

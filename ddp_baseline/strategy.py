@@ -33,7 +33,7 @@ from orbit_env.scenario import Scenario
 from orbit_env.validation import check_bool
 
 from .bounds import check_bound, decide_bound, relaxed_attempts
-from .first_guess import FIRST_GUESSES, first_guesses, tangential_thrust_N
+from .first_guess import FIRST_GUESSES, first_guesses, guidance_thrust_N, tangential_thrust_N
 from .model import Problem
 from .orbit_model import OrbitModel
 from .outcome import Attempt
@@ -78,11 +78,12 @@ def solve(
             exception it raises propagates out of :func:`solve` unchanged.
         initial_thrust_N: First guess ``(n_stages, 3)`` [N] TNH; ``None``: built as
             ``first_guess`` says.
-        first_guess: ``"auto"`` (default), ``"nominal"`` or ``"tangential"``
+        first_guess: ``"auto"`` (default), ``"nominal"``, ``"tangential"`` or ``"guidance"``
             (:func:`ddp_baseline.first_guess.first_guesses`): the scenario's constant
-            ``nominal_thrust_N``, or a tangential thrust sized from the circular-orbit
-            velocity change; ``"auto"`` takes the nominal unless its semi-major axis misses
-            the target's by more than the whole change. With ``fallback`` (default) a solve
+            ``nominal_thrust_N``, a tangential thrust sized from the circular-orbit
+            velocity change, or the thrust of the linear-guidance law flown through the
+            environment (needs ``u_max_N``); ``"auto"`` takes the nominal unless its
+            semi-major axis misses the target's by more than the whole change. With ``fallback`` (default) a solve
             that does not converge from the first guess is repeated from the next one
             (``"nominal"`` and ``"auto"``: the other guess; ``initial_thrust_N``: the
             tangential guess); the status then names each attempt
@@ -170,6 +171,10 @@ def solve(
         raise ValueError("cost='propellant' needs a thrust bound: scenario.u_max_N is None (without one "
                          "the minimum-propellant thrust is impulsive); set e.g. scenario.replace(u_max_N=1.5)")
     check_shadow(scenario)
+    if first_guess == "guidance" and initial_thrust_N is None:
+        # flown once, on the bounded scenario: every sub-solve (half-turned, relaxed, the
+        # propellant's energy start) begins from the same thrust
+        initial_thrust_N = guidance_thrust_N(scenario)
     if half_turn is None:
         half_turn = elements == "mee" and retrograde(scenario) and scenario.shadow == "none"
     if check_bool("half_turn", half_turn):
@@ -192,7 +197,8 @@ def solve(
     if initial_thrust_N is None:
         guesses = first_guesses(scenario, first_guess)
     else:
-        guesses = [("given", check_thrust(initial_thrust_N, scenario, "initial_thrust_N"))]
+        guesses = [("guidance" if first_guess == "guidance" else "given",
+                    check_thrust(initial_thrust_N, scenario, "initial_thrust_N"))]
         if opts.fallback:
             guesses.append(("tangential", tangential_thrust_N(scenario)))
     user_callback = None if callback is None else GuardedCallback(callback)
@@ -202,8 +208,10 @@ def solve(
     statuses = []
     attempt = relaxed = None
     def solve_relaxed() -> DDPResult:
-        return solve(scenario.replace(u_max_N=None), elements, rendezvous, callback, None, first_guess,
-                     half_turn=False, **dict(options, certify_infeasible=False))
+        guided = first_guess == "guidance"  # the relaxed problem from the same guess (it has no bound to fly by)
+        return solve(scenario.replace(u_max_N=None), elements, rendezvous, callback,
+                     initial_thrust_N if guided else None, first_guess, half_turn=False,
+                     **dict(options, certify_infeasible=False))
 
     continued = False
     relaxed_first = scenario.u_max_N is not None and opts.certify_infeasible and initial_thrust_N is None

@@ -254,3 +254,20 @@ def test_bad_options_name_the_field(bad):
     name = next(iter(bad))
     with pytest.raises(ValueError, match=name):
         DDPOptions(**bad)
+
+
+@pytest.mark.parametrize("deferred_mu", [0.0, 1e-9, 1e-8])
+def test_a_deferred_switch_at_the_smallest_damping_still_gets_valid_options(deferred_mu):
+    """The step that deferred a Gauss-Newton switch may have had ``mu <= mu_min`` (even 0):
+    the deciding sweep's options stay valid (a 28.5 deg GTO-GEO raise gets there)."""
+    from ddp_baseline.solver import DDPOptions, deciding_options
+
+    options = DDPOptions()
+    decided = deciding_options(options, deferred_mu)
+    assert options.mu_min < decided.mu_max <= max(deferred_mu, 2 * options.mu_min)
+
+
+def test_a_deferred_switch_caps_the_damping_at_the_deferring_step():
+    from ddp_baseline.solver import DDPOptions, deciding_options
+
+    assert deciding_options(DDPOptions(), 1.0).mu_max == 1.0
