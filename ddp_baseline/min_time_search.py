@@ -71,7 +71,7 @@ def minimum_time(
         ValueError: no thrust bound, a bad ``rel_tol`` / ``max_solves`` / option (named), or
             ``certify_infeasible=False``.
     """
-    check_request(scenario, rel_tol, max_solves, options)
+    check_time_request(scenario, rel_tol, max_solves, options)
     t0 = time.perf_counter()
     solves: list[Solved] = []
 
@@ -94,7 +94,7 @@ def minimum_time(
     return finish(feasible, short, solves, rel_tol, time.perf_counter() - t0)
 
 
-def check_request(scenario: Scenario, rel_tol: Any, max_solves: Any, options: dict[str, Any]) -> None:
+def check_time_request(scenario: Scenario, rel_tol: Any, max_solves: Any, options: dict[str, Any]) -> None:
     """Refuses a minimum-time request that cannot be answered (see :func:`minimum_time`)."""
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")

@@ -55,6 +55,31 @@ def continuation_targets(f0: float, f_req: float, max_step: float) -> np.ndarray
     return f0 + (f_req - f0) * np.arange(1, n + 1) / n
 
 
+def check_solve_request(scenario: Scenario, elements: str, rendezvous: Any, first_guess: str, cost: str,
+                  options: dict[str, Any]) -> tuple[DDPOptions, bool]:
+    """``(DDPOptions(**options), rendezvous)`` for a :func:`solve` request, or a ``ValueError``
+    naming the argument that cannot be solved (unknown option, first guess, element set or
+    cost; not a Scenario; propellant without a bound; a shadow the optimiser refuses)."""
+    unknown = set(options) - set(DDPOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
+                         f"{sorted(DDPOptions.__dataclass_fields__)}")
+    opts = DDPOptions(**options)
+    if first_guess not in FIRST_GUESSES:
+        raise ValueError(f"first_guess must be one of {FIRST_GUESSES}, got {first_guess!r}")
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
+    element_code(elements)
+    rendezvous = check_bool("rendezvous", rendezvous)
+    if cost not in COSTS:
+        raise ValueError(f"cost must be one of {list(COSTS)}, got {cost!r}")
+    if cost == "propellant" and scenario.u_max_N is None:
+        raise ValueError("cost='propellant' needs a thrust bound: scenario.u_max_N is None (without one "
+                         "the minimum-propellant thrust is impulsive); set e.g. scenario.replace(u_max_N=1.5)")
+    check_shadow(scenario)
+    return opts, rendezvous
+
+
 def solve(
     scenario: Scenario,
     elements: str = "mee",
@@ -154,23 +179,7 @@ def solve(
             ``u_max`` / giving a non-finite or non-physical trajectory.
     """
     t0 = time.perf_counter()
-    unknown = set(options) - set(DDPOptions.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f"unknown DDP option(s) {sorted(unknown)}; valid: "
-                         f"{sorted(DDPOptions.__dataclass_fields__)}")
-    opts = DDPOptions(**options)
-    if first_guess not in FIRST_GUESSES:
-        raise ValueError(f"first_guess must be one of {FIRST_GUESSES}, got {first_guess!r}")
-    if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario must be an orbit_env.Scenario, got {type(scenario).__name__}")
-    element_code(elements)
-    rendezvous = check_bool("rendezvous", rendezvous)
-    if cost not in COSTS:
-        raise ValueError(f"cost must be one of {list(COSTS)}, got {cost!r}")
-    if cost == "propellant" and scenario.u_max_N is None:
-        raise ValueError("cost='propellant' needs a thrust bound: scenario.u_max_N is None (without one "
-                         "the minimum-propellant thrust is impulsive); set e.g. scenario.replace(u_max_N=1.5)")
-    check_shadow(scenario)
+    opts, rendezvous = check_solve_request(scenario, elements, rendezvous, first_guess, cost, options)
     if first_guess == "guidance" and initial_thrust_N is None:
         # flown once, on the bounded scenario: every sub-solve (half-turned, relaxed, the
         # propellant's energy start) begins from the same thrust

@@ -34,7 +34,8 @@ def test_the_guidance_guess_reaches_the_paper_optimum():
     default = ddp_baseline.solve(sc)
     guided = ddp_baseline.solve(sc, first_guess="guidance")
     assert guided.converged and guided.attempts[0].first_guess == "guidance"
-    assert guided.cost_N2s == pytest.approx(default.cost_N2s, rel=1e-9)
+    # two solves from different guesses, each stopped by the solver's own tolerances (1e-9)
+    assert guided.cost_N2s == pytest.approx(default.cost_N2s, rel=1e-8)
 
 
 def test_the_guidance_guess_is_the_laws_flight_within_the_bound():
